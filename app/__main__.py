@@ -1,0 +1,144 @@
+"""Command line: `python -m app serve | solve | bench`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from app.robot import Robot, RobotError, paper_robot
+
+
+class CliError(Exception):
+    """A bad argument: printed as one line on stderr, exit status 2."""
+
+
+def load_robot(path: str | None) -> Robot:
+    return paper_robot() if path is None else Robot.load(path)
+
+
+def _floats(n: int, name: str):
+    return {"nargs": n, "type": float, "metavar": name}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m app", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    serve = sub.add_parser("serve", help="run the teleoperation station (REST, websocket, viser)")
+    serve.add_argument("--host", default="127.0.0.1")
+    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
+    serve.add_argument("--operator-token", help="operator token (default: $DPSO_OPERATOR_TOKEN "
+                                                "or a generated one, printed at start)")
+    serve.add_argument("--workers", type=int, default=2, help="solver threads")
+
+    solve = sub.add_parser("solve", help="solve one target, or a JSON-lines batch")
+    solve.add_argument("--position", **_floats(3, "X"))
+    orient = solve.add_mutually_exclusive_group()
+    orient.add_argument("--rpy", **_floats(3, "A"))
+    orient.add_argument("--quaternion", **_floats(4, "Q"))
+    solve.add_argument("--method", default="dpso")
+    solve.add_argument("--seed-joints", **_floats(6, "Q"))
+    solve.add_argument("--random-seed", type=int)
+    solve.add_argument("--tolerance", **_floats(2, "TOL"), help="position (m) orientation (rad)")
+    solve.add_argument("--time-budget", type=float)
+    solve.add_argument("--batch", help="JSON lines file of targets ('-' for stdin)")
+    solve.add_argument("--json", action="store_true", help="print the result as JSON")
+    solve.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
+
+    bench = sub.add_parser("bench", help="benchmarks: paper tables, TRAC-IK protocol, teleop")
+    bench.add_argument("suite", nargs="?", default="ik", choices=("ik", "teleop", "load"))
+    bench.add_argument("--quick", action="store_true", help="small run, under a minute")
+    bench.add_argument("--out", default="bench-out", help="directory for the report and plots")
+    bench.add_argument("--targets", type=int, help="random targets for the TRAC-IK protocol")
+    bench.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
+    return parser
+
+
+def _request_from_args(args: argparse.Namespace) -> dict:
+    if args.position is None:
+        raise CliError("--position X Y Z is required (or --batch FILE)")
+    req: dict = {"position": args.position, "method": args.method}
+    for key in ("rpy", "quaternion", "seed_joints", "random_seed", "time_budget"):
+        if getattr(args, key) is not None:
+            req[key] = getattr(args, key)
+    if args.tolerance is not None:
+        req["tolerance"] = {"position": args.tolerance[0], "orientation": args.tolerance[1]}
+    return req
+
+
+def _solve_one(robot: Robot, request: object) -> dict:
+    """Validate one request as REST does and solve it; raises ValueError naming the problem."""
+    from pydantic import ValidationError
+
+    from app import ik
+    from app.server.schemas import SolveRequest, describe_validation_error
+
+    try:
+        req = SolveRequest.model_validate(request)
+        return ik.solve(robot, req.target(), req.method, req.options()).as_dict()
+    except ValidationError as exc:
+        raise ValueError(describe_validation_error(exc)) from exc
+
+
+def run_solve(args: argparse.Namespace) -> int:
+    robot = load_robot(args.robot)
+    if args.batch is not None:
+        stream = sys.stdin if args.batch == "-" else _open(args.batch)
+        with stream:
+            for number, line in enumerate(stream, start=1):
+                if not line.strip():
+                    continue
+                try:
+                    out = _solve_one(robot, json.loads(line))
+                except json.JSONDecodeError as exc:
+                    out = {"error": f"line {number}: not JSON ({exc.msg})"}
+                except ValueError as exc:
+                    out = {"error": f"line {number}: {exc}"}
+                print(json.dumps(out), flush=True)
+        return 0
+    try:
+        result = _solve_one(robot, _request_from_args(args))
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    if args.json:
+        print(json.dumps(result))
+    else:
+        status = "reached" if result["reached"] else "NOT reached"
+        print(f"{status} by {result['method']} in {result['solve_time_ms']:.3f} ms: "
+              f"joints {[round(v, 6) for v in result['joints']]}, position error "
+              f"{result['position_error']:.3g} m, orientation error "
+              f"{result['orientation_error']:.3g} rad")
+    return 0 if result["reached"] else 1
+
+
+def _open(path: str):
+    try:
+        return Path(path).open()
+    except OSError as exc:
+        raise CliError(f"cannot read {path}: {exc.strerror}") from exc
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "solve":
+            return run_solve(args)
+        if args.command == "bench":
+            from app.bench import run_bench
+
+            return run_bench(args, load_robot(args.robot))
+        from app.server.run import serve
+
+        return serve(args, load_robot(args.robot))
+    except (CliError, RobotError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

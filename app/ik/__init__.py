@@ -1,0 +1,53 @@
+"""The IK solvers behind one interface: solve(robot, target, method, options) -> IKResult."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from app.ik.base import Attempt, IKResult, Problem, SolveError, SolveOptions
+from app.ik.dpso import solve_dpso
+from app.ik.dpso_paper import solve_dpso_paper
+from app.ik.jacobian import solve_jacobian
+from app.ik.pso import solve_pso
+from app.pose import Target
+from app.robot import Robot, RobotError
+
+Method = Callable[[Problem, np.random.Generator, float], Attempt]
+
+METHODS: dict[str, Method] = {
+    "dpso": solve_dpso,
+    "dpso-paper": solve_dpso_paper,
+    "pso": solve_pso,
+    "jacobian": lambda problem, rng, deadline: solve_jacobian(problem, rng),
+}
+DEFAULT_METHOD = "dpso"
+
+__all__ = ["DEFAULT_METHOD", "METHODS", "IKResult", "SolveError", "SolveOptions", "solve"]
+
+
+def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
+          options: SolveOptions | None = None) -> IKResult:
+    """Solve IK with `method`; errors in the result are recomputed from FK of the joints."""
+    options = options or SolveOptions()
+    if method not in METHODS:
+        raise SolveError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
+    if options.seed_joints is not None:
+        try:
+            seed = robot.check_joints(options.seed_joints, "seed_joints")
+        except RobotError as exc:
+            raise SolveError(str(exc)) from exc
+        options = SolveOptions(**{**options.__dict__, "seed_joints": seed})
+    problem = Problem(robot, target, options)
+    start = time.perf_counter()
+    attempt = METHODS[method](problem, options.rng(), start + options.time_budget)
+    elapsed_ms = (time.perf_counter() - start) * 1000.0
+    joints = np.clip(attempt.joints, robot.lower, robot.upper)
+    T = robot.fk(joints)
+    pos_err, ori_err = target.errors(T)
+    return IKResult(joints=joints, reached=problem.within(pos_err, ori_err),
+                    position_error=pos_err, orientation_error=ori_err,
+                    iterations=attempt.iterations, evaluations=attempt.evaluations,
+                    solve_time_ms=elapsed_ms, method=method, pose=T, history=attempt.history)

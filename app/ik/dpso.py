@@ -1,0 +1,145 @@
+"""`dpso`: the paper's dual swarm made dependable; the default method.
+
+Kept from the paper: a position swarm (PSO-1, eq. 15, Table 4's parameters) whose best seeds an
+orientation swarm (PSO-2, eq. 17 velocity, eq. 18 objective with geodesic orientation error).
+
+Added, and why (measured with `python -m app bench`, section "dpso ablation"):
+1. Damped least-squares polish (`jacobian.refine`, Levenberg-Marquardt on the geometric Jacobian)
+   of the swarms' best particles. A swarm alone stalls millimetres away: the paper's steps reach
+   only a fraction of random targets even at 5 mm / 0.008 rad, while a polish converges
+   quadratically from anywhere in a solution's basin, which also makes tolerances down to 1e-9
+   reachable.
+2. Short swarms: PSO-1 stops at a coarse position (POSITION_SWITCH) and PSO-2 runs a few
+   iterations; the swarms' job is to put candidates in good basins, the polish finishes.
+3. Several candidates polished per round (best personal bests of both swarms), and restarts with
+   a fresh, re-seeded swarm until the time budget is spent: one polish from a random start reaches
+   ~40 % of random targets at 1e-6, so independent tries are what make the success rate ~100 %.
+4. Warm start: given seed_joints, the seed is polished first (a teleop target a few mm away
+   converges in 2-3 steps, with joints near the seed's), then swarms are drawn around the seed
+   with a spread that widens each round, and only the last rounds search the whole joint space.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.ik.base import PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION, Attempt, Problem
+from app.ik.dpso_paper import PSO1, PSO2, VMAX_FRACTION, particle_count
+from app.ik.jacobian import refine
+from app.ik.swarm import Swarm, initial_particles
+
+
+@dataclass(frozen=True)
+class DpsoSettings:
+    """Tuning of the dependable DPSO; the defaults are the measured choice."""
+
+    pso1_iterations: int = 2  # per round after the first: round r runs r * this many
+    pso2_iterations: int = 1  # likewise, for PSO-2
+    position_switch: float = 0.05  # m: PSO-1 hands over once its best is this close
+    candidates: int = 3  # particles polished per round
+    polish_iterations: int = 15
+    warm_iterations: int = 20
+    warm_spreads: tuple[float, ...] = (0.02, 0.1, 0.3)  # fraction of each joint range per round
+    pso2_spread: float = 0.05
+
+
+DEFAULT_SETTINGS = DpsoSettings()
+# The polish aims at a thousandth of the tolerance: convergence is quadratic, so the extra step or
+# two costs ~1 us and the operator gets sub-micron answers instead of ones just inside 5 mm.
+POLISH_MARGIN = 1e-3
+
+
+class _Best:
+    """The best joints seen so far (by pos + ori error) and the work spent."""
+
+    def __init__(self) -> None:
+        self.joints: np.ndarray | None = None
+        self.score = np.inf
+        self.reached = False
+        self.iterations = {"pso1": 0, "pso2": 0, "polish": 0, "rounds": 0}
+        self.evaluations = 0
+
+    def polish(self, problem: Problem, q: np.ndarray, max_iter: int) -> bool:
+        joints, it, pos, ori = refine(problem, q, max_iter, margin=POLISH_MARGIN)
+        self.iterations["polish"] += it
+        self.evaluations += it + 1
+        score = pos + (ori if problem.orient else 0.0)
+        if score < self.score:
+            self.joints, self.score = joints, score
+        self.reached = problem.within(pos, ori)
+        if self.reached:
+            self.joints = joints
+        return self.reached
+
+    def attempt(self) -> Attempt:
+        return Attempt(self.joints, dict(self.iterations), self.evaluations)
+
+
+def solve_dpso(problem: Problem, rng: np.random.Generator, deadline: float,
+               settings: DpsoSettings = DEFAULT_SETTINGS) -> Attempt:
+    robot, opts = problem.robot, problem.options
+    best = _Best()
+    # Eq. 13 at the paper's E_p and t_allow (48 here), whatever the caller's tolerance: the
+    # polish, not the swarm size, is what reaches a tight tolerance.
+    seed = opts.seed_joints
+    if seed is not None and best.polish(problem, seed, settings.warm_iterations):
+        return best.attempt()
+    n = particle_count(robot.dof, PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION)
+    spreads = settings.warm_spreads if seed is not None else ()
+    while True:
+        spread = spreads[best.iterations["rounds"]] if best.iterations["rounds"] < len(spreads) \
+            else None
+        if _round(problem, rng, n, spread, best.iterations["rounds"], settings, best):
+            return best.attempt()
+        best.iterations["rounds"] += 1
+        if time.perf_counter() >= deadline:
+            return best.attempt()
+
+
+def _round(problem: Problem, rng: np.random.Generator, n: int, spread: float | None,
+           index: int, settings: DpsoSettings, best: _Best) -> bool:
+    """One PSO-1 -> PSO-2 -> polish round; True when a candidate reached the target.
+
+    Round `index` runs index * settings.*_iterations swarm iterations: the first round only ranks
+    its particles (most targets are reached by polishing those), later rounds search longer.
+    """
+    robot = problem.robot
+    X = robot.random_joints(rng, n) if spread is None else initial_particles(problem, rng, n,
+                                                                             spread)
+    pso1 = Swarm(problem, X, rng, vmax_fraction=VMAX_FRACTION, **PSO1)
+    while pso1.iterations < index * settings.pso1_iterations and \
+            pso1.best_errors[0] > settings.position_switch:
+        pso1.step()
+    best.iterations["pso1"] += pso1.iterations
+    best.evaluations += pso1.evaluations
+    swarms = [pso1]
+    if problem.orient and index * settings.pso2_iterations > 0:
+        half = settings.pso2_spread * (robot.upper - robot.lower)
+        ranked = pso1.ranked()
+        m = max(2, n // 2)
+        X2 = ranked[np.arange(m) % len(ranked)] + rng.uniform(-half, half, (m, robot.dof))
+        X2[0] = ranked[0]
+        pso2 = Swarm(problem, X2, rng, vmax_fraction=VMAX_FRACTION, **PSO2)
+        for _ in range(index * settings.pso2_iterations):
+            pso2.step()
+        best.iterations["pso2"] += pso2.iterations
+        best.evaluations += pso2.evaluations
+        swarms.insert(0, pso2)
+    for q in _candidates(swarms, settings.candidates):
+        if best.polish(problem, q, settings.polish_iterations):
+            return True
+    return False
+
+
+def _candidates(swarms: list[Swarm], k: int) -> list[np.ndarray]:
+    """The k best personal bests, taken in turn from each swarm (best swarm first)."""
+    ranked = [s.ranked() for s in swarms]
+    out: list[np.ndarray] = []
+    for i in range(k):
+        for r in ranked:
+            if len(out) < k and i < len(r):
+                out.append(r[i])
+    return out
