@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from functools import cache
 
 import numpy as np
 
+from app import dh_kernels
 from app.ik.base import Attempt, IKResult, Problem, SolveError, SolveOptions
 from app.ik.dpso import solve_dpso
 from app.ik.dpso_paper import solve_dpso_paper
@@ -25,7 +27,12 @@ METHODS: dict[str, Method] = {
 }
 DEFAULT_METHOD = "dpso"
 
-__all__ = ["DEFAULT_METHOD", "METHODS", "IKResult", "SolveError", "SolveOptions", "solve"]
+__all__ = ["DEFAULT_METHOD", "METHODS", "IKResult", "SolveError", "SolveOptions", "solve", "warm_up"]
+
+
+# The first call of each compiled kernel loads it from numba's cache (~0.3 s, longer on a fresh
+# checkout where it compiles): done once, before any solve's clock starts.
+warm_up = cache(dh_kernels.warm_up)
 
 
 def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
@@ -41,6 +48,7 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
             raise SolveError(str(exc)) from exc
         options = SolveOptions(**{**options.__dict__, "seed_joints": seed})
     problem = Problem(robot, target, options)
+    warm_up()
     start = time.perf_counter()
     attempt = METHODS[method](problem, options.rng(), start + options.time_budget)
     elapsed_ms = (time.perf_counter() - start) * 1000.0

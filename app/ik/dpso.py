@@ -21,6 +21,7 @@ Added, and why (measured with `python -m app bench`, section "dpso ablation"):
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass
 
@@ -36,8 +37,11 @@ from app.ik.swarm import Swarm, initial_particles
 class DpsoSettings:
     """Tuning of the dependable DPSO; the defaults are the measured choice."""
 
-    pso1_iterations: int = 2  # per round after the first: round r runs r * this many
-    pso2_iterations: int = 1  # likewise, for PSO-2
+    # Swarm iterations per round (the last entry repeats): the first round only ranks its
+    # particles, since polishing those reaches most targets; later rounds search longer.
+    pso1_schedule: tuple[int, ...] = (0, 2, 4, 8)
+    pso2_schedule: tuple[int, ...] = (0, 1, 2, 4)
+    extra_rounds: int = 3  # rounds spent looking for an exact answer once one is within tolerance
     position_switch: float = 0.05  # m: PSO-1 hands over once its best is this close
     candidates: int = 3  # particles polished per round
     polish_iterations: int = 15
@@ -53,26 +57,33 @@ POLISH_MARGIN = 1e-3
 
 
 class _Best:
-    """The best joints seen so far (by pos + ori error) and the work spent."""
+    """The best joints seen so far (reached first, then smallest pos + ori) and the work spent."""
 
     def __init__(self) -> None:
         self.joints: np.ndarray | None = None
-        self.score = np.inf
-        self.reached = False
+        self.key = (True, np.inf)  # (not reached, pos + ori): smaller is better
         self.iterations = {"pso1": 0, "pso2": 0, "polish": 0, "rounds": 0}
         self.evaluations = 0
+        self.exact = False
+
+    @property
+    def reached(self) -> bool:
+        return not self.key[0]
 
     def polish(self, problem: Problem, q: np.ndarray, max_iter: int) -> bool:
+        """Polish q; True when it converged to POLISH_MARGIN * tolerance (nothing left to gain).
+
+        An answer inside the tolerance but not the margin (e.g. a joint pinned at its limit a few
+        mm off) is kept, and the caller goes on looking for an exact one within the round.
+        """
         joints, it, pos, ori = refine(problem, q, max_iter, margin=POLISH_MARGIN)
         self.iterations["polish"] += it
         self.evaluations += it + 1
-        score = pos + (ori if problem.orient else 0.0)
-        if score < self.score:
-            self.joints, self.score = joints, score
-        self.reached = problem.within(pos, ori)
-        if self.reached:
-            self.joints = joints
-        return self.reached
+        key = (not problem.within(pos, ori), pos + (ori if problem.orient else 0.0))
+        if key < self.key:
+            self.joints, self.key = joints, key
+        self.exact = self.exact or it < max_iter
+        return it < max_iter
 
     def attempt(self) -> Attempt:
         return Attempt(self.joints, dict(self.iterations), self.evaluations)
@@ -82,56 +93,64 @@ def solve_dpso(problem: Problem, rng: np.random.Generator, deadline: float,
                settings: DpsoSettings = DEFAULT_SETTINGS) -> Attempt:
     robot, opts = problem.robot, problem.options
     best = _Best()
+    seed = opts.seed_joints
+    if seed is not None:
+        best.polish(problem, seed, settings.warm_iterations)
+        if best.reached:  # near the seed beats exact elsewhere: no jump between IK branches
+            return best.attempt()
     # Eq. 13 at the paper's E_p and t_allow (48 here), whatever the caller's tolerance: the
     # polish, not the swarm size, is what reaches a tight tolerance.
-    seed = opts.seed_joints
-    if seed is not None and best.polish(problem, seed, settings.warm_iterations):
-        return best.attempt()
     n = particle_count(robot.dof, PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION)
     spreads = settings.warm_spreads if seed is not None else ()
-    while True:
-        spread = spreads[best.iterations["rounds"]] if best.iterations["rounds"] < len(spreads) \
-            else None
-        if _round(problem, rng, n, spread, best.iterations["rounds"], settings, best):
-            return best.attempt()
-        best.iterations["rounds"] += 1
-        if time.perf_counter() >= deadline:
-            return best.attempt()
+    first_reached: int | None = None
+    # Warm starts take the first answer found near the seed rather than hunt for an exact one
+    # on another IK branch.
+    extra_rounds = 0 if seed is not None else settings.extra_rounds
+    for index in itertools.count():
+        _round(problem, rng, n, spreads[index] if index < len(spreads) else None, index,
+               settings, best)
+        best.iterations["rounds"] = index + 1
+        if best.reached and first_reached is None:
+            first_reached = index
+        if best.exact or (first_reached is not None
+                          and index - first_reached >= extra_rounds) \
+                or time.perf_counter() >= deadline:
+            break
+    return best.attempt()
 
 
 def _round(problem: Problem, rng: np.random.Generator, n: int, spread: float | None,
-           index: int, settings: DpsoSettings, best: _Best) -> bool:
-    """One PSO-1 -> PSO-2 -> polish round; True when a candidate reached the target.
+           index: int, settings: DpsoSettings, best: _Best) -> None:
+    """One PSO-1 -> PSO-2 -> polish round, recording its best answer in `best`.
 
-    Round `index` runs index * settings.*_iterations swarm iterations: the first round only ranks
-    its particles (most targets are reached by polishing those), later rounds search longer.
+    Round `index` runs the swarm iterations its schedule gives.
     """
+    k1 = settings.pso1_schedule[min(index, len(settings.pso1_schedule) - 1)]
+    k2 = settings.pso2_schedule[min(index, len(settings.pso2_schedule) - 1)]
     robot = problem.robot
     X = robot.random_joints(rng, n) if spread is None else initial_particles(problem, rng, n,
                                                                              spread)
     pso1 = Swarm(problem, X, rng, vmax_fraction=VMAX_FRACTION, **PSO1)
-    while pso1.iterations < index * settings.pso1_iterations and \
-            pso1.best_errors[0] > settings.position_switch:
+    while pso1.iterations < k1 and pso1.best_errors[0] > settings.position_switch:
         pso1.step()
     best.iterations["pso1"] += pso1.iterations
     best.evaluations += pso1.evaluations
     swarms = [pso1]
-    if problem.orient and index * settings.pso2_iterations > 0:
+    if problem.orient and k2 > 0:
         half = settings.pso2_spread * (robot.upper - robot.lower)
         ranked = pso1.ranked()
         m = max(2, n // 2)
         X2 = ranked[np.arange(m) % len(ranked)] + rng.uniform(-half, half, (m, robot.dof))
         X2[0] = ranked[0]
         pso2 = Swarm(problem, X2, rng, vmax_fraction=VMAX_FRACTION, **PSO2)
-        for _ in range(index * settings.pso2_iterations):
+        for _ in range(k2):
             pso2.step()
         best.iterations["pso2"] += pso2.iterations
         best.evaluations += pso2.evaluations
         swarms.insert(0, pso2)
     for q in _candidates(swarms, settings.candidates):
         if best.polish(problem, q, settings.polish_iterations):
-            return True
-    return False
+            return
 
 
 def _candidates(swarms: list[Swarm], k: int) -> list[np.ndarray]:

@@ -1,7 +1,8 @@
 """`dpso-paper`: the paper's Dual PSO exactly as Section 3.2 (Steps 1-10) describes it.
 
 Step 1: N particles uniform inside the limits (around seed_joints when given), N from eq. 13.
-Steps 2-6: PSO-1 on eq. 15 (position error) with eqs. 6-7 and Table 4 (w = 0.5 damped by 0.99 each iteration, eq. 19; c1 = c2 = 1.5)
+Steps 2-6: PSO-1 on eq. 15 (position error) with eqs. 6-7 and Table 4 (w = 0.5 damped by 0.99
+each iteration, eq. 19; c1 = c2 = 1.5)
 until the global best is within E_p. Step 7: M particles around PSO-1's best, M from eq. 16 with
 d = 10. Step 8: PSO-2 with eq. 17 (no cognitive term; w = 0.5 damped by 0.9; c2 = 1) on eq. 18
 (rho = 0.25, sigma = 0.75). Step 9: stop when the orientation is within E_o. Step 10: every move

@@ -1,0 +1,27 @@
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from app.robot import paper_robot
+
+# Table 3 of the paper: (position, roll-pitch-yaw).
+TABLE3 = [
+    ((-1.99, 0.642, -3.14), (-2.35, -0.82, -1.74)),
+    ((-0.6, 0.425, -2.84), (-1.43, 0.87, -3.03)),
+    ((-0.002, 0.82, -10.0), (1.57, 1.57, 0.0)),
+    ((1.62, 1.62, -5.0), (-1.57, 0.78, 0.78)),
+]
+
+
+@pytest.fixture(scope="session")
+def robot():
+    return paper_robot()
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)

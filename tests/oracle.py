@@ -1,0 +1,49 @@
+"""Independent forward kinematics for the tests: elementary 4x4 transforms multiplied one by one,
+sharing no code with app.robot / app.dh_kernels."""
+
+import numpy as np
+
+
+def _rz(t):
+    c, s = np.cos(t), np.sin(t)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def _rx(t):
+    c, s = np.cos(t), np.sin(t)
+    return np.array([[1.0, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1]])
+
+
+def _tz(d):
+    T = np.eye(4)
+    T[2, 3] = d
+    return T
+
+
+def _tx(a):
+    T = np.eye(4)
+    T[0, 3] = a
+    return T
+
+
+def oracle_fk(robot, q):
+    """T = prod Rz(theta) Tz(d) Tx(a) Rx(alpha) with the joint variable added per DESIGN.md."""
+    T = np.eye(4)
+    for joint, qj in zip(robot.joints, q, strict=True):
+        sign = -1.0 if joint.flip else 1.0
+        theta = joint.theta + (sign * qj if joint.kind == "revolute" else 0.0)
+        d = joint.d + (sign * qj if joint.kind == "prismatic" else 0.0)
+        T = T @ _rz(theta) @ _tz(d) @ _tx(joint.a) @ _rx(joint.alpha)
+    return T
+
+
+def oracle_errors(robot, q, position, rotation=None):
+    """(position error, geodesic orientation error) of joints q, via the oracle FK and scipy."""
+    from scipy.spatial.transform import Rotation
+
+    T = oracle_fk(robot, q)
+    pos = float(np.linalg.norm(T[:3, 3] - np.asarray(position)))
+    if rotation is None:
+        return pos, 0.0
+    ori = Rotation.from_matrix(np.asarray(rotation).T @ T[:3, :3]).magnitude()
+    return pos, float(ori)

@@ -1,0 +1,70 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+from conftest import TABLE3
+from oracle import oracle_errors
+
+from app.pose import rpy_to_matrix
+
+
+def run_cli(*args, stdin=None):
+    return subprocess.run([sys.executable, "-m", "app", *args], input=stdin, capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_solve_json_is_checked_by_fk(robot):
+    position, rpy = TABLE3[1]
+    out = run_cli("solve", "--position", *map(str, position), "--rpy", *map(str, rpy),
+                  "--random-seed", "3", "--json")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    pos, ori = oracle_errors(robot, result["joints"], position, rpy_to_matrix(rpy))
+    assert result["reached"] and pos <= 0.005 and ori <= 0.008
+    assert set(result) >= {"joints", "reached", "position_error", "orientation_error",
+                           "iterations", "evaluations", "solve_time_ms", "method", "pose"}
+
+
+def test_batch_solves_good_lines_and_names_bad_ones(robot, tmp_path):
+    lines = [json.dumps({"position": TABLE3[3][0], "rpy": TABLE3[3][1]}), "{broken",
+             json.dumps({"position": [1, 2]}),
+             json.dumps({"position": [0, 0.8, -5], "method": "magic"}),
+             json.dumps({"position": TABLE3[0][0], "quaternion": [1, 0, 0, 0], "rpy": [0, 0, 0]}),
+             json.dumps({"position": TABLE3[0][0], "tolerance": {"position": 1e-6}})]
+    path = tmp_path / "targets.jsonl"
+    path.write_text("\n".join(lines) + "\n")
+    out = run_cli("solve", "--batch", str(path))
+    assert out.returncode == 0, out.stderr
+    rows = [json.loads(line) for line in out.stdout.splitlines()]
+    assert len(rows) == 6
+    pos, ori = oracle_errors(robot, rows[0]["joints"], TABLE3[3][0], rpy_to_matrix(TABLE3[3][1]))
+    assert rows[0]["reached"] and pos <= 0.005 and ori <= 0.008
+    assert "line 2" in rows[1]["error"] and "not JSON" in rows[1]["error"]
+    assert "position" in rows[2]["error"]
+    assert "unknown method 'magic'" in rows[3]["error"]
+    assert "not both" in rows[4]["error"]
+    pos, _ = oracle_errors(robot, rows[5]["joints"], TABLE3[0][0])
+    assert rows[5]["reached"] and pos <= 1e-6
+
+
+def test_bad_arguments_give_one_line_and_nonzero_exit():
+    for args in (["solve", "--position", "1", "2", "nan"],
+                 ["solve", "--position", "0", "0.8", "-5", "--method", "nope"],
+                 ["solve", "--position", "0", "0.8", "-5", "--tolerance", "-1", "0.1"],
+                 ["solve", "--position", "0", "0.8", "-5", "--seed-joints", "0", "0", "0", "0", "0",
+                  "0"],
+                 ["solve", "--batch", "/nonexistent.jsonl"],
+                 ["solve"],
+                 ["bench", "--robot", "/nonexistent.json"]):
+        out = run_cli(*args)
+        assert out.returncode != 0, args
+        assert "Traceback" not in out.stderr
+        assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_unreachable_exit_status(robot):
+    out = run_cli("solve", "--position", "40", "0", "0", "--time-budget", "0.02")
+    assert out.returncode == 1
+    assert "NOT reached" in out.stdout
+    assert np.isfinite(float(out.stdout.split("position error ")[1].split()[0]))

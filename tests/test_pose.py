@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from app.pose import (
+    PoseError,
+    Target,
+    geodesic_angle,
+    matrix_to_quaternion,
+    matrix_to_rpy,
+    quaternion_to_matrix,
+    rpy_to_matrix,
+)
+
+
+def test_rpy_is_intrinsic_xyz(rng):
+    for rpy in rng.uniform(-3, 3, size=(200, 3)):
+        expected = Rotation.from_euler("XYZ", rpy).as_matrix()
+        assert np.allclose(rpy_to_matrix(rpy), expected, atol=1e-12)
+
+
+def test_rpy_round_trip_including_gimbal_lock(rng):
+    samples = list(rng.uniform(-3, 3, size=(200, 3)))
+    samples += [np.array([1.57, np.pi / 2, 0.0]), np.array([0.3, -np.pi / 2, 0.7])]
+    for rpy in samples:
+        R = rpy_to_matrix(rpy)
+        back = matrix_to_rpy(R)
+        assert np.allclose(rpy_to_matrix(back), R, atol=1e-9)
+
+
+def test_quaternion_matches_scipy(rng):
+    for R in Rotation.random(200, random_state=3).as_matrix():
+        q = matrix_to_quaternion(R)
+        x, y, z, w = Rotation.from_matrix(R).as_quat()
+        expected = np.array([w, x, y, z]) * (1 if w >= 0 else -1)
+        assert np.allclose(q, expected, atol=1e-9)
+        assert np.allclose(quaternion_to_matrix(q), R, atol=1e-12)
+
+
+def test_geodesic_angle_matches_scipy_near_zero_and_pi(rng):
+    for angle in (1e-9, 1e-4, 0.5, 3.0, np.pi - 1e-7):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        A = Rotation.random(random_state=5).as_matrix()
+        B = A @ Rotation.from_rotvec(axis * angle).as_matrix()
+        assert geodesic_angle(A, B) == pytest.approx(angle, rel=1e-6, abs=1e-12)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"position": [1, 2]}, "position"),
+    ({"position": [1, 2, float("nan")]}, "position"),
+    ({"position": [1, 2, float("inf")]}, "position"),
+    ({"position": [1, 2, 3], "rpy": [1, 2]}, "rpy"),
+    ({"position": [1, 2, 3], "quaternion": [0, 0, 0, 0]}, "quaternion"),
+    ({"position": [1, 2, 3], "rpy": [0, 0, 0], "quaternion": [1, 0, 0, 0]}, "not both"),
+    ({"position": "abc"}, "position"),
+])
+def test_bad_targets_name_the_field(kwargs, field):
+    with pytest.raises(PoseError, match=field):
+        Target.build(**kwargs)
