@@ -62,9 +62,10 @@ class ArmScene:
         self._plot: deque[tuple[float, float, float]] = deque(maxlen=PLOT_POINTS)
         self._z_mid = 0.5 * (z_range[0] + z_range[1])
         self._reach = reach
-        server.gui.configure_theme(show_share_button=False, dark_mode=True,
-                                   control_layout="collapsible")
+        server.gui.configure_theme(show_share_button=False, dark_mode=True)
         server.scene.set_up_direction("+z")
+        server.initial_camera.position = (2.5 * reach + 2, -2.5 * reach - 2, -1.0)
+        server.initial_camera.look_at = (0.0, 0.0, self._z_mid)
         self._build_static(z_range)
         self._build_arm()
         self._build_gui()
@@ -88,7 +89,7 @@ class ArmScene:
         scene, robot = self.server.scene, self.robot
         local = _dh_local(robot, np.array(robot.home))
         self.frames: list[viser.FrameHandle] = []
-        self.axial: list[tuple[viser.CylinderHandle, int] | None] = []
+        self.axial: list[viser.CylinderHandle] = []
         path = "/arm/f0"
         scene.add_frame(path, show_axes=False)
         for j, (joint, T) in enumerate(zip(robot.joints, local, strict=True)):
@@ -100,8 +101,8 @@ class ArmScene:
             radius = JOINT_RADIUS * (1.6 if joint.kind == "prismatic" else 1.0)
             color = MAST if joint.kind == "prismatic" else STEEL
             # Along z_{j-1} by d (length varies for a prismatic joint: scaled on update).
-            self.axial.append((scene.add_cylinder(f"{parent}/axial{j + 1}", radius=radius * 0.7,
-                                                  height=1.0, color=color), j))
+            self.axial.append(scene.add_cylinder(f"{parent}/axial{j + 1}", radius=radius * 0.7,
+                                                 height=1.0, color=color))
             scene.add_icosphere(f"{parent}/joint{j + 1}", radius=radius, color=JOINT)
             if abs(joint.a) > 1e-9:  # along x_j by a, fixed in frame j
                 scene.add_cylinder(f"{path}/link{j + 1}", radius=LINK_RADIUS, height=abs(joint.a),
@@ -152,7 +153,7 @@ class ArmScene:
             for frame, Tl in zip(self.frames, local, strict=True):
                 frame.position = Tl[:3, 3]
                 frame.wxyz = matrix_to_quaternion(Tl[:3, :3])
-            for (cyl, j), Tl in zip(self.axial, local, strict=True):
+            for cyl, Tl in zip(self.axial, local, strict=True):
                 d = float(Tl[2, 3])  # the offset along z_{j-1}
                 visible = abs(d) > 1e-9
                 cyl.visible = visible

@@ -25,3 +25,12 @@ def robot():
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+@pytest.fixture(scope="module")
+def server():
+    """One real server (uvicorn + viser) per test module."""
+    from live_server import live_server
+
+    with live_server() as live:
+        yield live

@@ -1,0 +1,208 @@
+"""REST API through the real app on a real uvicorn server; IK answers checked by independent FK."""
+
+import concurrent.futures
+import json
+
+import httpx
+import numpy as np
+import pytest
+from conftest import TABLE3
+from live_server import live_server
+from oracle import oracle_errors, oracle_fk
+
+from app.pose import quaternion_to_matrix, rpy_to_matrix
+
+
+def post(server, path, body):
+    return httpx.post(server.url + path, json=body, timeout=30)
+
+
+@pytest.mark.parametrize("index", range(4))
+def test_solve_table3(server, robot, index):
+    position, rpy = TABLE3[index]
+    r = post(server, "/solve", {"position": position, "rpy": rpy, "random_seed": 1})
+    assert r.status_code == 200
+    body = r.json()
+    pos, ori = oracle_errors(robot, body["joints"], position, rpy_to_matrix(rpy))
+    assert body["reached"] and pos <= 0.005 and ori <= 0.008
+    assert np.allclose(body["pose"]["position"], oracle_fk(robot, body["joints"])[:3, 3])
+    assert body["method"] == "dpso" and body["evaluations"] > 0
+
+
+def test_solve_quaternion_tight_and_position_only(server, robot, rng):
+    q = robot.random_joints(rng, 1)[0]
+    T = oracle_fk(robot, q)
+    from app.pose import matrix_to_quaternion
+    quat = matrix_to_quaternion(T[:3, :3]).tolist()
+    r = post(server, "/solve", {"position": T[:3, 3].tolist(), "quaternion": quat,
+                                "tolerance": {"position": 1e-9, "orientation": 1e-9}})
+    body = r.json()
+    pos, ori = oracle_errors(robot, body["joints"], T[:3, 3], quaternion_to_matrix(quat))
+    assert body["reached"] and pos <= 1e-9 and ori <= 1e-9
+    r = post(server, "/solve", {"position": T[:3, 3].tolist()})
+    body = r.json()
+    pos, _ = oracle_errors(robot, body["joints"], T[:3, 3])
+    assert body["reached"] and pos <= 0.005 and body["orientation_error"] == 0.0
+
+
+@pytest.mark.parametrize("method", ["dpso", "dpso-paper", "pso", "jacobian"])
+def test_every_method_answers_honestly(server, robot, method):
+    position, rpy = TABLE3[3]
+    body = post(server, "/solve", {"position": position, "rpy": rpy, "method": method,
+                                   "random_seed": 2, "time_budget": 0.1}).json()
+    pos, ori = oracle_errors(robot, body["joints"], position, rpy_to_matrix(rpy))
+    assert body["position_error"] == pytest.approx(pos, abs=1e-9)
+    assert body["reached"] == (pos <= 0.005 and ori <= 0.008)
+    assert body["method"] == method
+
+
+def test_unreachable_is_200_not_reached(server, robot):
+    r = post(server, "/solve", {"position": [30, 0, -5], "rpy": [0, 0, 0], "time_budget": 0.05})
+    assert r.status_code == 200
+    body = r.json()
+    assert body["reached"] is False
+    q = np.array(body["joints"])
+    assert np.all(q >= robot.lower) and np.all(q <= robot.upper)
+
+
+def test_seed_joints_keeps_the_answer_near(server, robot, rng):
+    seed = robot.random_joints(rng, 1)[0]
+    T = oracle_fk(robot, seed)
+    target = (T[:3, 3] + [0.004, 0, 0]).tolist()
+    body = post(server, "/solve", {"position": target, "seed_joints": seed.tolist()}).json()
+    assert body["reached"]
+    assert np.max(np.abs(np.array(body["joints"]) - seed)) < 0.05
+
+
+GOOD = {"position": [1.62, 1.62, -5.0], "rpy": [-1.57, 0.78, 0.78]}
+
+
+@pytest.mark.parametrize("patch, field", [
+    ({"position": [1, 2]}, "position"),
+    ({"position": [1, 2, 3, 4]}, "position"),
+    ({"position": "here"}, "position"),
+    ({"rpy": [0, 0]}, "rpy"),
+    ({"quaternion": [1, 0, 0, 0]}, "not both"),
+    ({"method": "simplex"}, "method"),
+    ({"tolerance": {"position": -1}}, "tolerance.position"),
+    ({"tolerance": {"orientation": 0}}, "tolerance.orientation"),
+    ({"time_budget": 0}, "time_budget"),
+    ({"time_budget": 1000}, "time_budget"),
+    ({"seed_joints": [1, 2, 3]}, "seed_joints"),
+    ({"seed_joints": [0, 0, 0, 0, 0, 0]}, "seed_joints"),
+    ({"random_seed": -1}, "random_seed"),
+    ({"colour": "red"}, "colour"),
+])
+def test_bad_solve_input_is_422_naming_the_field(server, patch, field):
+    r = post(server, "/solve", {**GOOD, **patch})
+    assert r.status_code == 422, r.text
+    assert field in r.json()["detail"]
+
+
+@pytest.mark.parametrize("raw, field", [
+    (b'{"position": [NaN, 0, -5]}', "position"),
+    (b'{"position": [Infinity, 0, -5]}', "position"),
+    (b'{"position": [0, 0.8, -5], "rpy": [0, -Infinity, 0]}', "rpy"),
+    (b'{"position": [0, 0.8, -5], "seed_joints": [5, 0, 0, 0, NaN, 0]}', "seed_joints"),
+    (b'{"position": ', "request"),
+    (b'[1, 2, 3]', "request"),
+    (b'', "request"),
+])
+def test_non_finite_and_malformed_bodies_are_422(server, raw, field):
+    r = httpx.post(server.url + "/solve", content=raw,
+                   headers={"content-type": "application/json"}, timeout=10)
+    assert r.status_code == 422, r.text
+    assert field in r.json()["detail"] or field == "request"
+
+
+def test_batch_chain_is_continuous(server, robot):
+    """A reachable trajectory (FK of a joint-space line): chained answers never jump branch."""
+    start = np.array([5.0, 0.3, -0.4, 0.8, 0.6, 0.2])
+    path = [start + k * np.array([0.02, 0.01, -0.01, 0.015, 0.01, 0.02]) for k in range(40)]
+    poses = [oracle_fk(robot, q) for q in path]
+    targets = [{"position": T[:3, 3].tolist(), "rpy": list(map(float, _rpy(T)))} for T in poses]
+    targets[0]["seed_joints"] = start.tolist()
+    r = post(server, "/solve/batch", {"targets": targets, "chain": True})
+    assert r.status_code == 200
+    body = r.json()
+    assert body["reached"] == 40
+    joints = np.array([res["joints"] for res in body["results"]])
+    for q, T in zip(joints, poses, strict=True):
+        pos, ori = oracle_errors(robot, q, T[:3, 3], T[:3, :3])
+        assert pos <= 0.005 and ori <= 0.008
+    assert np.max(np.abs(np.diff(joints, axis=0))) < 0.1  # no branch jumps along the path
+
+
+def _rpy(T):
+    from scipy.spatial.transform import Rotation
+    return Rotation.from_matrix(T[:3, :3]).as_euler("XYZ")
+
+
+def test_batch_limits_and_errors(server):
+    assert post(server, "/solve/batch", {"targets": []}).status_code == 422
+    r = post(server, "/solve/batch", {"targets": [GOOD] * 1001})
+    assert r.status_code == 422 and "targets" in r.json()["detail"]
+    r = post(server, "/solve/batch", {"targets": [GOOD, GOOD, GOOD, {"position": [1]}]})
+    assert r.status_code == 422 and "targets.3.position" in r.json()["detail"]
+    r = post(server, "/solve/batch", {"targets": [GOOD, {**GOOD, "seed_joints": [0] * 6}]})
+    assert r.status_code == 422 and "targets[1]" in r.json()["detail"]
+
+
+def test_fk(server, robot, rng):
+    q = robot.random_joints(rng, 1)[0]
+    body = post(server, "/fk", {"joints": q.tolist()}).json()
+    T = oracle_fk(robot, q)
+    assert np.allclose(body["pose"]["position"], T[:3, 3], atol=1e-12)
+    assert np.allclose(rpy_to_matrix(body["pose"]["rpy"]), T[:3, :3], atol=1e-9)
+    assert body["within_limits"] is True
+    body = post(server, "/fk", {"joints": [1.0, 0, 0, 0, 0, 0]}).json()
+    assert body["within_limits"] is False
+    for bad in ([1, 2], [1, 2, 3, 4, 5, "x"]):
+        r = post(server, "/fk", {"joints": bad})
+        assert r.status_code == 422 and "joints" in r.json()["detail"]
+
+
+def test_robot_health_docs(server, robot):
+    body = httpx.get(server.url + "/robot").json()
+    assert [j["kind"] for j in body["joints"]] == [j.kind for j in robot.joints]
+    assert body["joints"][0]["flip"] is True and "intrinsic X-Y-Z" in body["conventions"]["rpy"]
+    assert httpx.get(server.url + "/healthz").json()["status"] == "ok"
+    spec = httpx.get(server.url + "/openapi.json").json()
+    assert "/solve" in spec["paths"] and "/solve/batch" in spec["paths"]
+    assert "examples" in json.dumps(spec["components"]["schemas"]["SolveRequest"])
+    assert httpx.get(server.url + "/docs").status_code == 200
+
+
+def test_metrics_count_solves_and_requests(server):
+    post(server, "/solve", GOOD)
+    text = httpx.get(server.url + "/metrics").text
+    assert 'dpso_solve_seconds_count{method="dpso",source="rest"}' in text
+    assert 'dpso_http_requests_total{route="/solve",status="200"}' in text
+    assert 'dpso_active_clients{role="operator"}' in text
+    assert "dpso_teleop_samples_total" in text or "# HELP dpso_teleop_samples_total" in text
+
+
+def test_full_queue_answers_503_with_retry_after():
+    slow = {"position": [40, 0, -5], "rpy": [0, 0, 0], "time_budget": 0.6}
+    with live_server(workers=1) as srv:
+        capacity = srv.station.pool.capacity
+        with concurrent.futures.ThreadPoolExecutor(capacity + 6) as ex:
+            futures = [ex.submit(httpx.post, srv.url + "/solve", json=slow, timeout=60)
+                       for _ in range(capacity + 6)]
+            responses = [f.result() for f in futures]
+        codes = [r.status_code for r in responses]
+        assert codes.count(200) >= 1 and codes.count(503) >= 1, codes
+        assert set(codes) <= {200, 503}
+        assert all(r.headers.get("retry-after") == "1" for r in responses if r.status_code == 503)
+        assert 'dpso_solver_queue_rejected_total' in httpx.get(srv.url + "/metrics").text
+
+
+def test_garbage_never_500(server, rng):
+    values = [None, True, "x", -1, 0, 1e308, [], {}, [1, 2, 3], [float("1e400")]]
+    fields = ["position", "rpy", "quaternion", "method", "seed_joints", "tolerance",
+              "time_budget", "random_seed"]
+    for _ in range(60):
+        body = {f: values[rng.integers(len(values))] for f in fields if rng.random() < 0.5}
+        r = httpx.post(server.url + "/solve", content=json.dumps(body), timeout=30,
+                       headers={"content-type": "application/json"})
+        assert r.status_code in (200, 422), (body, r.text)

@@ -1,0 +1,292 @@
+"""The teleop websocket with a real websocket client against a real server."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+from live_server import TOKEN
+from oracle import oracle_fk
+from scipy.spatial.transform import Rotation
+from websockets.sync.client import connect
+
+PERIOD = 1 / 60
+DEADMAN, ESTOP, HOME, FASTER = 4, 1, 0, 3
+
+
+class Pad:
+    """A teleop client: hello, then gamepad samples answered by state messages."""
+
+    def __init__(self, server, role="operator", token=TOKEN):
+        self.ws = connect(server.ws_url + "/ws/teleop", open_timeout=10)
+        self.ws.send(json.dumps({"type": "hello", "role": role, "token": token}))
+        self.first = self.recv()
+        self.seq = 0
+
+    def recv(self, timeout=5.0):
+        return json.loads(self.ws.recv(timeout=timeout))
+
+    def recv_until(self, predicate, timeout=5.0):
+        deadline = time.monotonic() + timeout
+        while True:
+            msg = self.recv(max(0.01, deadline - time.monotonic()))
+            if predicate(msg):
+                return msg
+
+    def sample(self, axes=(0, 0, 0, 0), buttons=(), pad=0, wait=True):
+        self.seq += 1
+        pressed = [{"pressed": i in buttons, "value": float(i in buttons)} for i in range(17)]
+        self.ws.send(json.dumps({"type": "gamepad", "seq": self.seq, "axes": list(axes),
+                                 "buttons": pressed, "pad": pad, "t": time.time() * 1000}))
+        if not wait or pad == 1:
+            return None
+        seq = self.seq
+        return self.recv_until(lambda m: m["type"] == "state" and m["seq"] == seq)
+
+    def drive(self, n, axes=(0, 0, 0, 0), buttons=(DEADMAN,)):
+        states = []
+        for _ in range(n):
+            states.append(self.sample(axes, buttons))
+            time.sleep(PERIOD)
+        return states
+
+    def command(self, action, **extra):
+        self.ws.send(json.dumps({"type": "command", "action": action, **extra}))
+
+    def close(self):
+        self.ws.close()
+
+
+@pytest.fixture
+def operator(server):
+    pad = Pad(server)
+    assert pad.first["type"] == "welcome" and pad.first["role"] == "operator", pad.first
+    pad.sample()  # deadman up: arms the deadman
+    yield pad
+    pad.close()
+    time.sleep(0.1)
+
+
+def _check_pose_is_fk(robot, state):
+    T = oracle_fk(robot, state["joints"])
+    assert np.allclose(state["pose"]["position"], T[:3, 3], atol=1e-9)
+    R = Rotation.from_quat(np.roll(state["pose"]["quaternion"], -1)).as_matrix()
+    assert np.allclose(R, T[:3, :3], atol=1e-9)
+
+
+def test_deadman_and_stick_move_the_arm_then_release_stops(server, robot, operator):
+    start = np.array(operator.sample()["joints"])
+    states = operator.drive(40, axes=(0.9, 0, 0, 0))
+    assert states[-1]["status"] in ("moving", "joint_speed_limit")
+    moved = np.array(states[-1]["joints"])
+    assert np.max(np.abs(moved - start)) > 0.01
+    for s in states:
+        _check_pose_is_fk(robot, s)
+    # The target moved along +x, and the arm followed it.
+    assert states[-1]["target"]["position"][0] > states[0]["target"]["position"][0] + 0.05
+    assert states[-1]["position_error"] < 0.005
+    released = operator.drive(15, axes=(0.9, 0, 0, 0), buttons=())
+    assert {s["status"] for s in released} == {"deadman_released"}
+    assert np.allclose(released[-1]["joints"], released[0]["joints"])
+    assert np.allclose(released[0]["joints"], moved, atol=0.05)
+
+
+def test_released_stick_stops_the_target(operator):
+    operator.drive(10, axes=(0, -0.8, 0, 0))
+    a = operator.drive(10)
+    assert np.allclose(a[-1]["target"]["position"], a[0]["target"]["position"], atol=1e-9)
+    assert a[-1]["status"] == "holding"
+
+
+def test_watchdog_reports_stale_on_its_own(operator):
+    operator.drive(5, axes=(0.3, 0, 0, 0))
+    t0 = time.monotonic()
+    stale = operator.recv_until(lambda m: m["type"] == "state" and m["status"] == "stale",
+                                timeout=2.0)
+    waited = time.monotonic() - t0
+    assert 0.2 <= waited <= 0.6, waited
+    held = np.array(stale["joints"])
+    # Resuming needs the deadman pressed afresh, then motion continues from where it held.
+    s = operator.sample((0.3, 0, 0, 0), (DEADMAN,))
+    assert s["status"] == "deadman_released" and np.allclose(s["joints"], held)
+    operator.sample()
+    assert operator.drive(10, axes=(0.3, 0, 0, 0))[-1]["status"] in ("moving", "joint_speed_limit")
+
+
+def test_estop_latches_until_reset(operator):
+    s = operator.sample(buttons=(DEADMAN, ESTOP))
+    assert s["status"] == "estop" and s["estop"]
+    held = np.array(s["joints"])
+    after = operator.drive(10, axes=(1, 0, 0, 0))  # e-stop button up again: still latched
+    assert {x["status"] for x in after} == {"estop"}
+    assert np.allclose(after[-1]["joints"], held)
+    operator.command("reset")
+    reset = operator.recv_until(lambda m: m["type"] == "state")
+    assert reset["status"] == "holding" and not reset["estop"]
+    assert operator.sample((1, 0, 0, 0), (DEADMAN,))["status"] == "deadman_released"
+    operator.sample()
+    assert operator.drive(5, axes=(0, 0.5, 0, 0))[-1]["status"] in ("moving", "joint_speed_limit")
+
+
+def test_reset_refused_while_the_estop_button_is_held(operator):
+    operator.sample(buttons=(ESTOP,))
+    operator.command("reset")
+    s = operator.recv_until(lambda m: m["type"] == "state")
+    assert s["estop"] and s["status"] == "estop"
+    operator.sample()
+    operator.command("reset")
+    assert not operator.recv_until(lambda m: m["type"] == "state")["estop"]
+
+
+def test_observer_cannot_drive_but_sees_the_stream(server, operator):
+    observer = Pad(server, role="observer", token="")
+    try:
+        assert observer.first["role"] == "observer"
+        before = np.array(server.station.session.joints)
+        observer.sample((1, 0, 0, 0), (DEADMAN,), wait=False)
+        err = observer.recv_until(lambda m: m["type"] == "error")
+        assert err["code"] == "read_only"
+        assert np.allclose(server.station.session.joints, before)
+        operator.drive(3, axes=(0.5, 0, 0, 0))
+        seen = observer.recv_until(lambda m: m["type"] == "state" and m["seq"] == operator.seq)
+        assert seen["operator"] == operator.first["client_id"]
+        observer.command("home")
+        assert observer.recv_until(lambda m: m["type"] == "error")["code"] == "read_only"
+    finally:
+        observer.close()
+
+
+def test_second_operator_is_refused_until_release(server, operator):
+    second = Pad(server)
+    try:
+        assert second.first["type"] == "error" and second.first["code"] == "control_held"
+        assert "held by" in second.first["message"]
+        assert second.recv()["role"] == "observer"
+        operator.command("release")
+        operator.recv_until(lambda m: m.get("type") == "welcome" and m["role"] == "observer")
+        second.command("take", token=TOKEN)
+        welcome = second.recv_until(lambda m: m["type"] == "welcome")
+        assert welcome["role"] == "operator"
+    finally:
+        second.close()
+
+
+def test_dropped_socket_holds_the_arm(server):
+    watcher = Pad(server, role="observer")
+    pad = Pad(server)
+    pad.sample()
+    pad.drive(5, axes=(0, 0.5, 0, 0))
+    pad.close()
+    s = watcher.recv_until(lambda m: m["type"] == "state" and m["status"] == "no_operator")
+    assert s["operator"] is None
+    held = np.array(s["joints"])
+    time.sleep(0.4)
+    assert np.allclose(server.station.session.joints, held)
+    watcher.close()
+
+
+def test_old_samples_are_dropped(operator, server):
+    operator.drive(3, axes=(0.5, 0, 0, 0))
+    before = np.array(server.station.session.joints)
+    operator.seq -= 2
+    operator.sample((1, 0, 0, 0), (DEADMAN,), wait=False)
+    time.sleep(0.1)
+    assert np.allclose(server.station.session.joints, before)
+    operator.seq += 5
+    assert operator.sample()["seq"] == operator.seq
+
+
+def test_joint_steps_are_limited_in_absolute_mode(server, robot, operator):
+    operator.command("mode", value="absolute")
+    operator.recv_until(lambda m: m["type"] == "state" and m["mode"] == "absolute")
+    states = operator.drive(30, axes=(0.5, 0.5, 0.5, 0))
+    limit = robot.max_velocity * 0.05 + 1e-9  # the session never integrates more than 50 ms
+    steps = np.abs(np.diff([s["joints"] for s in states], axis=0))
+    assert np.all(steps <= limit)
+    assert "joint_speed_limit" in {s["status"] for s in states}
+    operator.command("mode", value="rate")
+    operator.recv_until(lambda m: m["type"] == "state" and m["mode"] == "rate")
+
+
+def test_workspace_boundary_holds_the_target(robot, operator, server):
+    operator.command("speed", value="fast")
+    states = operator.drive(150, axes=(1, 0, 0, 0))
+    statuses = {s["status"] for s in states}
+    assert statuses & {"workspace_limit", "unreachable"}
+    radius = server.station.session.workspace.radius
+    for s in states:
+        _check_pose_is_fk(robot, s)
+        assert np.hypot(*s["target"]["position"][:2]) <= radius + 1e-9
+        if s["status"] in ("unreachable", "workspace_limit", "moving"):
+            assert s["position_error"] < 0.005  # the arm is where the (held) target is
+    operator.command("speed", value="normal")
+
+
+def test_home_command_returns_home_smoothly(robot, operator):
+    operator.drive(20, axes=(0.6, 0.6, 0, 0))
+    operator.command("home")
+    operator.recv_until(lambda m: m["type"] == "state" and m["status"] == "homing")
+    states = operator.drive(240)
+    assert states[-1]["status"] == "holding"
+    assert np.allclose(states[-1]["joints"], robot.home, atol=1e-9)
+    steps = np.abs(np.diff([s["joints"] for s in states], axis=0))
+    assert np.all(steps <= robot.max_velocity * 0.05 + 1e-9)
+
+
+def test_speed_buttons_and_two_pad_layout(operator):
+    s = operator.sample(buttons=(DEADMAN, FASTER))
+    assert s["speed"] == "fast"
+    operator.sample(buttons=(DEADMAN,))
+    start = operator.sample(buttons=(DEADMAN,))
+    for _ in range(20):
+        operator.sample(axes=(0, 0, 0.8, 0), pad=1)  # second pad: yaw
+        last = operator.sample(buttons=(DEADMAN,))
+        time.sleep(PERIOD)
+    R0 = Rotation.from_quat(np.roll(start["target"]["quaternion"], -1))
+    R1 = Rotation.from_quat(np.roll(last["target"]["quaternion"], -1))
+    assert (R0.inv() * R1).magnitude() > 0.05
+    assert np.allclose(last["target"]["position"], start["target"]["position"], atol=1e-9)
+    operator.command("speed", value="normal")
+
+
+def test_viser_scene_matches_the_last_state(server, robot, operator):
+    last = operator.drive(10, axes=(0, 0.4, 0, 0))[-1]
+    time.sleep(0.05)
+    scene = server.station.scene
+    assert np.allclose(scene.ee_frame.position, last["pose"]["position"], atol=1e-6)
+    assert np.allclose(scene.target_frame.position, last["target"]["position"], atol=1e-6)
+    T = np.eye(4)
+    for frame in scene.frames:
+        F = np.eye(4)
+        F[:3, :3] = Rotation.from_quat(np.roll(frame.wxyz, -1)).as_matrix()
+        F[:3, 3] = frame.position
+        T = T @ F
+    assert np.allclose(T, oracle_fk(robot, last["joints"]), atol=1e-6)
+
+
+@pytest.mark.parametrize("message, code", [
+    ("not json", "bad_json"), (json.dumps([1]), "bad_message"),
+    (json.dumps({"type": "dance"}), "bad_message"),
+    (json.dumps({"type": "gamepad", "seq": "x", "axes": [], "buttons": []}), "bad_sample"),
+    (json.dumps({"type": "gamepad", "seq": 10**6, "axes": ["a"], "buttons": []}), "bad_sample"),
+    (json.dumps({"type": "command", "action": "fly"}), "bad_command"),
+    (json.dumps({"type": "command", "action": "mode", "value": "turbo"}), "bad_command"),
+])
+def test_bad_messages_get_errors_and_the_socket_stays(operator, message, code):
+    operator.ws.send(message)
+    assert operator.recv_until(lambda m: m["type"] == "error")["code"] == code
+    assert operator.sample()["type"] == "state"
+
+
+@pytest.mark.parametrize("hello, code", [
+    ({"type": "hello", "role": "operator", "token": "wrong"}, "bad_token"),
+    ({"type": "hello", "role": "operator"}, "bad_token"),
+    ({"type": "hello", "role": "pilot"}, "bad_hello"),
+    ({"type": "gamepad"}, "bad_hello"),
+])
+def test_bad_handshakes_are_refused(server, hello, code):
+    with connect(server.ws_url + "/ws/teleop") as ws:
+        ws.send(json.dumps(hello))
+        msg = json.loads(ws.recv(timeout=5))
+        assert msg["type"] == "error" and msg["code"] == code
+        assert msg["message"]
