@@ -6,8 +6,12 @@ so a state update writes just six relative transforms (plus the mast's length), 
 way: along z_{i-1} by d_i (attached to frame i-1), then along x_i by a_i (attached to frame i).
 Beside the arm: the target and the actual end-effector frames, a trail of desired (red) and
 actual (blue) points like the paper's Fig. 7, uPlot charts of the position and orientation error
-like Figs. 5-6, and a telemetry panel. Charts, trail and telemetry are refreshed at most
-`SLOW_REFRESH_HZ` times a second; the arm and both frames on every state.
+like Figs. 5-6, and a telemetry panel.
+
+Cost control (viser's property setters cost ~25 us each): only values that changed are written,
+the arm is redrawn at most ARM_REFRESH_HZ times a second (a viewer's display cannot show more;
+the newest state waits in `_pending` and `flush()` writes it), and charts, trail and telemetry at
+most SLOW_REFRESH_HZ times a second.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from app.robot import Robot
 TRAIL_POINTS = 3000
 PLOT_POINTS = 600
 SLOW_REFRESH_HZ = 10.0
+ARM_REFRESH_HZ = 120.0
 STEEL, JOINT, MAST, BASE = (150, 160, 175), (240, 140, 40), (200, 200, 205), (70, 75, 85)
 LINK_RADIUS, JOINT_RADIUS = 0.07, 0.1
 
@@ -57,6 +62,9 @@ class ArmScene:
         self._lock = threading.Lock()
         self._t0 = time.monotonic()
         self._last_slow = -math.inf
+        self._last_arm = -math.inf
+        self._pending: dict | None = None
+        self._written: dict[tuple[int, str], tuple] = {}
         self._desired: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
         self._actual: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
         self._plot: deque[tuple[float, float, float]] = deque(maxlen=PLOT_POINTS)
@@ -145,31 +153,43 @@ class ArmScene:
                 client.camera.look_at = (0.0, 0.0, self._z_mid)
 
     # ----- updates -----------------------------------------------------------------------------
+    def _set(self, handle: object, attr: str, value: object) -> None:
+        """Write a handle property only when it changed (caller holds the lock)."""
+        key = (id(handle), attr)
+        flat = tuple(np.ravel(value).tolist()) if not isinstance(value, bool) else (value,)
+        if self._written.get(key) != flat:
+            self._written[key] = flat
+            setattr(handle, attr, value)
+
     def update_arm(self, q: np.ndarray, target_pose: dict | None) -> None:
         """Move the arm (and the target frame) to joints q in one atomic group."""
         local = _dh_local(self.robot, q)
         T = self.robot.fk(q)
         with self._lock, self.server.atomic():
             for frame, Tl in zip(self.frames, local, strict=True):
-                frame.position = Tl[:3, 3]
-                frame.wxyz = matrix_to_quaternion(Tl[:3, :3])
+                self._set(frame, "position", Tl[:3, 3])
+                self._set(frame, "wxyz", matrix_to_quaternion(Tl[:3, :3]))
             for cyl, Tl in zip(self.axial, local, strict=True):
                 d = float(Tl[2, 3])  # the offset along z_{j-1}
                 visible = abs(d) > 1e-9
-                cyl.visible = visible
+                self._set(cyl, "visible", visible)
                 if visible:
-                    cyl.scale = (1.0, 1.0, abs(d))
-                    cyl.position = (0.0, 0.0, d / 2)
-            self.ee_frame.position = T[:3, 3]
-            self.ee_frame.wxyz = matrix_to_quaternion(T[:3, :3])
+                    self._set(cyl, "scale", (1.0, 1.0, abs(d)))
+                    self._set(cyl, "position", (0.0, 0.0, d / 2))
+            self._set(self.ee_frame, "position", T[:3, 3])
+            self._set(self.ee_frame, "wxyz", matrix_to_quaternion(T[:3, :3]))
             if target_pose is not None:
-                self.target_frame.position = np.asarray(target_pose["position"])
-                self.target_frame.wxyz = np.asarray(target_pose["quaternion"])
+                self._set(self.target_frame, "position", np.asarray(target_pose["position"]))
+                self._set(self.target_frame, "wxyz", np.asarray(target_pose["quaternion"]))
 
     def show_state(self, state: dict, moving: bool) -> None:
-        """Mirror a teleop state: arm every time; trail, plots, telemetry at SLOW_REFRESH_HZ."""
-        self.update_arm(np.asarray(state["joints"]), state["target"])
+        """Mirror a teleop state: the arm at ARM_REFRESH_HZ at most (the newest state is kept
+        for `flush`), trail, plots and telemetry at SLOW_REFRESH_HZ."""
         now = time.monotonic()
+        if moving and now - self._last_arm < 1.0 / ARM_REFRESH_HZ:
+            self._pending = state
+        else:
+            self._draw(state, now)
         with self._lock:
             if moving:
                 self._desired.append(np.asarray(state["target"]["position"], dtype=np.float32))
@@ -181,6 +201,21 @@ class ArmScene:
                 self._last_slow = now
         if slow_due or not moving:
             self._refresh_slow(state)
+
+    @property
+    def has_pending(self) -> bool:
+        return self._pending is not None
+
+    def flush(self) -> None:
+        """Draw a state held back by the arm's refresh limit (called by the station's ticker)."""
+        state = self._pending
+        if state is not None:
+            self._draw(state, time.monotonic())
+
+    def _draw(self, state: dict, now: float) -> None:
+        self._pending = None
+        self._last_arm = now
+        self.update_arm(np.asarray(state["joints"]), state["target"])
 
     def _refresh_slow(self, state: dict) -> None:
         with self._lock:

@@ -161,24 +161,26 @@ async def _on_gamepad(st: Station, client: Client, msg: dict) -> None:
         client.push(_error("bad_sample", str(exc)))
         return
     received = time.perf_counter()
-    state = await st.in_teleop_thread(_apply_and_show, st, sample)
+    state = await st.in_teleop_thread(st.session.handle_sample, sample, time.monotonic())
     if state is None:
         outcome = "pad1" if sample.pad == 1 else "dropped_old"
         st.metrics.teleop_samples.labels(outcome=outcome).inc()
         return
-    st.metrics.teleop_samples.labels(outcome="applied").inc()
     state["server_ms"] = 1000 * (time.perf_counter() - received)
     st.hub.broadcast(state)
+    # The 3D view follows ~1 ms later on the same thread (so in order), off the reply's path.
+    st.teleop_thread.submit(_show, st, state)
+    st.metrics.teleop_samples.labels(outcome="applied").inc()
+    if state["status"] in ("moving", "joint_speed_limit", "workspace_limit", "homing"):
+        st.metrics.solve_seconds.labels(method="dpso", source="teleop").observe(
+            state["solve_time_ms"] / 1000)
 
 
-def _apply_and_show(st: Station, sample) -> dict | None:
-    state = st.session.handle_sample(sample, time.monotonic())
-    if state is not None:
-        if state["status"] in ("moving", "joint_speed_limit", "workspace_limit", "homing"):
-            st.metrics.solve_seconds.labels(method="dpso", source="teleop").observe(
-                state["solve_time_ms"] / 1000)
+def _show(st: Station, state: dict) -> None:
+    try:
         st.scene.show_state(state, moving=state["status"] != "deadman_released")
-    return state
+    except Exception:  # a drawing failure must not stop the control loop: log it
+        log.exception("scene update failed")
 
 
 def _release_and_show(st: Station, client_id: str) -> dict | None:
@@ -223,10 +225,13 @@ def _command_and_show(st: Station, action: str, value: object) -> dict:
 
 
 async def watchdog(st: Station) -> None:
-    """Hold the arm and tell everyone when the operator's samples stop arriving."""
+    """Hold the arm and tell everyone when the operator's samples stop arriving; also draw a
+    state the scene's refresh limit held back, so the scene always ends on the last state."""
     while True:
         await asyncio.sleep(WATCHDOG_PERIOD)
         try:
+            if st.scene.has_pending:
+                await st.in_teleop_thread(st.scene.flush)
             state = st.session.check_watchdog(time.monotonic())
             if state is not None:
                 st.hub.broadcast(state)

@@ -1,0 +1,217 @@
+"""`python -m app bench teleop` and `python -m app bench load`: the station under traffic.
+
+The station runs as its own process (`python -m app serve` on a free 127.0.0.1 port), exactly as
+an operator would start it; the clients here talk to it over real sockets. Every loop is bounded
+in count and time and the server is stopped at the end.
+
+teleop: a 60 Hz gamepad stream along a path through the workspace (rate mode, deadman held):
+  per-sample server latency (receipt -> state broadcast, measured by the server), round trip,
+  largest joint step per sample; then rising sample rates to find the highest one sustained with
+  a round-trip p99 <= 16 ms.
+load: POST /solve from 1..8 concurrent clients on random reachable targets: throughput, latency,
+  503s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from app.pose import matrix_to_quaternion
+from app.robot import Robot
+
+TOKEN = "bench-operator-token"
+DEADMAN = 4
+RATES = (60, 120, 250, 500, 750, 1000, 1500, 2000)
+P99_BUDGET_MS = 16.0
+
+
+@contextmanager
+def station_process(robot_file: str | None):
+    """Start `python -m app serve` on a free port and stop it afterwards."""
+    import httpx
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cmd = [sys.executable, "-m", "app", "serve", "--port", str(port), "--operator-token", TOKEN]
+    if robot_file:
+        cmd += ["--robot", robot_file]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError("the station exited during start-up")
+            try:
+                if httpx.get(url + "/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError("the station did not start within 120 s")
+            time.sleep(0.1)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def _pad(seq: int, axes: tuple[float, ...], deadman: bool) -> str:
+    buttons = [{"pressed": i == DEADMAN and deadman, "value": 1.0 if i == DEADMAN and deadman
+                else 0.0} for i in range(17)]
+    return json.dumps({"type": "gamepad", "seq": seq, "axes": list(axes), "buttons": buttons,
+                       "t": time.perf_counter() * 1000})
+
+
+async def _stream(url: str, rate: float, seconds: float) -> dict:
+    """Send samples at `rate` Hz along a figure-eight for `seconds`; collect the states."""
+    import websockets
+
+    async with websockets.connect(url.replace("http", "ws") + "/ws/teleop",
+                                  max_size=None) as ws:
+        await ws.send(json.dumps({"type": "hello", "role": "operator", "token": TOKEN}))
+        welcome = json.loads(await ws.recv())
+        if welcome.get("type") != "welcome" or welcome.get("role") != "operator":
+            raise RuntimeError(f"could not take control: {welcome}")
+        await ws.send(_pad(0, (0, 0, 0, 0), False))  # deadman up first: arms it
+        states: list[dict] = []
+        received_at: list[float] = []
+        total = int(rate * seconds)
+
+        async def receive() -> None:
+            while len(states) < total + 1:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), timeout=5))
+                if msg.get("type") == "state":
+                    states.append(msg)
+                    received_at.append(time.perf_counter() * 1000)
+
+        receiver = asyncio.create_task(receive())
+        start = time.perf_counter()
+        for k in range(1, total + 1):
+            phase = 2 * math.pi * (time.perf_counter() - start) / 8.0
+            axes = (0.6 * math.sin(phase), 0.6 * math.sin(2 * phase), 0.2 * math.cos(phase),
+                    0.3 * math.sin(phase))
+            await ws.send(_pad(k, axes, True))
+            delay = start + k / rate - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
+        sent_for = time.perf_counter() - start
+        try:
+            await asyncio.wait_for(receiver, timeout=10)
+        except TimeoutError:
+            receiver.cancel()
+    moving = [s for s in states[1:]]
+    rtt = np.array([r - s["client_time"] for s, r in zip(states, received_at, strict=True)
+                    if s.get("client_time") is not None][1:])
+    server_ms = np.array([s.get("server_ms", np.nan) for s in moving], dtype=float)
+    joints = np.array([s["joints"] for s in moving])
+    steps = np.abs(np.diff(joints, axis=0)).max(axis=1) if len(joints) > 1 else np.zeros(1)
+    statuses: dict[str, int] = {}
+    for s in moving:
+        statuses[s["status"]] = statuses.get(s["status"], 0) + 1
+    return {"rate": rate, "sent": total, "received": len(moving),
+            "achieved_rate": total / sent_for if sent_for > 0 else 0.0,
+            "server_ms_median": float(np.nanmedian(server_ms)) if len(server_ms) else math.nan,
+            "server_ms_p99": float(np.nanpercentile(server_ms, 99)) if len(server_ms) else math.nan,
+            "rtt_ms_median": float(np.median(rtt)) if len(rtt) else math.nan,
+            "rtt_ms_p99": float(np.percentile(rtt, 99)) if len(rtt) else math.nan,
+            "max_joint_step": float(steps.max()), "statuses": statuses,
+            "max_position_error": float(max((s["position_error"] for s in moving), default=0))}
+
+
+def _teleop(url: str, quick: bool) -> tuple[str, dict]:
+    main = asyncio.run(_stream(url, 60, 5 if quick else 30))
+    ramp = []
+    for rate in RATES:
+        r = asyncio.run(_stream(url, rate, 1.5 if quick else 4))
+        ramp.append(r)
+        if r["rtt_ms_p99"] > P99_BUDGET_MS or r["received"] < 0.98 * r["sent"]:
+            break
+    sustained = max((r["rate"] for r in ramp if r["rtt_ms_p99"] <= P99_BUDGET_MS
+                     and r["received"] >= 0.98 * r["sent"]), default=0)
+    rows = [f"| {r['rate']} | {r['achieved_rate']:.0f} | {r['received']}/{r['sent']} | "
+            f"{r['server_ms_median']:.3f} | {r['server_ms_p99']:.3f} | {r['rtt_ms_median']:.3f} | "
+            f"{r['rtt_ms_p99']:.3f} | {r['max_joint_step']:.4f} |" for r in [main, *ramp]]
+    text = "\n".join([
+        f"60 Hz stream for {5 if quick else 30} s along a figure-eight (rate mode, deadman held): "
+        f"statuses {main['statuses']}, largest position error {main['max_position_error']:.2e} m",
+        "",
+        "| asked Hz | sent Hz | states | server ms median | server ms p99 | round trip ms median |"
+        " round trip ms p99 | largest joint step |",
+        "|---|---|---|---|---|---|---|---|", *rows, "",
+        f"Highest sample rate sustained with round-trip p99 <= {P99_BUDGET_MS:.0f} ms: "
+        f"**{sustained} samples/s**"])
+    return text, {"stream_60hz": main, "ramp": ramp, "sustained_rate": sustained}
+
+
+async def _load_level(url: str, targets: list[dict], clients: int, seconds: float) -> dict:
+    import httpx
+
+    latencies: list[float] = []
+    codes: dict[int, int] = {}
+    stop_at = time.perf_counter() + seconds
+
+    async def worker(offset: int) -> None:
+        async with httpx.AsyncClient(base_url=url, timeout=30) as client:
+            k = offset
+            while time.perf_counter() < stop_at:
+                t0 = time.perf_counter()
+                r = await client.post("/solve", json=targets[k % len(targets)])
+                latencies.append(1000 * (time.perf_counter() - t0))
+                codes[r.status_code] = codes.get(r.status_code, 0) + 1
+                k += clients
+
+    t0 = time.perf_counter()
+    await asyncio.gather(*(worker(i) for i in range(clients)))
+    elapsed = time.perf_counter() - t0
+    lat = np.array(latencies)
+    return {"clients": clients, "requests": len(lat), "throughput": len(lat) / elapsed,
+            "median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99)),
+            "codes": codes}
+
+
+def _load(url: str, robot: Robot, quick: bool) -> tuple[str, dict]:
+    rng = np.random.default_rng(11)
+    T = robot.fk_batch(robot.random_joints(rng, 500))
+    targets = [{"position": t[:3, 3].tolist(), "quaternion": matrix_to_quaternion(t[:3, :3]).tolist(),
+                "random_seed": i} for i, t in enumerate(T)]
+    levels = [asyncio.run(_load_level(url, targets, c, 2 if quick else 8)) for c in (1, 2, 4, 8)]
+    rows = [f"| {r['clients']} | {r['requests']} | {r['throughput']:.0f} | {r['median_ms']:.2f} | "
+            f"{r['p99_ms']:.2f} | {r['codes']} |" for r in levels]
+    text = "\n".join(["POST /solve on random reachable targets (dpso, paper tolerance), "
+                      "httpx clients in one process, station with 2 solver workers:", "",
+                      "| clients | requests | req/s | latency median ms | latency p99 ms | "
+                      "status codes |", "|---|---|---|---|---|---|", *rows])
+    return text, {"levels": levels}
+
+
+def run_teleop_bench(args: argparse.Namespace, robot: Robot) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with station_process(args.robot) as url:
+        if args.suite == "teleop":
+            title, (text, figures) = "Teleop websocket", _teleop(url, args.quick)
+        else:
+            title, (text, figures) = "REST /solve under load", _load(url, robot, args.quick)
+    report = f"# {title} benchmark ({robot.name}, station in its own process)\n\n{text}"
+    print(report)
+    (out / f"{args.suite}.md").write_text(report + "\n")
+    (out / f"{args.suite}.json").write_text(json.dumps(figures, indent=2))
+    return 0
