@@ -41,13 +41,14 @@ class Run:
     label: str
     ok: np.ndarray
     ms: np.ndarray
-    evaluations: np.ndarray
+    evaluations: np.ndarray | None = None  # None for third-party solvers (not reported)
 
-    def row(self, ratio_to: Run | None = None) -> list[str]:
-        ratio = "" if ratio_to is None else f"{np.median(self.ms) / np.median(ratio_to.ms):.2f}x"
+    def row(self, *references: Run | None) -> list[str]:
+        ratios = ["-" if r is None else f"{np.median(self.ms) / np.median(r.ms):.2f}x"
+                  for r in references]
         return [self.label, f"{100 * self.ok.mean():.1f}", f"{np.median(self.ms):.3f}",
                 f"{np.percentile(self.ms, 95):.3f}", f"{np.percentile(self.ms, 99):.3f}",
-                f"{np.median(self.evaluations):.0f}", ratio]
+                "-" if self.evaluations is None else f"{np.median(self.evaluations):.0f}", *ratios]
 
     def figures(self) -> dict:
         return {"success_pct": 100 * float(self.ok.mean()), "median_ms": float(np.median(self.ms)),
@@ -99,7 +100,7 @@ def run_baseline(robot: Robot, baseline, targets: list[Target], starts: np.ndarr
         q = baseline.solve(T, start, False)
         ms.append(1000 * (time.perf_counter() - t0))
         ok.append(_within(robot, np.asarray(q, dtype=float), target, tol))
-    return Run(baseline.name, np.array(ok), np.array(ms), np.zeros(len(ms)))
+    return Run(baseline.name, np.array(ok), np.array(ms))
 
 
 def table5(robot: Robot, runs: int) -> tuple[str, dict]:
@@ -188,12 +189,13 @@ def protocol(robot: Robot, targets: list[Target], starts: np.ndarray) -> tuple[s
                           ("1e-6 m / 1e-6 rad", TIGHT)):
         baselines = [run_baseline(robot, b, targets, starts, tol)
                      for b in available_baselines(robot, *tol)]
-        reference = next((b for b in baselines if "ik_LM" in b.label), None)
+        rtb = next((b for b in baselines if "ik_LM" in b.label), None)
+        tracik = next((b for b in baselines if "trac" in b.label), None)
         for run in [run_method(robot, m, targets, starts, tol) for m in sorted(ik.METHODS)] + baselines:
-            rows.append([tol_name, *run.row(reference)])
+            rows.append([tol_name, *run.row(rtb, tracik)])
             figures[f"{run.label}@{tol_name}"] = run.figures()
     header = ["tolerance", "method", "success %", "median ms", "p95 ms", "p99 ms",
-              "median evaluations", "time / rtb ik_LM"]
+              "median evaluations", "time / rtb ik_LM", "time / TRAC-IK"]
     return _table(header, rows), figures
 
 
@@ -230,7 +232,7 @@ def _run_settings(robot: Robot, targets: list[Target], tol: tuple[float, float],
         attempt = solve_dpso(problem, opts.rng(), t0 + budget, settings)
         ms.append(1000 * (time.perf_counter() - t0))
         ok.append(_within(robot, attempt.joints, target, tol))
-    return Run(label, np.array(ok), np.array(ms), np.zeros(len(ms)))
+    return Run(label, np.array(ok), np.array(ms))
 
 
 def warm_start(robot: Robot, n: int) -> tuple[str, dict]:
