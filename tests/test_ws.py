@@ -264,6 +264,14 @@ def test_viser_scene_matches_the_last_state(server, robot, operator):
     assert np.allclose(T, oracle_fk(robot, last["joints"]), atol=1e-6)
 
 
+def test_binary_and_oversized_frames_are_refused(operator):
+    operator.ws.send(b"\x00\x01")
+    assert operator.recv_until(lambda m: m["type"] == "error")["code"] == "bad_message"
+    operator.ws.send(json.dumps({"type": "ping", "pad": "x" * 20000}))
+    assert operator.recv_until(lambda m: m["type"] == "error")["code"] == "too_large"
+    assert operator.sample()["type"] == "state"
+
+
 @pytest.mark.parametrize("message, code", [
     ("not json", "bad_json"), (json.dumps([1]), "bad_message"),
     (json.dumps({"type": "dance"}), "bad_message"),

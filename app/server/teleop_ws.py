@@ -102,10 +102,12 @@ async def _drain(client: Client) -> None:
 
 async def _handshake(st: Station, client: Client) -> Hello | None:
     try:
-        raw = await asyncio.wait_for(client.websocket.receive_text(), HELLO_TIMEOUT)
+        raw = await asyncio.wait_for(_receive_text(client.websocket), HELLO_TIMEOUT)
     except TimeoutError:
         client.push(_error("hello_timeout", f"send hello within {HELLO_TIMEOUT:.0f} s"))
         return None
+    if raw is None:
+        raw = ""
     try:
         hello = Hello.model_validate_json(raw)
     except ValidationError as exc:
@@ -121,10 +123,22 @@ async def _handshake(st: Station, client: Client) -> Hello | None:
     return hello
 
 
+async def _receive_text(ws: WebSocket) -> str | None:
+    """The next text frame; None for a binary one (the protocol is JSON text only)."""
+    message = await ws.receive()
+    if message["type"] == "websocket.disconnect":
+        raise WebSocketDisconnect(message.get("code", 1000))
+    return message.get("text")
+
+
 async def _serve(st: Station, client: Client) -> None:
     ws = client.websocket
     while True:
-        raw = await ws.receive_text()
+        raw = await _receive_text(ws)
+        if raw is None:
+            client.push(_error("bad_message", "binary frames are not part of the protocol: "
+                                              "send JSON text"))
+            continue
         if len(raw) > MAX_MESSAGE:
             client.push(_error("too_large", f"messages are limited to {MAX_MESSAGE} bytes"))
             continue
