@@ -72,7 +72,7 @@ class ArmScene:
         self._reach = reach
         server.gui.configure_theme(show_share_button=False, dark_mode=True)
         server.scene.set_up_direction("+z")
-        server.initial_camera.position = (2.5 * reach + 2, -2.5 * reach - 2, -1.0)
+        server.initial_camera.position = (1.5 * reach + 1.5, -1.5 * reach - 1.5, -2.0)
         server.initial_camera.look_at = (0.0, 0.0, self._z_mid)
         self._build_static(z_range)
         self._build_arm()
@@ -88,10 +88,13 @@ class ArmScene:
         self.target_frame = scene.add_frame("/target", axes_length=0.35, axes_radius=0.02)
         self.ee_frame = scene.add_frame("/ee", axes_length=0.25, axes_radius=0.03)
         empty = np.zeros((0, 3), dtype=np.float32)
+        # Hidden while empty: the client rejects a zero-length colour buffer.
         self.trail_desired = scene.add_point_cloud("/trail/desired", empty, (230, 40, 40),
-                                                   point_size=0.03, precision="float32")
+                                                   point_size=0.03, precision="float32",
+                                                   visible=False)
         self.trail_actual = scene.add_point_cloud("/trail/actual", empty, (40, 110, 240),
-                                                  point_size=0.03, precision="float32")
+                                                  point_size=0.03, precision="float32",
+                                                  visible=False)
 
     def _build_arm(self) -> None:
         scene, robot = self.server.scene, self.robot
@@ -227,6 +230,8 @@ class ArmScene:
             self.trail_actual.points = actual
             self.trail_desired.colors = np.tile(np.array([230, 40, 40], np.uint8), (len(desired), 1))
             self.trail_actual.colors = np.tile(np.array([40, 110, 240], np.uint8), (len(actual), 1))
+            self.trail_desired.visible = len(desired) > 0
+            self.trail_actual.visible = len(actual) > 0
             self.position_plot.data = (plot[:, 0], plot[:, 1])
             self.orientation_plot.data = (plot[:, 0], plot[:, 2])
             self.telemetry.content = telemetry_markdown(state)
@@ -236,8 +241,7 @@ class ArmScene:
             self._desired.clear()
             self._actual.clear()
         with self.server.atomic():
-            self.trail_desired.points = np.zeros((0, 3), dtype=np.float32)
-            self.trail_actual.points = np.zeros((0, 3), dtype=np.float32)
+            self.trail_desired.visible = self.trail_actual.visible = False
 
 
 def telemetry_markdown(state: dict) -> str:

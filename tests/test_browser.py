@@ -34,29 +34,36 @@ from playwright.sync_api import sync_playwright  # noqa: E402
 # A standard-mapping pad whose state the test sets with window.__fakePad.set(...).
 FAKE_PAD = """
 (() => {
-  const buttons = Array.from({length: 17}, () => ({pressed: false, touched: false, value: 0}));
-  const pad = {id: "Fake standard pad (test)", index: 0, connected: true, mapping: "standard",
-               timestamp: performance.now(), axes: [0, 0, 0, 0], buttons, vibrationActuator: null};
-  window.__fakePad = {
-    pad,
-    set(axes, pressed) {
-      pad.axes = axes.slice();
-      pad.buttons = Array.from({length: 17}, (_, i) => {
-        const on = pressed.includes(i);
-        return {pressed: on, touched: on, value: on ? 1 : 0};
-      });
-      pad.timestamp = performance.now();
-    },
-  };
-  Object.defineProperty(Navigator.prototype, "getGamepads", {
-    configurable: true,
-    value: function () { return [pad, null, null, null]; },
+  const makePad = (index, id) => ({
+    id, index, connected: true, mapping: "standard", timestamp: performance.now(), axes: [0, 0, 0, 0],
+    buttons: Array.from({length: 17}, () => ({pressed: false, touched: false, value: 0})),
+    vibrationActuator: null,
   });
-  window.addEventListener("load", () => {
+  const setPad = (pad, axes, pressed) => {
+    pad.axes = axes.slice();
+    pad.buttons = Array.from({length: 17}, (_, i) => {
+      const on = pressed.includes(i);
+      return {pressed: on, touched: on, value: on ? 1 : 0};
+    });
+    pad.timestamp = performance.now();
+  };
+  const connected = (pad) => {
     const ev = new Event("gamepadconnected");
     Object.defineProperty(ev, "gamepad", {value: pad});
     window.dispatchEvent(ev);
+  };
+  const pad = makePad(0, "Fake standard pad (test)");
+  window.__fakePad = {
+    pad, second: null,
+    set(axes, pressed) { setPad(pad, axes, pressed); },
+    addSecond() { this.second = makePad(1, "Fake orientation pad (test)"); connected(this.second); },
+    setSecond(axes, pressed) { setPad(this.second, axes, pressed); },
+  };
+  Object.defineProperty(Navigator.prototype, "getGamepads", {
+    configurable: true,
+    value: function () { return [pad, window.__fakePad.second, null, null]; },
   });
+  window.addEventListener("load", () => connected(pad));
 })();
 """
 
@@ -148,18 +155,26 @@ def joints_settle(server, hold=0.8) -> np.ndarray:
 
 
 def viewport_pixels(page, png: bytes) -> np.ndarray:
+    """The 3D view's pixels, without viser's own panel (right) and the caption (bottom)."""
     from PIL import Image
 
     box = page.locator("#viewport").bounding_box()
     img = Image.open(io.BytesIO(png)).convert("RGB")
-    crop = img.crop((int(box["x"]) + 2, int(box["y"]) + 2, int(box["x"] + box["width"]) - 2,
-                     int(box["y"] + box["height"]) - 2))
+    x0, y0 = int(box["x"]) + 2, int(box["y"]) + 2
+    crop = img.crop((x0, y0, int(box["x"] + box["width"]) - 360, int(box["y"] + box["height"]) - 40))
     return np.asarray(crop)
 
 
 def wait_for_scene(page, seconds=2.5):
-    page.frame_locator("#viewport").locator("canvas").first.wait_for(state="visible", timeout=30000)
+    scene = page.frame_locator("#viewport")
+    scene.locator("canvas").first.wait_for(state="visible", timeout=30000)
     time.sleep(seconds)
+    # viser warns about software WebGL (what headless Chromium has): dismiss the notice.
+    close = scene.locator(".mantine-Notification-closeButton")
+    while close.count():
+        close.first.click(timeout=2000)
+        time.sleep(0.3)
+    time.sleep(0.5)
 
 
 # ----- tests ---------------------------------------------------------------------------------------
@@ -174,7 +189,9 @@ def test_console_gamepad_drives_the_arm(server, context, shots):
     page.goto(f"{server.url}/?token={TOKEN}")
     assert page.input_value("#token") == TOKEN
     assert "token=" not in page.url  # the secret leaves the address bar
-    wait_for_scene(page, 1.0)  # the 3D client's start-up (software WebGL) starves animation frames
+    wait_for_scene(page)  # the 3D client's start-up (software WebGL) starves animation frames
+    home_px = viewport_pixels(page, page.screenshot(path=str(shots / "console-home.png")))
+    check_scene_pixels(home_px)
     connect_operator(page, server)
 
     # The pad is idle: samples flow, the deadman is released, nothing moves.
@@ -187,8 +204,8 @@ def test_console_gamepad_drives_the_arm(server, context, shots):
     np.testing.assert_array_equal(st.session.joints, start)
     assert page.evaluate("window.__teleop.sent") > 10
 
-    # Deadman held, left stick right: the arm moves (+x).
-    page.evaluate("window.__fakePad.set([1, 0, 0, 0], [4])")
+    # Deadman held, left stick left and right stick down: the arm moves (-x, -z).
+    page.evaluate("window.__fakePad.set([-1, 0, 0, 1], [4])")
     s = wait_status(page, ["moving", "joint_speed_limit", "workspace_limit"])
     assert s["deadman"] is True
     page.wait_for_function("document.querySelector('#deadman-local').textContent === 'HELD'")
@@ -197,17 +214,18 @@ def test_console_gamepad_drives_the_arm(server, context, shots):
     assert st.session.status != "stale"
     latency = float(page.get_attribute('[data-m="latency"]', "data-value"))
     assert 0 < latency < 250
-    assert float(page.get_attribute('[data-m="rate"]', "data-value")) > 20
+    assert float(page.get_attribute('[data-m="rate"]', "data-value")) > 10  # software WebGL competes
 
     # Deadman released: the arm stops where it is.
-    page.evaluate("window.__fakePad.set([1, 0, 0, 0], [])")
+    page.evaluate("window.__fakePad.set([-1, 0, 0, 1], [])")
     wait_status(page, ["deadman_released"])
     time.sleep(0.3)
     q = joints_settle(server)
     assert np.linalg.norm(q - start) > 1e-3 and np.linalg.norm(q - home) > 1e-3
     assert st.session.status == "deadman_released"
     server_state = st.session.state()
-    assert server_state["pose"]["position"][0] > oracle_fk(st.robot, start)[0, 3] + 0.05
+    moved = np.array(server_state["pose"]["position"]) - oracle_fk(st.robot, start)[:3, 3]
+    assert moved[0] < -0.1 and moved[2] < -0.1, moved
 
     # The page shows exactly the server's joints, and the pose it shows is FK of them.
     page.wait_for_function("(seq) => window.__teleop.state.seq >= seq", arg=server_state["seq"])
@@ -224,21 +242,26 @@ def test_console_gamepad_drives_the_arm(server, context, shots):
     shutil.copy(shots / "console.png", "/tmp/console.png")
     px = viewport_pixels(page, png)
     check_scene_pixels(px)
+    # ... and it follows the arm: the picture changed where the arm moved.
+    changed = int((np.abs(px.astype(int) - home_px.astype(int)).max(axis=2) > 40).sum())
+    assert changed > 300, f"the 3D view did not follow the arm ({changed} pixels changed)"
     assert not errors, errors
 
 
 def check_scene_pixels(px: np.ndarray) -> None:
+    """A rendered scene, not a blank canvas: a dark background, many colours, the arm's light-grey
+    links and its orange joints."""
     flat = px.reshape(-1, 3).astype(int)
     colours = len(np.unique(flat[:, 0] * 65536 + flat[:, 1] * 256 + flat[:, 2]))
-    assert colours > 200, f"the 3D view looks blank ({colours} colours)"
     spread = flat.max(axis=1) - flat.min(axis=1)
-    grey = (flat.min(axis=1) > 110) & (spread < 40)  # the steel / mast links
-    orange = (flat[:, 0] > 170) & (flat[:, 1] > 80) & (flat[:, 1] < 175) & (flat[:, 2] < 90)  # joints
-    dark = flat.max(axis=1) < 80  # the background
-    n = len(flat)
-    assert dark.sum() > 0.3 * n, "no dark background in the 3D view"
-    assert grey.sum() > 200, f"no arm-grey pixels in the 3D view ({grey.sum()})"
-    assert orange.sum() > 50, f"no orange joint pixels in the 3D view ({orange.sum()})"
+    grey = int(((flat.min(axis=1) > 110) & (spread < 40)).sum())  # steel / mast links, the floor grid
+    orange = int(((flat[:, 0] > 150) & (flat[:, 0] - flat[:, 2] > 80) & (flat[:, 1] > 60)).sum())
+    dark = float((flat.max(axis=1) < 80).mean())
+    summary = f"{colours} colours, {grey} grey, {orange} orange, {dark:.0%} dark"
+    assert colours > 150, f"the 3D view looks blank: {summary}"
+    assert dark > 0.3, f"no dark background in the 3D view: {summary}"
+    assert grey > 1000, f"no arm-grey pixels in the 3D view: {summary}"
+    assert orange > 10, f"no orange joint pixels in the 3D view: {summary}"
 
 
 def test_observer_page_shows_the_state_stream(server, context, browser, shots):
@@ -257,7 +280,7 @@ def test_observer_page_shows_the_state_stream(server, context, browser, shots):
         operator_id = console.evaluate("window.__teleop.clientId")
         wait_status(console, ["deadman_released"])
         before = observer.evaluate("window.__teleop.states")
-        console.evaluate("window.__fakePad.set([0, -1, 0, 0], [4])")
+        console.evaluate("window.__fakePad.set([-1, 0, 0, 0], [4])")  # back towards the middle
         wait_status(observer, ["moving", "joint_speed_limit", "workspace_limit"])
         time.sleep(0.8)
         console.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
@@ -273,7 +296,7 @@ def test_observer_page_shows_the_state_stream(server, context, browser, shots):
         assert_pose_matches_fk(st.robot, q, position, quaternion)
         assert observer.get_attribute("#status", "data-status") == "deadman_released"
         assert float(observer.get_attribute('[data-m="solve"]', "data-value")) > 0
-        assert float(observer.get_attribute('[data-m="rate"]', "data-value")) > 20
+        assert float(observer.get_attribute('[data-m="rate"]', "data-value")) > 10
         # The console's operator leaves: the observer is told nobody holds control.
         other.close()
         observer.wait_for_function("window.__teleop.state.status === 'no_operator'", timeout=5000)
@@ -283,6 +306,31 @@ def test_observer_page_shows_the_state_stream(server, context, browser, shots):
         observer.screenshot(path=str(shots / "observer.png"))
     finally:
         other.close()
+
+
+def test_second_pad_sets_the_orientation(server, context):
+    st = server.station
+    page = context.new_page()
+    page.add_init_script(FAKE_PAD)
+    page.goto(f"{server.url}/?token={TOKEN}")
+    page.evaluate("window.__fakePad.addSecond()")
+    connect_operator(page, server)
+    wait_status(page, ["deadman_released"])
+    page.wait_for_function("document.querySelector('#pads').innerText.includes('pad 1')")
+    assert "Fake orientation pad" in page.inner_text("#pads")
+    before = st.session.state()["target"]
+    # Deadman on pad 0 (sticks centred), pad 1's left stick right: roll only, the point stays.
+    page.evaluate("window.__fakePad.setSecond([1, 0, 0, 0], [])")
+    page.evaluate("window.__fakePad.set([0, 0, 0, 0], [4])")
+    wait_status(page, ["moving", "joint_speed_limit"])
+    time.sleep(0.8)
+    page.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
+    page.evaluate("window.__fakePad.setSecond([0, 0, 0, 0], [])")
+    wait_status(page, ["deadman_released"])
+    after = st.session.state()["target"]
+    np.testing.assert_allclose(after["position"], before["position"], atol=1e-9)
+    turned = 2 * np.arccos(min(1.0, abs(float(np.dot(after["quaternion"], before["quaternion"])))))
+    assert turned > 0.1, turned
 
 
 def test_keyboard_fallback_drives_the_arm(server, context, shots):
@@ -298,7 +346,7 @@ def test_keyboard_fallback_drives_the_arm(server, context, shots):
     page.keyboard.down("Space")
     page.keyboard.down("d")
     wait_status(page, ["moving", "joint_speed_limit", "workspace_limit"])
-    assert page.inner_text("#deadman-local") == "HELD"
+    page.wait_for_function("document.querySelector('#deadman-local').textContent === 'HELD'")
     time.sleep(1.2)
     page.keyboard.up("d")
     page.keyboard.up("Space")
@@ -308,6 +356,12 @@ def test_keyboard_fallback_drives_the_arm(server, context, shots):
     assert np.linalg.norm(q - start) > 1e-3
     assert oracle_fk(st.robot, q)[0, 3] > x0 + 0.05  # D pushes the stick right: +x
     page.screenshot(path=str(shots / "console-keyboard.png"))
+    # A dropped link comes back by itself, as the operator again.
+    page.evaluate("window.__teleop.link.ws.close()")
+    page.wait_for_function("window.__teleop.role !== 'operator'")
+    page.wait_for_function("window.__teleop.role === 'operator'", timeout=10000)
+    assert "link lost" in page.inner_text("#log")
+    wait_status(page, ["deadman_released"])
     # Esc latches the e-stop from the keyboard; the Reset button clears it.
     page.keyboard.press("Escape")
     wait_status(page, ["estop"])

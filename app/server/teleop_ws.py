@@ -79,6 +79,8 @@ async def teleop(websocket: WebSocket) -> None:
             return
         _count_clients(st)
         client.push(_welcome(st, client))
+        if client.role == "operator":  # everyone sees who took control
+            st.hub.broadcast(st.session.state())
         await _serve(st, client)
     except WebSocketDisconnect:
         pass
@@ -210,7 +212,9 @@ async def _on_command(st: Station, client: Client, msg: dict) -> None:
         if client.role != "operator":
             await st.in_teleop_thread(_take_control, st, client, msg.get("token", client.token))
             _count_clients(st)
-            client.push(_welcome(st, client))
+        client.push(_welcome(st, client))
+        if client.role == "operator":
+            st.hub.broadcast(st.session.state())
         return
     if action == "release":
         if client.role == "operator":
