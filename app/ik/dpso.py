@@ -3,20 +3,28 @@
 Kept from the paper: a position swarm (PSO-1, eq. 15, Table 4's parameters) whose best seeds an
 orientation swarm (PSO-2, eq. 17 velocity, eq. 18 objective with geodesic orientation error).
 
-Added, and why (measured with `python -m app bench`, section "dpso ablation"):
+Added, and why (`python -m app bench`, section "dpso ablation", 300 random reachable targets;
+full figures on 1000 targets in the same report):
 1. Damped least-squares polish (`jacobian.refine`, Levenberg-Marquardt on the geometric Jacobian)
-   of the swarms' best particles. A swarm alone stalls millimetres away: the paper's steps reach
-   only a fraction of random targets even at 5 mm / 0.008 rad, while a polish converges
-   quadratically from anywhere in a solution's basin, which also makes tolerances down to 1e-9
-   reachable.
-2. Short swarms: PSO-1 stops at a coarse position (POSITION_SWITCH) and PSO-2 runs a few
-   iterations; the swarms' job is to put candidates in good basins, the polish finishes.
-3. Several candidates polished per round (best personal bests of both swarms), and restarts with
-   a fresh, re-seeded swarm until the time budget is spent: one polish from a random start reaches
-   ~40 % of random targets at 1e-6, so independent tries are what make the success rate ~100 %.
-4. Warm start: given seed_joints, the seed is polished first (a teleop target a few mm away
-   converges in 2-3 steps, with joints near the seed's), then swarms are drawn around the seed
-   with a spread that widens each round, and only the last rounds search the whole joint space.
+   of the swarms' best particles. The paper's steps alone (100 PSO-1 + 50 PSO-2 iterations, no
+   polish) reached 0.0 % of random targets even at 5 mm / 0.008 rad: a swarm stalls centimetres
+   away. The polish converges quadratically inside a solution's basin, which also makes
+   tolerances down to 1e-9 reachable, and it aims at POLISH_MARGIN * tolerance.
+2. Several candidates per round and restarts with a fresh, re-seeded swarm until the time budget
+   is spent: one polish of PSO-1's best reached 46-47 %, three candidates per round with restarts
+   100.0 % (1000 targets, at 5 mm and at 1e-6: median 0.14 ms, p99 1.2-1.7 ms).
+3. Swarm iterations on a schedule (DpsoSettings.pso1_schedule / pso2_schedule): the first round
+   only ranks its 48 particles by eq. 15 and polishes the best; PSO-1 then PSO-2 iterate in the
+   later rounds, for the targets the first polish missed. Measured honestly: on this arm the
+   iterations do not raise the success rate (polish without any swarm iterations also reached
+   100 %, p99 0.55 ms vs 1.25 ms with them); they are kept because they are the paper's idea and
+   they cost nothing at the median.
+4. Warm start: given seed_joints, the seed is polished first (a target 5 mm away: median
+   0.038 ms, largest joint change median 0.009 rad), then swarms are drawn around the seed with a
+   spread that widens each round, and only the last rounds search the whole joint space; the
+   first answer found near the seed is returned rather than an exact one on another branch.
+5. Once an answer is within tolerance but not within the margin (a joint pinned at a limit a few
+   mm off, Table 3's pose 1), up to `extra_rounds` more rounds look for an exact one.
 """
 
 from __future__ import annotations
