@@ -80,6 +80,28 @@ def _pad(seq: int, axes: tuple[float, ...], deadman: bool) -> str:
                        "t": time.perf_counter() * 1000})
 
 
+async def _home(ws) -> None:
+    """Drive the arm home (deadman held) so that every run starts from the same pose."""
+    await ws.send(_pad(1, (0, 0, 0, 0), False))  # deadman up first: arms it
+    await ws.send(json.dumps({"type": "command", "action": "home"}))
+    deadline = time.monotonic() + 30
+    seq = 2
+    while time.monotonic() < deadline:
+        await ws.send(_pad(seq, (0, 0, 0, 0), True))
+        seq += 1
+        msg = json.loads(await asyncio.wait_for(ws.recv(), timeout=5))
+        if msg.get("type") == "state" and msg["status"] == "holding" and msg["seq"] > 2:
+            break
+        await asyncio.sleep(1 / 60)
+    while True:  # let the replies to the homing samples drain (well inside the 250 ms watchdog)
+        try:
+            json.loads(await asyncio.wait_for(ws.recv(), timeout=0.1))
+        except TimeoutError:
+            break
+    await ws.send(_pad(seq, (0, 0, 0, 0), False))  # deadman up: re-armed even if it went stale
+    await asyncio.wait_for(ws.recv(), timeout=5)
+
+
 async def _stream(url: str, rate: float, seconds: float) -> dict:
     """Send samples at `rate` Hz along a figure-eight for `seconds`; collect the states."""
     import websockets
@@ -90,25 +112,27 @@ async def _stream(url: str, rate: float, seconds: float) -> dict:
         welcome = json.loads(await ws.recv())
         if welcome.get("type") != "welcome" or welcome.get("role") != "operator":
             raise RuntimeError(f"could not take control: {welcome}")
-        await ws.send(_pad(0, (0, 0, 0, 0), False))  # deadman up first: arms it
+        await _home(ws)
         states: list[dict] = []
         received_at: list[float] = []
         total = int(rate * seconds)
 
         async def receive() -> None:
-            while len(states) < total + 1:
+            while len(states) < total:
                 msg = json.loads(await asyncio.wait_for(ws.recv(), timeout=5))
-                if msg.get("type") == "state":
+                if msg.get("type") == "state" and msg["seq"] > seq0:
                     states.append(msg)
                     received_at.append(time.perf_counter() * 1000)
 
         receiver = asyncio.create_task(receive())
         start = time.perf_counter()
+        seq0 = 10**6
         for k in range(1, total + 1):
-            phase = 2 * math.pi * (time.perf_counter() - start) / 8.0
+            # One closed loop per run: every run starts and ends at home's pose.
+            phase = 2 * math.pi * (time.perf_counter() - start) / seconds
             axes = (0.6 * math.sin(phase), 0.6 * math.sin(2 * phase), 0.2 * math.cos(phase),
                     0.3 * math.sin(phase))
-            await ws.send(_pad(k, axes, True))
+            await ws.send(_pad(seq0 + k, axes, True))
             delay = start + k / rate - time.perf_counter()
             if delay > 0:
                 await asyncio.sleep(delay)
@@ -117,23 +141,22 @@ async def _stream(url: str, rate: float, seconds: float) -> dict:
             await asyncio.wait_for(receiver, timeout=10)
         except TimeoutError:
             receiver.cancel()
-    moving = [s for s in states[1:]]
     rtt = np.array([r - s["client_time"] for s, r in zip(states, received_at, strict=True)
-                    if s.get("client_time") is not None][1:])
-    server_ms = np.array([s.get("server_ms", np.nan) for s in moving], dtype=float)
-    joints = np.array([s["joints"] for s in moving])
+                    if s.get("client_time") is not None])
+    server_ms = np.array([s.get("server_ms", np.nan) for s in states], dtype=float)
+    joints = np.array([s["joints"] for s in states])
     steps = np.abs(np.diff(joints, axis=0)).max(axis=1) if len(joints) > 1 else np.zeros(1)
     statuses: dict[str, int] = {}
-    for s in moving:
+    for s in states:
         statuses[s["status"]] = statuses.get(s["status"], 0) + 1
-    return {"rate": rate, "sent": total, "received": len(moving),
+    return {"rate": rate, "sent": total, "received": len(states),
             "achieved_rate": total / sent_for if sent_for > 0 else 0.0,
             "server_ms_median": float(np.nanmedian(server_ms)) if len(server_ms) else math.nan,
             "server_ms_p99": float(np.nanpercentile(server_ms, 99)) if len(server_ms) else math.nan,
             "rtt_ms_median": float(np.median(rtt)) if len(rtt) else math.nan,
             "rtt_ms_p99": float(np.percentile(rtt, 99)) if len(rtt) else math.nan,
             "max_joint_step": float(steps.max()), "statuses": statuses,
-            "max_position_error": float(max((s["position_error"] for s in moving), default=0))}
+            "max_position_error": float(max((s["position_error"] for s in states), default=0))}
 
 
 def _teleop(url: str, quick: bool) -> tuple[str, dict]:

@@ -47,7 +47,8 @@ class TeleopConfig:
     stale_after: float = 0.25  # s without a fresh sample -> hold, "stale"
     default_dt: float = 1 / 60  # s, the first sample's step
     max_dt: float = 0.05  # s: one sample never carries more than this much motion
-    solve_budget: float = 0.004  # s per sample: a 60 Hz loop has 16 ms in all
+    solve_budget: float = 0.004  # s per sample at most: a 60 Hz loop has 16 ms in all
+    min_solve_budget: float = 0.001  # s: and at least this, however fast samples come
     tolerance_position: float = 1e-4
     tolerance_orientation: float = 1e-3
 
@@ -230,7 +231,7 @@ class TeleopSession:
             result = ik.solve(self.robot, proposed, "dpso", SolveOptions(
                 tolerance_position=self.config.tolerance_position,
                 tolerance_orientation=self.config.tolerance_orientation,
-                time_budget=self.config.solve_budget, random_seed=self.seq,
+                time_budget=self._solve_budget(dt), random_seed=self.seq,
                 seed_joints=self.goal))
             self.solve_time_ms = result.solve_time_ms
             if result.reached:
@@ -244,6 +245,11 @@ class TeleopSession:
         if self._approach(dt):
             status, message = "joint_speed_limit", "approaching the IK answer at joint speed limits"
         self._set(status, message)
+
+    def _solve_budget(self, dt: float) -> float:
+        """Half the sample interval, within [min_solve_budget, solve_budget]: an unreachable
+        target must not make the session fall behind a fast sample stream."""
+        return min(max(0.5 * dt, self.config.min_solve_budget), self.config.solve_budget)
 
     def _propose(self, cmd: Command, dt: float) -> tuple[Target, bool]:
         """The target this command asks for, clamped into the workspace's bounding shape."""
