@@ -156,7 +156,8 @@ async def _stream(url: str, rate: float, seconds: float) -> dict:
             "rtt_ms_median": float(np.median(rtt)) if len(rtt) else math.nan,
             "rtt_ms_p99": float(np.percentile(rtt, 99)) if len(rtt) else math.nan,
             "max_joint_step": float(steps.max()), "statuses": statuses,
-            "max_position_error": float(max((s["position_error"] for s in states), default=0))}
+            "max_position_error": float(max((s["position_error"] for s in states
+                                             if s["status"] == "moving"), default=0))}
 
 
 def _teleop(url: str, quick: bool) -> tuple[str, dict]:
@@ -174,7 +175,8 @@ def _teleop(url: str, quick: bool) -> tuple[str, dict]:
             f"{r['rtt_ms_p99']:.3f} | {r['max_joint_step']:.4f} |" for r in [main, *ramp]]
     text = "\n".join([
         f"60 Hz stream for {5 if quick else 30} s along a figure-eight (rate mode, deadman held): "
-        f"statuses {main['statuses']}, largest position error {main['max_position_error']:.2e} m",
+        f"statuses {main['statuses']}, largest position error while `moving` "
+        f"{main['max_position_error']:.2e} m",
         "",
         "| asked Hz | sent Hz | states | server ms median | server ms p99 | round trip ms median |"
         " round trip ms p99 | largest joint step |",

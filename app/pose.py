@@ -96,6 +96,31 @@ def geodesic_angle(R_target: np.ndarray, R_actual: np.ndarray) -> float:
     return math.atan2(sin_part, cos_part)
 
 
+def rotation_exp(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues: the rotation matrix of a rotation vector (axis * angle)."""
+    angle = float(np.linalg.norm(rotvec))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = np.asarray(rotvec) / angle
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def rotation_log(R: np.ndarray) -> np.ndarray:
+    """The rotation vector of R (inverse of `rotation_exp`), robust near 0 and near pi."""
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = float(np.linalg.norm(v))
+    angle = math.atan2(s, 0.5 * (np.trace(R) - 1.0))
+    if s > 1e-9:
+        return v * (angle / s)
+    if angle < 1.0:
+        return v
+    # angle ~ pi: the axis is the dominant column of (R + I) / 2 = a a^T.
+    B = 0.5 * (R + np.eye(3))
+    i = int(np.argmax(np.diag(B)))
+    return B[:, i] / math.sqrt(B[i, i]) * angle
+
+
 @dataclass(frozen=True)
 class Target:
     """What IK is asked for: a position, and an orientation unless the target is position only."""
@@ -120,6 +145,14 @@ class Target:
     @property
     def position_only(self) -> bool:
         return self.rotation is None
+
+    def toward(self, other: Target, fraction: float) -> Target:
+        """The pose `fraction` of the way to `other` (straight line, geodesic rotation)."""
+        position = self.position + fraction * (other.position - self.position)
+        if self.rotation is None or other.rotation is None:
+            return Target(position, other.rotation)
+        step = rotation_exp(fraction * rotation_log(self.rotation.T @ other.rotation))
+        return Target(position, self.rotation @ step)
 
     def errors(self, T: np.ndarray) -> tuple[float, float]:
         """(position error m, orientation error rad) of the homogeneous pose T to this target."""

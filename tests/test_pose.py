@@ -9,6 +9,8 @@ from app.pose import (
     matrix_to_quaternion,
     matrix_to_rpy,
     quaternion_to_matrix,
+    rotation_exp,
+    rotation_log,
     rpy_to_matrix,
 )
 
@@ -58,3 +60,22 @@ def test_geodesic_angle_matches_scipy_near_zero_and_pi(rng):
 def test_bad_targets_name_the_field(kwargs, field):
     with pytest.raises(PoseError, match=field):
         Target.build(**kwargs)
+
+
+def test_rotation_exp_log_match_scipy(rng):
+    for angle in (0.0, 1e-8, 0.3, 2.0, np.pi - 1e-6):
+        axis = rng.normal(size=3)
+        v = axis / np.linalg.norm(axis) * angle
+        R = Rotation.from_rotvec(v).as_matrix()
+        assert np.allclose(rotation_exp(v), R, atol=1e-12)
+        assert np.allclose(rotation_exp(rotation_log(R)), R, atol=1e-9)
+
+
+def test_target_toward_is_a_straight_geodesic_step(rng):
+    A = Target(np.zeros(3), Rotation.random(random_state=1).as_matrix())
+    B = Target(np.array([1.0, 2.0, -3.0]), Rotation.random(random_state=2).as_matrix())
+    mid = A.toward(B, 0.25)
+    assert np.allclose(mid.position, [0.25, 0.5, -0.75])
+    total = geodesic_angle(A.rotation, B.rotation)
+    assert geodesic_angle(A.rotation, mid.rotation) == pytest.approx(0.25 * total, rel=1e-9)
+    assert geodesic_angle(mid.rotation, B.rotation) == pytest.approx(0.75 * total, rel=1e-9)

@@ -102,3 +102,29 @@ def test_second_claim_refused_until_release(robot):
     assert session.release("b") is None
     assert session.release("a")["status"] == "no_operator"
     assert session.claim("b")
+
+
+def test_rate_mode_never_lets_the_target_run_ahead_of_the_arm(robot):
+    """Fast stick into singular and unreachable regions: the arm stays on the target, joint
+    steps stay within the speed limits, and the joints never jump to another branch."""
+    d = Driver(robot)
+    d.session.handle_command("speed", "fast")
+    states = [d.send(axes=axes, buttons=(4,)) for axes in
+              [(1, 0, 0, 0)] * 120 + [(0, 1, 0.5, 0.3)] * 120 + [(-1, -0.5, 0, -0.4)] * 120]
+    assert {"joint_speed_limit", "moving"} <= {s["status"] for s in states}
+    limit = robot.max_velocity * DT + 1e-9
+    steps = np.abs(np.diff([s["joints"] for s in states], axis=0))
+    assert np.all(steps <= limit)
+    for s in states:
+        # Within the paper's tolerance: any lag is one sample's residual, it never builds up.
+        assert s["position_error"] < 0.005 and s["orientation_error"] < 0.008, s["status"]
+        assert np.allclose(s["pose"]["position"], oracle_fk(robot, s["joints"])[:3, 3])
+
+
+def test_switching_mode_starts_from_the_arm(robot):
+    d = Driver(robot)
+    d.session.handle_command("mode", "absolute")
+    for _ in range(5):
+        d.send(axes=(0.5, 0.5, 0.5, 0), buttons=(4,))
+    s = d.session.handle_command("mode", "rate")
+    assert s["position_error"] < 1e-9 and s["orientation_error"] < 1e-9

@@ -82,6 +82,7 @@ def test_deadman_and_stick_move_the_arm_then_release_stops(server, robot, operat
     assert np.max(np.abs(moved - start)) > 0.01
     for s in states:
         _check_pose_is_fk(robot, s)
+    assert all(s["solve_time_ms"] > 0 for s in states if s["status"] == "moving")
     # The target moved along +x, and the arm followed it.
     assert states[-1]["target"]["position"][0] > states[0]["target"]["position"][0] + 0.05
     assert states[-1]["position_error"] < 0.005
@@ -218,7 +219,7 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
         _check_pose_is_fk(robot, s)
         assert np.hypot(*s["target"]["position"][:2]) <= radius + 1e-9
         if s["status"] in ("unreachable", "workspace_limit", "moving"):
-            assert s["position_error"] < 0.005  # the arm is where the (held) target is
+            assert s["position_error"] < 0.005, (s["status"], s["message"], s["mode"])  # arm at target
     operator.command("speed", value="normal")
 
 

@@ -7,9 +7,13 @@ The browser is an input device; everything that decides whether the arm moves is
 - sequence numbers: a sample not newer than the last one is dropped;
 - e-stop: latched by button or command, cleared only by an explicit reset with the button up;
 - joint-step limit: per sample a joint moves at most max_velocity * dt, so a far IK answer is
-  approached smoothly over several samples, never jumped to;
+  approached smoothly over several samples, never jumped to; in rate mode the target itself is
+  slowed to what the arm achieves, so it never runs ahead of the arm;
 - workspace: a target outside the reachable set is held at the last reachable target (the
-  boundary) and reported; the joints only ever move towards an IK answer that reached its target.
+  boundary) and reported; the joints only ever move towards an IK answer that reached its target;
+- continuity: in rate mode an IK answer on another branch (further than max_branch_jump seconds
+  of joint motion) is refused like an unreachable target, so the arm never swings across its
+  workspace to follow a small stick motion.
 Nothing here knows HTTP or websockets: callers pass parsed samples and a monotonic `now`.
 """
 
@@ -24,7 +28,7 @@ import numpy as np
 
 from app import ik
 from app.ik import SolveOptions
-from app.pose import Target, matrix_to_rpy, pose_dict, rpy_to_matrix
+from app.pose import Target, matrix_to_rpy, pose_dict, rotation_exp, rpy_to_matrix
 from app.robot import Robot
 from app.teleop.mapping import (
     MODES,
@@ -49,18 +53,11 @@ class TeleopConfig:
     max_dt: float = 0.05  # s: one sample never carries more than this much motion
     solve_budget: float = 0.004  # s per sample at most: a 60 Hz loop has 16 ms in all
     min_solve_budget: float = 0.001  # s: and at least this, however fast samples come
+    # Rate mode moves the target a little per sample, so an IK answer further than this (in
+    # seconds of motion at joint speed limits) is a jump to another branch and is refused.
+    max_branch_jump: float = 0.25
     tolerance_position: float = 1e-4
     tolerance_orientation: float = 1e-3
-
-
-def _rotation(rotvec: np.ndarray) -> np.ndarray:
-    """Rodrigues: the rotation matrix of a rotation vector."""
-    angle = float(np.linalg.norm(rotvec))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = rotvec / angle
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
 
 
 class TeleopSession:
@@ -111,7 +108,7 @@ class TeleopSession:
             if self.operator != operator:
                 return None
             self.operator, self.deadman = None, False
-            self.goal = self.joints.copy()
+            self._hold_here()
             self._set("no_operator", "control released: the arm holds")
             return self._state()
 
@@ -151,7 +148,7 @@ class TeleopSession:
             elif action == "mode":
                 if value not in MODES:
                     raise ValueError(f"mode must be one of {list(MODES)}")
-                self.mode = str(value)
+                self._switch_mode(str(value))
             elif action == "speed":
                 if value not in SPEEDS:
                     raise ValueError(f"speed must be one of {list(SPEEDS)}")
@@ -168,7 +165,7 @@ class TeleopSession:
             if now - self.last_sample_at <= self.config.stale_after:
                 return None
             self.stale, self.deadman = True, False
-            self.goal = self.joints.copy()
+            self._hold_here()
             self._set("stale", f"no gamepad sample for {1000 * self.config.stale_after:.0f} ms: "
                                "holding (press the deadman again to resume)")
             return self._state()
@@ -205,12 +202,24 @@ class TeleopSession:
         if "reset" in edges:
             self._reset_estop(sample.button(self.config.mapping.estop))
         if "mode" in edges:
-            self.mode = "absolute" if self.mode == "rate" else "rate"
+            self._switch_mode("absolute" if self.mode == "rate" else "rate")
         if "slower" in edges or "faster" in edges:
             i = SPEEDS.index(self.speed) + ("faster" in edges) - ("slower" in edges)
             self.speed = SPEEDS[min(max(i, 0), len(SPEEDS) - 1)]
         if "home" in edges:
             self.homing = True
+
+    def _hold_here(self) -> None:
+        """Stop where the arm is: the goal and the target become its current joints and pose."""
+        self.goal = self.joints.copy()
+        T = self.robot.fk(self.joints)
+        self.target = Target(T[:3, 3].copy(), T[:3, :3].copy())
+
+    def _switch_mode(self, mode: str) -> None:
+        """A new mode starts from where the arm is, not from where the old one was heading."""
+        if mode != self.mode:
+            self.mode = mode
+            self._hold_here()
 
     def _home_step(self, dt: float) -> None:
         self.goal = np.array(self.robot.home)
@@ -228,16 +237,22 @@ class TeleopSession:
                             and np.allclose(proposed.rotation, self.target.rotation, atol=1e-12))
         status, message = "holding", ""
         if moved_target:
-            result = ik.solve(self.robot, proposed, "dpso", SolveOptions(
-                tolerance_position=self.config.tolerance_position,
-                tolerance_orientation=self.config.tolerance_orientation,
-                time_budget=self._solve_budget(dt), random_seed=self.seq,
-                seed_joints=self.goal))
-            self.solve_time_ms = result.solve_time_ms
-            if result.reached:
-                self.goal, self.target = result.joints, proposed
+            self.solve_time_ms = 0.0
+            result = self._solve(proposed, dt)
+            jump = float(np.max(np.abs(result.joints - self.joints) / self.robot.max_velocity))
+            if result.reached and (self.mode == "absolute" or jump <= self.config.max_branch_jump):
                 status = "workspace_limit" if clamped else "moving"
                 message = "target held at the workspace boundary" if clamped else ""
+                if self.mode == "rate":
+                    proposed, result, slowed = self._slow_down(proposed, result, dt)
+                    if slowed:
+                        status = "joint_speed_limit"
+                        message = "slowed down to the joint speed limits (near a singularity?)"
+                self.goal, self.target = result.joints, proposed
+            elif result.reached:
+                status = "unreachable"
+                message = (f"the next IK solution is on another branch ({jump:.1f} s away at joint "
+                           "speed limits): target held, back off or switch to absolute mode")
             else:
                 status = "unreachable"
                 message = ("target outside the reachable workspace: held at the last reachable "
@@ -245,6 +260,31 @@ class TeleopSession:
         if self._approach(dt):
             status, message = "joint_speed_limit", "approaching the IK answer at joint speed limits"
         self._set(status, message)
+
+    def _solve(self, target: Target, dt: float) -> ik.IKResult:
+        """Warm-started dpso from the current joints; solve_time_ms sums this sample's solves."""
+        result = ik.solve(self.robot, target, "dpso", SolveOptions(
+            tolerance_position=self.config.tolerance_position,
+            tolerance_orientation=self.config.tolerance_orientation,
+            time_budget=self._solve_budget(dt), random_seed=max(self.seq, 0),
+            seed_joints=self.joints))
+        self.solve_time_ms += result.solve_time_ms
+        return result
+
+    def _slow_down(self, proposed: Target, result: ik.IKResult, dt: float
+                   ) -> tuple[Target, ik.IKResult, bool]:
+        """Rate mode: when this step would need joints faster than their limits, take only the
+        fraction of the Cartesian step they allow, so the target stays on the commanded path
+        and never runs ahead of the arm."""
+        limit = self.robot.max_velocity * max(dt, 1e-3)
+        ratio = float(np.max(np.abs(result.joints - self.joints) / limit))
+        if ratio <= 1.0:
+            return proposed, result, False
+        partial = self.target.toward(proposed, 1.0 / ratio)
+        slowed = self._solve(partial, dt)
+        if not slowed.reached:
+            return proposed, result, True
+        return partial, slowed, True
 
     def _solve_budget(self, dt: float) -> float:
         """Half the sample interval, within [min_solve_budget, solve_budget]: an unreachable
@@ -261,7 +301,7 @@ class TeleopSession:
             rotation = rpy_to_matrix([roll, pitch * math.pi / 2 * 0.99, yaw * math.pi])
         else:
             position = self.target.position + cmd.linear * dt
-            rotation = _rotation(cmd.angular * dt) @ R
+            rotation = rotation_exp(cmd.angular * dt) @ R
         position, clamped = self.workspace.clamp(position)
         return Target(position, rotation), clamped
 
@@ -278,7 +318,7 @@ class TeleopSession:
     def _latch_estop(self, why: str) -> None:
         if not self.estop:
             self.estop, self.homing = True, False
-            self.goal = self.joints.copy()
+            self._hold_here()
             self._set("estop", why)
 
     def _reset_estop(self, button_held: bool) -> None:
