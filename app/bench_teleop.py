@@ -35,6 +35,7 @@ TOKEN = "bench-operator-token"
 DEADMAN = 4
 RATES = (60, 120, 250, 500, 750, 1000, 1500, 2000)
 P99_BUDGET_MS = 16.0
+LOOP_SECONDS = 6.0
 
 
 @contextmanager
@@ -127,9 +128,11 @@ async def _stream(url: str, rate: float, seconds: float) -> dict:
         receiver = asyncio.create_task(receive())
         start = time.perf_counter()
         seq0 = 10**6
+        # Whole closed loops of ~6 s (every run starts and ends at home's pose), small enough to
+        # stay inside the reachable workspace at home's orientation.
+        period = seconds / max(1, round(seconds / LOOP_SECONDS))
         for k in range(1, total + 1):
-            # One closed loop per run: every run starts and ends at home's pose.
-            phase = 2 * math.pi * (time.perf_counter() - start) / seconds
+            phase = 2 * math.pi * (time.perf_counter() - start) / period
             axes = (0.6 * math.sin(phase), 0.6 * math.sin(2 * phase), 0.2 * math.cos(phase),
                     0.3 * math.sin(phase))
             await ws.send(_pad(seq0 + k, axes, True))
