@@ -48,10 +48,6 @@ class Swarm:
         pos, ori = self.Perr[self.best]
         return float(pos), float(ori)
 
-    @property
-    def best_objective(self) -> float:
-        return float(self.Pf[self.best])
-
     def step(self) -> None:
         """One iteration of eqs. 6-7 (eq. 17 when c1 = 0), then w = w_d * w (eq. 19)."""
         p = self.problem

@@ -128,15 +128,13 @@ def shaped(value: float, deadzone: float) -> float:
 
 @dataclass
 class Command:
-    """What one control step asks: velocities (rate) or an absolute pose, plus button edges."""
+    """What one control step asks: velocities (rate mode) or an absolute pose. The deadman and
+    the e-stop are read from the sample by the session itself, before any command."""
 
     linear: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s, base frame
     angular: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rad/s, base frame
     absolute_xy: tuple[float, float] | None = None  # normalised [-1, 1] stick position
     absolute_rpy: tuple[float, float] | None = None  # normalised (pitch, yaw) stick position
-    deadman: bool = False
-    estop: bool = False
-    pressed_edges: frozenset[str] = frozenset()
 
 
 def rate_command(m: PadMapping, pad0: Sample, pad1: Sample | None, speed: str) -> Command:
@@ -153,8 +151,7 @@ def rate_command(m: PadMapping, pad0: Sample, pad1: Sample | None, speed: str) -
         roll = float(pad0.button(m.roll_right)) - float(pad0.button(m.roll_left))
         pitch = float(pad0.button(m.pitch_up)) - float(pad0.button(m.pitch_down))
         angular = np.array([roll, pitch, -shaped(pad0.axis(m.axis_yaw), dz)]) * ang
-    return Command(linear=linear, angular=angular, deadman=pad0.button(m.deadman),
-                   estop=pad0.button(m.estop))
+    return Command(linear=linear, angular=angular)
 
 
 def absolute_command(m: PadMapping, pad0: Sample, pad1: Sample | None) -> Command:
@@ -163,8 +160,7 @@ def absolute_command(m: PadMapping, pad0: Sample, pad1: Sample | None) -> Comman
     orient = pad1 if pad1 is not None else pad0
     yaw_axis, pitch_axis = (2, 1) if pad1 is not None else (m.axis_yaw, m.axis_z)
     return Command(absolute_xy=(pad0.axis(m.axis_x), -pad0.axis(m.axis_y)),
-                   absolute_rpy=(-orient.axis(pitch_axis), orient.axis(yaw_axis)),
-                   deadman=pad0.button(m.deadman), estop=pad0.button(m.estop))
+                   absolute_rpy=(-orient.axis(pitch_axis), orient.axis(yaw_axis)))
 
 
 def button_edges(m: PadMapping, sample: Sample, previous: Sample | None) -> frozenset[str]:
