@@ -284,7 +284,7 @@ def _timed(label: str, fn: Callable, *args):
 
 
 def run_ik_bench(args: argparse.Namespace, robot: Robot) -> int:
-    n = args.targets or (100 if args.quick else 1000)
+    n = args.targets or (60 if args.quick else 1000)
     runs = 3 if args.quick else 10
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
