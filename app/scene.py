@@ -47,10 +47,9 @@ def _z_to(direction: np.ndarray) -> np.ndarray:
     return np.r_[math.cos(half), axis / s * math.sin(half)]
 
 
-def _dh_local(robot: Robot, q: np.ndarray) -> list[np.ndarray]:
+def _dh_local(frames: np.ndarray) -> list[np.ndarray]:
     """Each joint's DH transform relative to the previous frame."""
-    frames = robot.frames(q)
-    return [np.linalg.inv(frames[i]) @ frames[i + 1] for i in range(robot.dof)]
+    return [np.linalg.inv(frames[i]) @ frames[i + 1] for i in range(len(frames) - 1)]
 
 
 class ArmScene:
@@ -98,7 +97,7 @@ class ArmScene:
 
     def _build_arm(self) -> None:
         scene, robot = self.server.scene, self.robot
-        local = _dh_local(robot, np.array(robot.home))
+        local = _dh_local(robot.frames(np.array(robot.home)))
         self.frames: list[viser.FrameHandle] = []
         self.axial: list[viser.CylinderHandle] = []
         path = "/arm/f0"
@@ -166,8 +165,9 @@ class ArmScene:
 
     def update_arm(self, q: np.ndarray, target_pose: dict | None) -> None:
         """Move the arm (and the target frame) to joints q in one atomic group."""
-        local = _dh_local(self.robot, q)
-        T = self.robot.fk(q)
+        frames = self.robot.frames(q)
+        local = _dh_local(frames)
+        T = frames[-1]
         with self._lock, self.server.atomic():
             for frame, Tl in zip(self.frames, local, strict=True):
                 self._set(frame, "position", Tl[:3, 3])
