@@ -72,7 +72,7 @@ def random_targets(robot: Robot, n: int, seed: int = 2026) -> tuple[list[Target]
     """Reachable targets (FK of random joints inside the limits) and random start joints."""
     rng = np.random.default_rng(seed)
     T = robot.fk_batch(robot.random_joints(rng, n))
-    return [Target(t[:3, 3].copy(), t[:3, :3].copy()) for t in T], robot.random_joints(rng, n)
+    return [Target.of_pose(t) for t in T], robot.random_joints(rng, n)
 
 
 def run_method(robot: Robot, method: str, targets: list[Target], starts: np.ndarray,

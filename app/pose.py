@@ -142,6 +142,11 @@ class Target:
             rotation = quaternion_to_matrix(finite_vector(quaternion, 4, "quaternion"))
         return cls(pos, rotation)
 
+    @classmethod
+    def of_pose(cls, T: np.ndarray) -> Target:
+        """The full-pose target a homogeneous pose (4, 4) describes (copies, not views)."""
+        return cls(T[:3, 3].copy(), T[:3, :3].copy())
+
     @property
     def position_only(self) -> bool:
         return self.rotation is None
@@ -162,14 +167,12 @@ class Target:
 
     def as_dict(self) -> dict:
         """The wire form: position, and rpy + quaternion when an orientation is set."""
-        out: dict = {"position": self.position.tolist()}
-        if self.rotation is not None:
-            out["rpy"] = matrix_to_rpy(self.rotation).tolist()
-            out["quaternion"] = matrix_to_quaternion(self.rotation).tolist()
-        return out
+        if self.rotation is None:
+            return {"position": self.position.tolist()}
+        return {"position": self.position.tolist(), "rpy": matrix_to_rpy(self.rotation).tolist(),
+                "quaternion": matrix_to_quaternion(self.rotation).tolist()}
 
 
 def pose_dict(T: np.ndarray) -> dict:
     """The wire form of a homogeneous pose: position, rpy and quaternion."""
-    return {"position": T[:3, 3].tolist(), "rpy": matrix_to_rpy(T[:3, :3]).tolist(),
-            "quaternion": matrix_to_quaternion(T[:3, :3]).tolist()}
+    return Target.of_pose(T).as_dict()

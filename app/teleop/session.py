@@ -71,8 +71,7 @@ class TeleopSession:
         home = np.array(robot.home)
         self.joints = home.copy()
         self.goal = home.copy()  # the last IK answer the joints are moving towards
-        T = robot.fk(home)
-        self.target = Target(T[:3, 3].copy(), T[:3, :3].copy())
+        self.target = Target.of_pose(robot.fk(home))
         self.mode, self.speed = "rate", "normal"
         self.estop = False
         self.armed = True
@@ -212,8 +211,7 @@ class TeleopSession:
     def _hold_here(self) -> None:
         """Stop where the arm is: the goal and the target become its current joints and pose."""
         self.goal = self.joints.copy()
-        T = self.robot.fk(self.joints)
-        self.target = Target(T[:3, 3].copy(), T[:3, :3].copy())
+        self.target = Target.of_pose(self.robot.fk(self.joints))
 
     def _switch_mode(self, mode: str) -> None:
         """A new mode starts from where the arm is, not from where the old one was heading."""
@@ -223,8 +221,7 @@ class TeleopSession:
 
     def _home_step(self, dt: float) -> None:
         self.goal = np.array(self.robot.home)
-        T = self.robot.fk(self.goal)
-        self.target = Target(T[:3, 3].copy(), T[:3, :3].copy())
+        self.target = Target.of_pose(self.robot.fk(self.goal))
         if self._approach(dt):
             self._set("homing", "homing")
         else:
@@ -346,9 +343,7 @@ class TeleopSession:
         pos_err, ori_err = self.target.errors(T)
         return {
             "type": "state", "seq": self.seq, "joints": self.joints.tolist(),
-            "target": pose_dict(np.vstack([np.column_stack([self.target.rotation,
-                                                            self.target.position]),
-                                           [0, 0, 0, 1]])),
+            "target": self.target.as_dict(),
             "pose": pose_dict(T),
             "reached": bool(pos_err <= self.config.tolerance_position
                             and ori_err <= self.config.tolerance_orientation),
