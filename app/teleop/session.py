@@ -1,26 +1,21 @@
-"""The teleop session: the server-side owner of the target, the joints, the mode and the safety.
+"""The teleop session: what the operator asks, turned into bounded joint steps under the safety rules.
 
-The browser is an input device; everything that decides whether the arm moves is here:
-- deadman: motion only while button 4 is held; after a stale link or an e-stop reset it must be
-  released and pressed again (re-armed) before motion resumes;
-- watchdog: no fresh sample for `stale_after` s -> hold, status "stale" (see `check_watchdog`);
-- sequence numbers: a sample not newer than the last one is dropped;
-- e-stop: latched by button or command, cleared only by an explicit reset with the button up;
-- joint-step limit: per sample a joint moves at most max_velocity * dt, so a far IK answer is
-  approached smoothly over several samples, never jumped to; in rate mode the target itself is
-  slowed to what the arm achieves, so it never runs ahead of the arm;
-- workspace: a target outside the reachable set is held at the last reachable target (the
-  boundary) and reported; the joints only ever move towards an IK answer that reached its target;
-- continuity: in rate mode an IK answer on another branch (further than max_branch_jump seconds
-  of joint motion) is refused like an unreachable target, so the arm never swings across its
-  workspace to follow a small stick motion.
-Nothing here knows HTTP or websockets: callers pass parsed samples and a monotonic `now`.
+Layers, each knowing nothing of the ones above it:
+- `safety.Safety` decides whether the arm may move this step (e-stop, deadman, watchdog, control);
+- `mapping` turns the newest pad sample into a command (velocities, or an absolute pose);
+- here: the target pose and its workspace clamp, the IK (dpso warm-started from the measured
+  joints), continuity (in rate mode an answer on another IK branch is refused like an unreachable
+  target, and a step needing joints faster than their limits is shortened along the commanded
+  path), and one bounded step of the arm (`arm.Arm`) per control step;
+- a step the safety rules do not allow drops the goal: the arm holds where it is, and the target
+  becomes its actual pose (so a new mode or a fresh deadman press starts from there).
+Not thread-safe, by design: the control loop (`teleop.control`) is the one thread that calls it.
+Nothing here knows HTTP or websockets; callers pass parsed samples and a monotonic `now`.
 """
 
 from __future__ import annotations
 
 import math
-import threading
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -28,205 +23,209 @@ import numpy as np
 
 from app import ik
 from app.ik import SolveOptions
-from app.pose import Target, matrix_to_rpy, pose_dict, rotation_exp, rpy_to_matrix
+from app.pose import Target, matrix_to_rpy, rotation_exp, rpy_to_matrix
 from app.robot import Robot
-from app.teleop.mapping import (
-    MODES,
-    SPEEDS,
-    Command,
-    PadMapping,
-    Sample,
-    absolute_command,
-    button_edges,
-    rate_command,
-)
+from app.teleop.arm import Arm, SimulatedArm
+from app.teleop.mapping import Command, PadMapping, Sample, absolute_command, rate_command
+from app.teleop.persistence import SavedState
+from app.teleop.safety import Claim, Safety, SafetyConfig
 from app.teleop.workspace import Workspace
 
 ACTIONS = ("home", "estop", "reset", "mode", "speed", "release", "take")
+MOVING = ("moving", "joint_speed_limit", "workspace_limit", "homing")
 
 
 @dataclass(frozen=True)
 class TeleopConfig:
     mapping: PadMapping = field(default_factory=PadMapping)
     stale_after: float = 0.25  # s without a fresh sample -> hold, "stale"
-    default_dt: float = 1 / 60  # s, the first sample's step
-    max_dt: float = 0.05  # s: one sample never carries more than this much motion
-    solve_budget: float = 0.004  # s per sample at most: a 60 Hz loop has 16 ms in all
+    takeover_after: float = 2.0  # s of staleness after which another client may take control
+    default_dt: float = 1 / 60  # s, the first step's length
+    max_dt: float = 0.05  # s: one step never carries more than this much motion
+    solve_budget: float = 0.004  # s per step at most: a 60 Hz loop has 16 ms in all
     min_solve_budget: float = 0.001  # s: and at least this, however fast samples come
-    # Rate mode moves the target a little per sample, so an IK answer further than this (in
+    # Rate mode moves the target a little per step, so an IK answer further than this (in
     # seconds of motion at joint speed limits) is a jump to another branch and is refused.
     max_branch_jump: float = 0.25
     tolerance_position: float = 1e-4
     tolerance_orientation: float = 1e-3
 
 
-class TeleopSession:
-    """One arm, one operator at a time; every method is thread-safe and returns a state dict."""
+@dataclass(frozen=True)
+class TeleopState:
+    """One snapshot of the session: what every client is told (the wire form is the server's)."""
 
-    def __init__(self, robot: Robot, config: TeleopConfig | None = None) -> None:
+    seq: int
+    joints: np.ndarray
+    target: Target
+    pose: np.ndarray  # forward kinematics of `joints`, (4, 4)
+    reached: bool
+    position_error: float
+    orientation_error: float
+    solve_time_ms: float
+    status: str
+    message: str
+    mode: str
+    speed: str
+    deadman: bool
+    estop: bool
+    estop_reason: str | None
+    needs_rearm: bool
+    operator: str | None
+    sample_rate: float
+    client_time: float | None
+
+    @property
+    def moving(self) -> bool:
+        return self.status in MOVING
+
+
+class TeleopSession:
+    """One arm, one operator at a time."""
+
+    def __init__(self, robot: Robot, config: TeleopConfig | None = None,
+                 saved: SavedState | None = None, arm: Arm | None = None) -> None:
         self.robot = robot
-        self.config = config or TeleopConfig()
+        self.config = c = config or TeleopConfig()
         self.workspace = Workspace.of(robot)
-        self._lock = threading.Lock()
-        home = np.array(robot.home)
-        self.joints = home.copy()
-        self.goal = home.copy()  # the last IK answer the joints are moving towards
-        self.target = Target.of_pose(robot.fk(home))
-        self.mode, self.speed = "rate", "normal"
-        self.estop = False
-        self.armed = True
-        self.homing = False
-        self.operator: str | None = None
-        self.status, self.message = "no_operator", "waiting for an operator"
-        self.seq = -1
-        self.last_sample_at: float | None = None
-        self.stale = False
-        self.deadman = False
-        self._pad0: Sample | None = None
+        saved = saved or SavedState("no saved safety state; started latched", robot.home)
+        self.arm = arm or SimulatedArm(robot, np.array(saved.joints))
+        self.safety = Safety(c.mapping, SafetyConfig(c.stale_after, c.takeover_after),
+                             estop_reason=saved.estop_reason, mode=saved.mode, speed=saved.speed)
+        joints = self.arm.measured()
+        self.goal = joints  # the IK answer the arm is stepping towards
+        self.target = Target.of_pose(robot.fk(joints))
+        self._status = ("holding", "")  # the motion layer's, when safety has nothing to say
+        self._held = True
+        self._last_step_at: float | None = None
         self._pad1: Sample | None = None
         self._pad1_at = -math.inf
         self._sample_times: deque[float] = deque(maxlen=2048)
-        self.solve_time_ms = 0.0
-        self.client_time: float | None = None
+        self._solve_time_ms = 0.0
+        self._client_time: float | None = None
 
-    # ----- roles -------------------------------------------------------------------------------
-    def claim(self, operator: str) -> bool:
-        """Take control if nobody holds it; motion needs a fresh deadman press."""
-        with self._lock:
-            if self.operator not in (None, operator):
-                return False
-            if self.operator is None:
-                self.operator, self.armed, self.seq = operator, False, -1
-                self.last_sample_at, self._pad0, self._pad1 = None, None, None
-                self._set("holding", "operator connected: hold the deadman (LB) to move")
+    # ----- events (each returns whether a new state should be published) -----------------------
+    def claim(self, client: str, now: float) -> tuple[Claim, str | None]:
+        outcome = self.safety.claim(client, now)
+        if outcome[0] is not Claim.ALREADY:
+            self._pad1, self._last_step_at = None, None
+            self._hold()
+        return outcome
+
+    def release(self, client: str) -> bool:
+        if not self.safety.release(client):
+            return False
+        self._hold()
+        return True
+
+    def samples(self, client: str, batch: list[Sample], now: float) -> bool:
+        """Read every sample of a batch (R5: their safety content all counts); step once."""
+        was_latched = self.safety.latched
+        accepted = [s for s in batch if self.safety.sample(client, s, now)]
+        if not accepted:
+            return False
+        position = [s for s in accepted if s.pad == 0]
+        for s in accepted:
+            if s.pad == 1:
+                self._pad1, self._pad1_at = s, now
+        self._client_time = accepted[-1].client_time
+        self._sample_times.extend([now] * len(position))
+        if position or self.safety.latched != was_latched:
+            self._step(position[-1] if position else None, now)
             return True
+        return False
 
-    def release(self, operator: str) -> dict | None:
-        """The operator left or gave up control: hold where the arm is."""
-        with self._lock:
-            if self.operator != operator:
-                return None
-            self.operator, self.deadman = None, False
-            self._hold_here()
-            self._set("no_operator", "control released: the arm holds")
-            return self._state()
+    def command(self, client: str, action: str, value: object = None) -> None:
+        """Console buttons; raises safety.Refused (read_only, estop_held, bad_command)."""
+        s = self.safety
+        if action == "estop":
+            s.latch(f"e-stop pressed by {client}")
+        elif action == "reset":
+            s.reset(client)
+        elif action == "home":
+            s.home(client)
+        elif action == "mode":
+            s.set_mode(client, str(value))
+        elif action == "speed":
+            s.set_speed(client, str(value))
+        else:
+            raise ValueError(f"unknown action {action!r}")
+        if s.status() is not None:
+            self._hold()
 
-    # ----- inputs ------------------------------------------------------------------------------
-    def handle_sample(self, sample: Sample, now: float) -> dict | None:
-        """Apply one gamepad sample; None when it is dropped (older than the last one)."""
-        with self._lock:
-            if sample.seq <= self.seq:
-                return None
-            self.seq = sample.seq
-            self.client_time = sample.client_time
-            if sample.pad == 1:
-                self._pad1, self._pad1_at = sample, now
-                return None
-            dt = self.config.default_dt if self.last_sample_at is None else \
-                min(max(now - self.last_sample_at, 0.0), self.config.max_dt)
-            self.last_sample_at = now
-            self._sample_times.append(now)
-            was_stale, self.stale = self.stale, False
-            if was_stale:
-                self.armed = False
-            previous, self._pad0 = self._pad0, sample
-            self._step(sample, previous, now, dt)
-            return self._state()
+    def tick(self, now: float) -> bool:
+        """The watchdog (R4); True when the link has just gone stale."""
+        if self.safety.tick(now):
+            self._hold()
+            return True
+        return False
 
-    def handle_command(self, action: str, value: object = None) -> dict:
-        """Console buttons: home, estop, reset, mode (rate|absolute), speed (slow|normal|fast)."""
-        with self._lock:
-            if action == "estop":
-                self._latch_estop("e-stop pressed on the console")
-            elif action == "reset":
-                self._reset_estop(self._pad0 is not None
-                                  and self._pad0.button(self.config.mapping.estop))
-            elif action == "home":
-                self.homing = True
-                self._set("homing", "homing: hold the deadman to move")
-            elif action == "mode":
-                if value not in MODES:
-                    raise ValueError(f"mode must be one of {list(MODES)}")
-                self._switch_mode(str(value))
-            elif action == "speed":
-                if value not in SPEEDS:
-                    raise ValueError(f"speed must be one of {list(SPEEDS)}")
-                self.speed = str(value)
-            else:
-                raise ValueError(f"unknown action {action!r}; use one of {list(ACTIONS)}")
-            return self._state()
+    # ----- what the session reports ------------------------------------------------------------
+    @property
+    def joints(self) -> np.ndarray:
+        return self.arm.measured()
 
-    def check_watchdog(self, now: float) -> dict | None:
-        """Called periodically: a state when the link just went stale, else None."""
-        with self._lock:
-            if self.operator is None or self.stale or self.last_sample_at is None:
-                return None
-            if now - self.last_sample_at <= self.config.stale_after:
-                return None
-            self.stale, self.deadman = True, False
-            self._hold_here()
-            self._set("stale", f"no gamepad sample for {1000 * self.config.stale_after:.0f} ms: "
-                               "holding (press the deadman again to resume)")
-            return self._state()
+    @property
+    def operator(self) -> str | None:
+        return self.safety.operator
 
-    def state(self) -> dict:
-        with self._lock:
-            return self._state()
+    def state(self) -> TeleopState:
+        s = self.safety
+        joints = self.arm.measured()
+        T = self.robot.fk(joints)
+        pos_err, ori_err = self.target.errors(T)
+        status, message = s.status() or self._status
+        return TeleopState(
+            seq=s.seq, joints=joints, target=self.target, pose=T,
+            reached=pos_err <= self.config.tolerance_position
+            and ori_err <= self.config.tolerance_orientation,
+            position_error=pos_err, orientation_error=ori_err, solve_time_ms=self._solve_time_ms,
+            status=status, message=message, mode=s.mode, speed=s.speed, deadman=s.deadman,
+            estop=s.latched, estop_reason=s.estop_reason, needs_rearm=s.needs_rearm,
+            operator=s.operator, sample_rate=round(self._sample_rate(), 1),
+            client_time=self._client_time)
+
+    def snapshot(self) -> SavedState:
+        """What must survive a restart (persistence.SavedState)."""
+        s = self.safety
+        return SavedState(s.estop_reason, tuple(self.arm.measured().tolist()), s.mode, s.speed)
 
     # ----- the control step --------------------------------------------------------------------
-    def _step(self, sample: Sample, previous: Sample | None, now: float, dt: float) -> None:
-        m = self.config.mapping
-        edges = button_edges(m, sample, previous)
-        self._apply_edges(edges, sample)
-        if sample.button(m.estop):
-            self._latch_estop("e-stop button pressed")
-        self.deadman = sample.button(m.deadman)
-        if self.estop:
-            return self._set("estop", "e-stop latched: release it, then reset (Start) to resume")
-        if not self.deadman:
-            self.armed = True
-            return self._set("deadman_released", "hold the deadman (LB) to move")
-        if not self.armed:
-            return self._set("deadman_released", "release and press the deadman again to resume")
-        pad1 = self._pad1 if now - self._pad1_at <= self.config.stale_after else None
-        if self.homing:
-            return self._home_step(dt)
-        if self.mode == "rate":
-            cmd = rate_command(m, sample, pad1, self.speed)
+    def _step(self, sample: Sample | None, now: float) -> None:
+        c = self.config
+        dt = c.default_dt if self._last_step_at is None else \
+            min(max(now - self._last_step_at, 0.0), c.max_dt)
+        self._last_step_at = now
+        self._solve_time_ms = 0.0
+        verdict = self.safety.verdict()
+        if sample is None or not verdict.go:
+            self._hold()
+            self._status = (verdict.status, verdict.message) if not verdict.go else self._status
+            return
+        self._held = False
+        pad1 = self._pad1 if now - self._pad1_at <= c.stale_after else None
+        if self.safety.homing:
+            self._home_step(dt)
+        elif self.safety.mode == "rate":
+            self._move(rate_command(c.mapping, sample, pad1, self.safety.speed), dt)
         else:
-            cmd = absolute_command(m, sample, pad1)
-        self._move(cmd, dt)
+            self._move(absolute_command(c.mapping, sample, pad1), dt)
 
-    def _apply_edges(self, edges: frozenset[str], sample: Sample) -> None:
-        if "reset" in edges:
-            self._reset_estop(sample.button(self.config.mapping.estop))
-        if "mode" in edges:
-            self._switch_mode("absolute" if self.mode == "rate" else "rate")
-        if "slower" in edges or "faster" in edges:
-            i = SPEEDS.index(self.speed) + ("faster" in edges) - ("slower" in edges)
-            self.speed = SPEEDS[min(max(i, 0), len(SPEEDS) - 1)]
-        if "home" in edges:
-            self.homing = True
-
-    def _hold_here(self) -> None:
-        """Stop where the arm is: the goal and the target become its current joints and pose."""
-        self.goal = self.joints.copy()
-        self.target = Target.of_pose(self.robot.fk(self.joints))
-
-    def _switch_mode(self, mode: str) -> None:
-        """A new mode starts from where the arm is, not from where the old one was heading."""
-        if mode != self.mode:
-            self.mode = mode
-            self._hold_here()
+    def _hold(self) -> None:
+        """R8: stop where the arm is; the goal and the target become its joints and pose."""
+        if not self._held:
+            self._held = True
+            self.goal = self.arm.measured()
+            self.target = Target.of_pose(self.robot.fk(self.goal))
 
     def _home_step(self, dt: float) -> None:
         self.goal = np.array(self.robot.home)
         self.target = Target.of_pose(self.robot.fk(self.goal))
-        if self._approach(dt):
-            self._set("homing", "homing")
+        if self.arm.step(self.goal, dt):
+            self._status = ("homing", "homing at the joint speed limits")
         else:
-            self.homing = False
-            self._set("holding", "at home")
+            self.safety.homed()
+            self._status = ("holding", "at home")
 
     def _move(self, cmd: Command, dt: float) -> None:
         proposed, clamped = self._propose(cmd, dt)
@@ -234,14 +233,15 @@ class TeleopSession:
                             and np.allclose(proposed.rotation, self.target.rotation, atol=1e-12))
         status, message = "holding", ""
         if moved_target:
-            self.solve_time_ms = 0.0
-            result = self._solve(proposed, dt)
-            jump = float(np.max(np.abs(result.joints - self.joints) / self.robot.max_velocity))
-            if result.reached and (self.mode == "absolute" or jump <= self.config.max_branch_jump):
+            joints = self.arm.measured()
+            result = self._solve(proposed, joints, dt)
+            jump = float(np.max(np.abs(result.joints - joints) / self.robot.max_velocity))
+            rate = self.safety.mode == "rate"
+            if result.reached and (not rate or jump <= self.config.max_branch_jump):
                 status = "workspace_limit" if clamped else "moving"
                 message = "target held at the workspace boundary" if clamped else ""
-                if self.mode == "rate":
-                    proposed, result, slowed = self._slow_down(proposed, result, dt)
+                if rate:
+                    proposed, result, slowed = self._slow_down(proposed, result, joints, dt)
                     if slowed:
                         status = "joint_speed_limit"
                         message = "slowed down to the joint speed limits (near a singularity?)"
@@ -252,40 +252,39 @@ class TeleopSession:
                            "speed limits): target held, back off or switch to absolute mode")
             else:
                 status = "unreachable"
-                message = ("target outside the reachable workspace: held at the last reachable "
-                           "pose")
-        if self._approach(dt):
+                message = "target outside the reachable workspace: held at the last reachable pose"
+        if self.arm.step(self.goal, dt):
             status, message = "joint_speed_limit", "approaching the IK answer at joint speed limits"
-        self._set(status, message)
+        self._status = (status, message)
 
-    def _solve(self, target: Target, dt: float) -> ik.IKResult:
-        """Warm-started dpso from the current joints; solve_time_ms sums this sample's solves."""
+    def _solve(self, target: Target, joints: np.ndarray, dt: float) -> ik.IKResult:
+        """Warm-started dpso from the measured joints; the step's solve time sums its solves."""
         result = ik.solve(self.robot, target, "dpso", SolveOptions(
             tolerance_position=self.config.tolerance_position,
             tolerance_orientation=self.config.tolerance_orientation,
-            time_budget=self._solve_budget(dt), random_seed=max(self.seq, 0),
-            seed_joints=self.joints))
-        self.solve_time_ms += result.solve_time_ms
+            time_budget=self._solve_budget(dt), random_seed=max(self.safety.seq, 0),
+            seed_joints=joints))
+        self._solve_time_ms += result.solve_time_ms
         return result
 
-    def _slow_down(self, proposed: Target, result: ik.IKResult, dt: float
+    def _slow_down(self, proposed: Target, result: ik.IKResult, joints: np.ndarray, dt: float
                    ) -> tuple[Target, ik.IKResult, bool]:
         """Rate mode: when this step would need joints faster than their limits, take only the
         fraction of the Cartesian step they allow, so the target stays on the commanded path
         and never runs ahead of the arm."""
         limit = self.robot.max_velocity * max(dt, 1e-3)
-        ratio = float(np.max(np.abs(result.joints - self.joints) / limit))
+        ratio = float(np.max(np.abs(result.joints - joints) / limit))
         if ratio <= 1.0:
             return proposed, result, False
         partial = self.target.toward(proposed, 1.0 / ratio)
-        slowed = self._solve(partial, dt)
+        slowed = self._solve(partial, joints, dt)
         if not slowed.reached:
             return proposed, result, True
         return partial, slowed, True
 
     def _solve_budget(self, dt: float) -> float:
-        """Half the sample interval, within [min_solve_budget, solve_budget]: an unreachable
-        target must not make the session fall behind a fast sample stream."""
+        """Half the step, within [min_solve_budget, solve_budget]: an unreachable target must
+        not make the session fall behind a fast sample stream."""
         return min(max(0.5 * dt, self.config.min_solve_budget), self.config.solve_budget)
 
     def _propose(self, cmd: Command, dt: float) -> tuple[Target, bool]:
@@ -302,34 +301,6 @@ class TeleopSession:
         position, clamped = self.workspace.clamp(position)
         return Target(position, rotation), clamped
 
-    def _approach(self, dt: float) -> bool:
-        """Move the joints towards the goal within max_velocity * dt; True when limited."""
-        limit = self.robot.max_velocity * max(dt, 1e-3)
-        delta = self.goal - self.joints
-        limited = bool(np.any(np.abs(delta) > limit + 1e-12))
-        self.joints = np.clip(self.joints + np.clip(delta, -limit, limit), self.robot.lower,
-                              self.robot.upper)
-        return limited
-
-    # ----- safety and bookkeeping --------------------------------------------------------------
-    def _latch_estop(self, why: str) -> None:
-        if not self.estop:
-            self.estop, self.homing = True, False
-            self._hold_here()
-            self._set("estop", why)
-
-    def _reset_estop(self, button_held: bool) -> None:
-        if not self.estop:
-            return
-        if button_held:
-            self._set("estop", "release the e-stop button before resetting")
-            return
-        self.estop, self.armed = False, False
-        self._set("holding", "e-stop reset: press the deadman to move")
-
-    def _set(self, status: str, message: str) -> None:
-        self.status, self.message = status, message
-
     def _sample_rate(self) -> float:
         times = self._sample_times
         if len(times) < 2:
@@ -337,19 +308,3 @@ class TeleopSession:
         recent = [t for t in times if times[-1] - t <= 1.0]
         span = recent[-1] - recent[0]
         return (len(recent) - 1) / span if span > 0 else 0.0
-
-    def _state(self) -> dict:
-        T = self.robot.fk(self.joints)
-        pos_err, ori_err = self.target.errors(T)
-        return {
-            "type": "state", "seq": self.seq, "joints": self.joints.tolist(),
-            "target": self.target.as_dict(),
-            "pose": pose_dict(T),
-            "reached": bool(pos_err <= self.config.tolerance_position
-                            and ori_err <= self.config.tolerance_orientation),
-            "position_error": pos_err, "orientation_error": ori_err,
-            "solve_time_ms": self.solve_time_ms, "status": self.status, "message": self.message,
-            "mode": self.mode, "speed": self.speed, "deadman": self.deadman, "estop": self.estop,
-            "operator": self.operator, "sample_rate": round(self._sample_rate(), 1),
-            "client_time": self.client_time,
-        }

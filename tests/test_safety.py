@@ -1,0 +1,372 @@
+"""The safety rules under random interleavings of events (hypothesis stateful testing).
+
+Two machines: `SafetyRules` drives `teleop.safety.Safety` alone against a reference model written
+from the rules in its docstring (not from its code), and checks after every event that the verdict
+and the reported status are exactly what the rules say. `SessionRules` drives the whole session
+(real IK, the simulated arm) and checks the physical invariants: no joint moves while the e-stop
+is latched, the deadman is up, the link is stale or the sender is not the operator; motion resumes
+only after a fresh press; a joint never steps further than its speed limit allows.
+"""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, settings
+from hypothesis import strategies as st
+from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
+
+from app.robot import paper_robot
+from app.teleop.mapping import PadMapping, Sample
+from app.teleop.persistence import SavedState
+from app.teleop.safety import Claim, Refused, Safety, SafetyConfig
+from app.teleop.session import TeleopConfig, TeleopSession
+
+M = PadMapping()
+CLIENTS = ("alice", "bob", "eve")
+STALE, TAKEOVER = 0.25, 2.0
+EDGE_BUTTONS = {"mode": M.mode, "slower": M.slower, "faster": M.faster, "home": M.home,
+                "reset": M.reset}
+
+
+def pad_sample(seq, deadman=False, estop=False, pressed=(), pad=0, axes=(0.0, 0.0, 0.0, 0.0)):
+    buttons = [False] * 17
+    buttons[M.deadman] = deadman
+    buttons[M.estop] = estop
+    for b in pressed:
+        buttons[b] = True
+    return Sample(seq, tuple(axes), tuple(buttons), pad)
+
+
+class SafetyRules(RuleBasedStateMachine):
+    """The reference model: plain flags updated from the rules' wording."""
+
+    @initialize(latched=st.booleans())
+    def start(self, latched):
+        self.now = 100.0
+        self.m = Safety(M, SafetyConfig(STALE, TAKEOVER),
+                        estop_reason="saved state latched" if latched else None)
+        self.latched = latched
+        self.operator = None
+        self.fresh_needed = True  # R3: start-up disarms
+        self.deadman = False
+        self.estop_button = False
+        self.stale = False
+        self.last_sample = None
+        self.seq = -1
+        self.hold_event = True
+        self.previous_pressed = set()
+        self.mode, self.speed, self.homing = "rate", "normal", False
+
+    def _disarm(self):
+        self.fresh_needed = True
+        self.hold_event = True
+
+    # ----- time ----------------------------------------------------------------------------
+    @rule(dt=st.sampled_from([0.001, 0.01, 0.1, 0.2, 0.3, 1.0, 2.1, 2.5]))
+    def wait(self, dt):
+        self.now += dt
+
+    @rule()
+    def tick(self):
+        went_stale = self.m.tick(self.now)
+        expect = (self.operator is not None and not self.stale and self.last_sample is not None
+                  and self.now - self.last_sample > STALE)
+        assert went_stale == expect
+        if expect:
+            self.stale, self.deadman, self.homing = True, False, False
+            self._disarm()
+
+    # ----- control -------------------------------------------------------------------------
+    @rule(client=st.sampled_from(CLIENTS))
+    def claim(self, client):
+        outcome, other = self.m.claim(client, self.now)
+        if self.operator == client:
+            assert outcome is Claim.ALREADY
+            return
+        displaceable = (self.operator is not None and self.last_sample is not None
+                        and self.now - self.last_sample > STALE + TAKEOVER)
+        if self.operator is not None and not displaceable:
+            assert outcome is Claim.HELD and other == self.operator
+            return
+        assert outcome is (Claim.DISPLACED if self.operator else Claim.GRANTED)
+        self.operator, self.seq, self.previous_pressed = client, -1, set()
+        self.last_sample, self.stale, self.deadman, self.homing = self.now, False, False, False
+        self._disarm()
+
+    @rule(client=st.sampled_from(CLIENTS))
+    def release(self, client):
+        released = self.m.release(client)
+        assert released == (client == self.operator)
+        if released:
+            self.operator, self.deadman, self.stale, self.homing = None, False, False, False
+            self.previous_pressed = set()
+            self._disarm()
+
+    # ----- samples -------------------------------------------------------------------------
+    @rule(client=st.sampled_from(CLIENTS), seq_step=st.sampled_from([-1, 0, 1, 1, 1, 2]),
+          deadman=st.booleans(), estop=st.sampled_from([False, False, False, True]),
+          edges=st.sets(st.sampled_from(sorted(EDGE_BUTTONS)), max_size=2),
+          pad=st.sampled_from([0, 0, 0, 1]))
+    def sample(self, client, seq_step, deadman, estop, edges, pad):
+        self._sample(client, max(self.seq + seq_step, 0), deadman, estop, edges, pad)
+
+    @precondition(lambda self: self.operator is not None)
+    @rule(deadman=st.booleans(), edges=st.sets(st.sampled_from(sorted(EDGE_BUTTONS)), max_size=1)
+          | st.just(set()))
+    def operator_sample(self, deadman, edges):
+        """The operator's next sample: the common case, so sequences reach deep states."""
+        self._sample(self.operator, self.seq + 1, deadman, False, edges, 0)
+
+    @precondition(lambda self: self.operator is not None)
+    @rule()
+    def blink(self):
+        """The operator lets go of the deadman and presses it again between two steps."""
+        self._sample(self.operator, self.seq + 1, False, False, set(), 0)
+        self._sample(self.operator, self.seq + 1, True, False, set(), 0)
+
+    def _sample(self, client, seq, deadman, estop, edges, pad):
+        pressed = {EDGE_BUTTONS[e] for e in edges}
+        accepted = self.m.sample(client, pad_sample(seq, deadman, estop, pressed, pad), self.now)
+        expect = client == self.operator and seq > self.seq
+        assert accepted == expect
+        if not expect:
+            return
+        self.seq = seq
+        if estop:
+            self._latch()
+        if pad != 0:
+            return
+        self.estop_button = estop
+        if self.stale:
+            self.stale = False
+            self._disarm()
+        self.last_sample = self.now
+        new = pressed - self.previous_pressed
+        self.previous_pressed = pressed
+        if M.reset in new and self.latched and not estop:
+            self.latched = False
+            self._disarm()
+        if M.mode in new:
+            self.mode = "absolute" if self.mode == "rate" else "rate"
+            self.homing = False
+            self._disarm()
+        speeds = ("slow", "normal", "fast")
+        i = speeds.index(self.speed) + (M.faster in new) - (M.slower in new)
+        speed = speeds[min(max(i, 0), 2)]
+        if speed != self.speed:
+            self.speed = speed
+            self._disarm()
+        if M.home in new and not self.homing:
+            self.homing = True
+            self._disarm()
+        if not deadman:
+            if self.deadman:
+                self.hold_event = True
+            self.fresh_needed = False
+        self.deadman = deadman
+
+    def _latch(self):
+        self.latched = True
+        self.homing = False
+        self.hold_event = True
+
+    # ----- commands ------------------------------------------------------------------------
+    @rule(client=st.sampled_from(CLIENTS))
+    def estop_command(self, client):
+        self.m.latch(f"pressed by {client}")
+        self._latch()
+
+    @rule(client=st.sampled_from(CLIENTS))
+    def reset_command(self, client):
+        try:
+            self.m.reset(client)
+        except Refused as exc:
+            assert client != self.operator or (self.latched and self.estop_button), exc.code
+            return
+        assert client == self.operator and not (self.latched and self.estop_button)
+        if self.latched:
+            self.latched = False
+            self._disarm()
+
+    @rule(client=st.sampled_from(CLIENTS), mode=st.sampled_from(["rate", "absolute"]))
+    def mode_command(self, client, mode):
+        try:
+            self.m.set_mode(client, mode)
+        except Refused as exc:
+            assert client != self.operator and exc.code == "read_only"
+            return
+        assert client == self.operator
+        if mode != self.mode:
+            self.mode, self.homing = mode, False
+            self._disarm()
+
+    @rule(client=st.sampled_from(CLIENTS))
+    def home_command(self, client):
+        try:
+            self.m.home(client)
+        except Refused:
+            assert client != self.operator
+            return
+        if not self.homing:
+            self.homing = True
+            self._disarm()
+
+    # ----- the step --------------------------------------------------------------------------
+    @rule()
+    def step(self):
+        verdict = self.m.verdict()
+        may_move = (not self.latched and self.operator is not None and not self.stale
+                    and self.deadman and not self.fresh_needed and not self.hold_event)
+        assert verdict.go == may_move, (verdict, self.__dict__)
+        self.hold_event = False
+
+    @invariant()
+    def status_follows_the_precedence(self):
+        if not hasattr(self, "m"):
+            return
+        status = self.m.status()
+        if self.latched:
+            expected = "estop"
+        elif self.stale:
+            expected = "stale"
+        elif self.operator is None:
+            expected = "no_operator"
+        elif not self.deadman or self.fresh_needed:
+            expected = "deadman_released"
+        else:
+            expected = None
+        assert (status[0] if status else None) == expected
+        assert self.m.latched == self.latched
+        assert self.m.mode == self.mode and self.m.speed == self.speed
+        assert self.m.homing == self.homing
+
+
+TestSafetyRules = SafetyRules.TestCase
+TestSafetyRules.settings = settings(max_examples=300, stateful_step_count=60, deadline=None)
+
+
+class SessionRules(RuleBasedStateMachine):
+    """The whole session: the joints only move when every rule allows it."""
+
+    def __init__(self):
+        super().__init__()
+        self.robot = paper_robot()
+        self.s = TeleopSession(self.robot, TeleopConfig(),
+                               SavedState("restart test: latched", self.robot.home))
+        self.now = 50.0
+        self.seq = {c: 0 for c in CLIENTS}
+        self.pressed_since_disarm = False
+        self.released_since_disarm = False
+
+    def _disarmed(self):
+        self.released_since_disarm = False
+        self.pressed_since_disarm = False
+
+    @rule(dt=st.sampled_from([0.005, 0.016, 0.05, 0.3, 2.5]))
+    def wait(self, dt):
+        self.now += dt
+
+    @rule()
+    def tick(self):
+        if self.s.tick(self.now):
+            self._disarmed()
+
+    @rule(client=st.sampled_from(CLIENTS))
+    def claim(self, client):
+        outcome, _ = self.s.claim(client, self.now)
+        if outcome in (Claim.GRANTED, Claim.DISPLACED):
+            self._disarmed()
+
+    @rule(client=st.sampled_from(CLIENTS))
+    def release(self, client):
+        self.s.release(client)
+
+    @rule(client=st.sampled_from(CLIENTS), action=st.sampled_from(["estop", "reset", "home"]))
+    def command(self, client, action):
+        was_latched = self.s.safety.latched
+        try:
+            self.s.command(client, action)
+        except Refused:
+            return
+        if action == "reset" and was_latched or action == "home":
+            self._disarmed()
+
+    @rule(client=st.sampled_from(CLIENTS), n=st.integers(1, 4), deadman=st.booleans(),
+          estop=st.sampled_from([False, False, False, False, True]),
+          mode=st.sampled_from([False, False, False, True]),
+          axes=st.tuples(*[st.sampled_from([-1.0, -0.5, 0.0, 0.7, 1.0])] * 4))
+    def samples(self, client, n, deadman, estop, mode, axes):
+        s = self.s
+        before = s.joints.copy()
+        operator_before = s.operator
+        stale_before = s.safety.stale
+        batch = []
+        for i in range(n):
+            self.seq[client] = max(self.seq[client], s.safety.seq if client == s.operator else 0) + 1
+            last = i == n - 1
+            batch.append(pad_sample(self.seq[client], deadman if last else True, estop and last,
+                                    (M.mode,) if mode and last else (), axes=axes))
+        stepped = s.samples(client, batch, self.now)
+        after = s.joints
+        moved = not np.array_equal(before, after)
+        if moved:
+            assert stepped
+            assert client == operator_before, "only the operator's samples move the arm"
+            assert not s.safety.latched and deadman and not estop, "moved while it must hold"
+            assert not stale_before, "moved on the sample that ended a stale link"
+            assert self.released_since_disarm, "moved without a fresh deadman press"
+            limit = self.robot.max_velocity * TeleopConfig().max_dt + 1e-9
+            assert np.all(np.abs(after - before) <= limit), "a joint stepped past its speed limit"
+        if client == operator_before and stepped:
+            if mode:
+                self._disarmed()
+            if not deadman:
+                self.released_since_disarm = True
+
+    @invariant()
+    def latched_is_always_reported_as_estop(self):
+        state = self.s.state()
+        if self.s.safety.latched:
+            assert state.status == "estop" and state.estop
+        assert np.all(state.joints >= self.robot.lower - 1e-12)
+        assert np.all(state.joints <= self.robot.upper + 1e-12)
+
+
+TestSessionRules = SessionRules.TestCase
+TestSessionRules.settings = settings(max_examples=60, stateful_step_count=40, deadline=None,
+                                     suppress_health_check=[HealthCheck.too_slow])
+
+
+def test_a_restart_comes_back_latched_and_still():
+    robot = paper_robot()
+    joints = (6.0, 0.3, -0.2, 0.4, 0.6, 0.1)
+    s = TeleopSession(robot, saved=SavedState("pressed before the restart", joints))
+    assert s.state().status == "estop"
+    s.claim("op", 0.0)
+    s.samples("op", [pad_sample(1)], 0.01)
+    s.samples("op", [pad_sample(2, deadman=True, axes=(1, 0, 0, 0))], 0.02)
+    np.testing.assert_array_equal(s.joints, joints)
+    assert "pressed before the restart" in s.state().message
+
+
+@pytest.mark.parametrize("edge", ["mode", "faster", "home"])
+def test_a_change_with_the_deadman_held_holds_until_a_fresh_press(edge):
+    robot = paper_robot()
+    s = TeleopSession(robot, saved=SavedState(None, robot.home))
+    s.claim("op", 0.0)
+    t, seq = 0.0, 0
+    for deadman in (False, True, True, True):
+        t, seq = t + 0.016, seq + 1
+        s.samples("op", [pad_sample(seq, deadman, axes=(0.8, 0, 0, 0))], t)
+    moving = s.joints.copy()
+    assert s.state().status in ("moving", "joint_speed_limit")
+    t, seq = t + 0.016, seq + 1
+    s.samples("op", [pad_sample(seq, True, pressed=(EDGE_BUTTONS[edge],), axes=(1, 1, 1, 1))], t)
+    held = s.joints.copy()
+    np.testing.assert_array_equal(held, moving)
+    for _ in range(10):
+        t, seq = t + 0.016, seq + 1
+        s.samples("op", [pad_sample(seq, True, axes=(1, 1, 1, 1))], t)
+        np.testing.assert_array_equal(s.joints, held)
+    state = s.state()
+    assert state.status == "deadman_released" and state.needs_rearm
+    assert "release and press" in state.message
