@@ -33,6 +33,16 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--operator-token", help="operator token (default: $DPSO_OPERATOR_TOKEN "
                                                 "or a generated one, printed at start)")
     serve.add_argument("--workers", type=int, default=2, help="solver threads")
+    serve.add_argument("--state-dir", default="dpso-state",
+                       help="where the safety state (e-stop, joints, mode) survives restarts "
+                            "(default: ./dpso-state)")
+    serve.add_argument("--observer-token", help="require this token from observers (default: "
+                                                "$DPSO_OBSERVER_TOKEN, or none)")
+    serve.add_argument("--allowed-origin", action="append", default=[], metavar="ORIGIN",
+                       help="a browser origin allowed besides the station's own, e.g. "
+                            "https://control-room.example (repeatable)")
+    serve.add_argument("--max-clients", type=int, default=256,
+                       help="teleop websocket connections at most (observers and operator)")
 
     solve = sub.add_parser("solve", help="solve one target, or a JSON-lines batch")
     solve.add_argument("--position", **_floats(3, "X"))

@@ -38,7 +38,8 @@ def live_server(robot=None, token: str = TOKEN, **kwargs):
     app = create_app(robot or paper_robot(), token, **kwargs)
     port = free_port()
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
-                                           ws_max_size=1 << 20))
+                                           ws_max_size=1 << 20, ws_ping_interval=2.0,
+                                           ws_ping_timeout=2.0))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     deadline = time.monotonic() + 60

@@ -287,7 +287,7 @@ class SessionRules(RuleBasedStateMachine):
             self.s.command(client, action)
         except Refused:
             return
-        if action == "reset" and was_latched or action == "home":
+        if (action == "reset" and was_latched) or action == "home":
             self._disarmed()
 
     @rule(client=st.sampled_from(CLIENTS), n=st.integers(1, 4), deadman=st.booleans(),

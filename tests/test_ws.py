@@ -62,6 +62,10 @@ def operator(server):
     pad = Pad(server)
     assert pad.first["type"] == "welcome" and pad.first["role"] == "operator", pad.first
     pad.sample()  # deadman up: arms the deadman
+    if pad.first["state"]["estop"]:  # the station starts latched: check, then reset
+        pad.command("reset")
+        pad.recv_until(lambda m: m["type"] == "state" and not m["estop"])
+        pad.sample()
     yield pad
     pad.close()
     time.sleep(0.1)
@@ -123,7 +127,8 @@ def test_estop_latches_until_reset(operator):
     assert np.allclose(after[-1]["joints"], held)
     operator.command("reset")
     reset = operator.recv_until(lambda m: m["type"] == "state")
-    assert reset["status"] == "holding" and not reset["estop"]
+    # Reset with the deadman still held: it must be released and pressed again.
+    assert reset["status"] == "deadman_released" and reset["needs_rearm"] and not reset["estop"]
     assert operator.sample((1, 0, 0, 0), (DEADMAN,))["status"] == "deadman_released"
     operator.sample()
     assert operator.drive(5, axes=(0, 0.5, 0, 0))[-1]["status"] in ("moving", "joint_speed_limit")
@@ -200,6 +205,7 @@ def test_old_samples_are_dropped(operator, server):
 def test_joint_steps_are_limited_in_absolute_mode(server, robot, operator):
     operator.command("mode", value="absolute")
     operator.recv_until(lambda m: m["type"] == "state" and m["mode"] == "absolute")
+    operator.sample()  # a mode change needs a fresh deadman press
     states = operator.drive(30, axes=(0.5, 0.5, 0.5, 0))
     limit = robot.max_velocity * 0.05 + 1e-9  # the session never integrates more than 50 ms
     steps = np.abs(np.diff([s["joints"] for s in states], axis=0))
@@ -211,6 +217,7 @@ def test_joint_steps_are_limited_in_absolute_mode(server, robot, operator):
 
 def test_workspace_boundary_holds_the_target(robot, operator, server):
     operator.command("speed", value="fast")
+    operator.sample()  # a speed change needs a fresh deadman press
     states = operator.drive(150, axes=(1, 0, 0, 0))
     statuses = {s["status"] for s in states}
     assert statuses & {"workspace_limit", "unreachable"}
@@ -226,8 +233,11 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
 def test_home_command_returns_home_smoothly(robot, operator):
     operator.drive(20, axes=(0.6, 0.6, 0, 0))
     operator.command("home")
-    operator.recv_until(lambda m: m["type"] == "state" and m["status"] == "homing")
+    asked = operator.recv_until(lambda m: m["type"] == "state")
+    assert asked["status"] == "deadman_released" and "home" in asked["message"]
+    operator.sample()  # homing needs a fresh deadman press
     states = operator.drive(240)
+    assert states[0]["status"] == "homing"
     assert states[-1]["status"] == "holding"
     assert np.allclose(states[-1]["joints"], robot.home, atol=1e-9)
     steps = np.abs(np.diff([s["joints"] for s in states], axis=0))
@@ -236,8 +246,8 @@ def test_home_command_returns_home_smoothly(robot, operator):
 
 def test_speed_buttons_and_two_pad_layout(operator):
     s = operator.sample(buttons=(DEADMAN, FASTER))
-    assert s["speed"] == "fast"
-    operator.sample(buttons=(DEADMAN,))
+    assert s["speed"] == "fast" and s["needs_rearm"]
+    operator.sample()  # a speed change needs a fresh deadman press
     start = operator.sample(buttons=(DEADMAN,))
     for _ in range(20):
         operator.sample(axes=(0, 0, 0.8, 0), pad=1)  # second pad: yaw

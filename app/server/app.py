@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -21,30 +22,50 @@ from app.server.hub import Hub
 from app.server.metrics import Metrics
 from app.server.pool import SolverPool
 from app.server.schemas import describe_validation_error
-from app.server.station import Station
+from app.server.station import Access, Station
+from app.teleop.persistence import Persister, SavedState, StateStore
 from app.teleop.session import TeleopConfig, TeleopSession
 
 STATIC = Path(__file__).resolve().parents[2] / "static"
+log = logging.getLogger(__name__)
+
+
+def _restore(robot: Robot, state_dir: str | Path | None
+             ) -> tuple[SavedState, str | None, Persister | None]:
+    """The saved safety state (latched when missing or invalid) and the persister to keep it."""
+    if state_dir is None:
+        problem = "no state directory: this station does not remember its safety state"
+        return SavedState(f"{problem}; started latched at home", robot.home), problem, None
+    store = StateStore(state_dir, robot)
+    saved, problem = store.load()
+    return saved, problem, Persister(store, saved)
 
 
 def create_app(robot: Robot, operator_token: str, workers: int = 2,
-               teleop: TeleopConfig | None = None) -> FastAPI:
+               teleop: TeleopConfig | None = None, state_dir: str | Path | None = None,
+               access: Access | None = None) -> FastAPI:
+    """The station. With `state_dir` the safety state survives restarts (`teleop.persistence`);
+    without it (tests, the benchmarks) the station starts latched and remembers nothing."""
+    access = access or Access(operator_token)
+
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await asyncio.to_thread(ik.warm_up)
-        session = TeleopSession(robot, teleop)
+        saved, problem, persister = _restore(robot, state_dir)
+        if problem is not None:
+            log.warning("starting with the e-stop latched: %s", problem)
+        session = TeleopSession(robot, teleop, saved)
         server = viser.ViserServer(host="127.0.0.1", port=0, label="DPSO teleop", verbose=False)
         ws = session.workspace
         scene = ArmScene(server, robot, ws.radius, (ws.z_min, ws.z_max))
-        st = Station(robot=robot, operator_token=operator_token, session=session,
-                     pool=SolverPool(workers), metrics=Metrics(), hub=Hub(),
-                     viser_server=server, scene=scene)
+        st = Station(robot=robot, access=access, session=session, pool=SolverPool(workers),
+                     metrics=Metrics(), hub=Hub(), viser_server=server, scene=scene,
+                     loop=asyncio.get_running_loop(), persister=persister,
+                     startup_problem=problem)
         app.state.station = st
-        watchdog = asyncio.create_task(teleop_ws.watchdog(st))
         try:
             yield
         finally:
-            watchdog.cancel()
             st.close()
 
     app = FastAPI(title="DPSO teleoperation station",

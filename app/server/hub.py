@@ -1,8 +1,14 @@
 """The teleop websocket clients and the state stream fanned out to them.
 
-Each client has its own small outgoing queue and sender task, so a slow observer never delays
-the operator: when its queue is full the oldest pending state is dropped (states are snapshots;
-the newest one supersedes what it missed).
+A state is serialised once (by the publisher) and offered to every client as the same text. Each
+client has its own sender task with two bounded slots, so a slow or stuck client only ever loses
+its own frames and never delays anyone:
+- messages meant for it (welcome, errors, pongs): a short FIFO, sent first;
+- the newest state: one slot, overwritten by every newer state (states are snapshots). The
+  operator gets every state its sender can take; observers at most OBSERVER_RATE per second.
+A client is only added to the fan-out once its handshake is done (`admit`), after its welcome
+or error, so its first message is always one of those (DESIGN.md).
+All methods run on the event loop thread.
 """
 
 from __future__ import annotations
@@ -10,53 +16,117 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
+import time
+from collections import deque
 from dataclasses import dataclass, field
 
 from fastapi import WebSocket
 
-QUEUE_SIZE = 32
+from app.server.access import FrameBudget
+
+OBSERVER_RATE = 30.0  # states per second at most, per observer
+DIRECT_QUEUE = 32  # messages meant for one client
 
 
 @dataclass(eq=False)
 class Client:
     websocket: WebSocket
     id: str
+    address: str
     role: str = "observer"
     token: str | None = None
-    queue: asyncio.Queue = field(default_factory=lambda: asyncio.Queue(QUEUE_SIZE))
+    bad_tokens: int = 0
+    frames: FrameBudget = field(default_factory=FrameBudget)
+    _direct: deque[str] = field(default_factory=lambda: deque(maxlen=DIRECT_QUEUE))
+    _state: str | None = None
+    _wake: asyncio.Event = field(default_factory=asyncio.Event)
+    _last_state_at: float = -1e300
     sender: asyncio.Task | None = None
 
-    def push(self, message: dict) -> None:
-        if self.queue.full():
-            with contextlib.suppress(asyncio.QueueEmpty):
-                self.queue.get_nowait()
-        self.queue.put_nowait(message)
+    @property
+    def interval(self) -> float:
+        return 0.0 if self.role == "operator" else 1.0 / OBSERVER_RATE
+
+    def send(self, text: str) -> None:
+        """A message for this client alone, sent before any pending state."""
+        self._direct.append(text)
+        self._wake.set()
+
+    def offer_state(self, text: str) -> None:
+        self._state = text
+        self._wake.set()
 
     async def pump(self) -> None:
+        ws = self.websocket
         while True:
-            message = await self.queue.get()
-            await self.websocket.send_json(message)
+            await self._wake.wait()
+            self._wake.clear()
+            while self._direct:
+                await ws.send_text(self._direct.popleft())
+            if self._state is None:
+                continue
+            wait = self._last_state_at + self.interval - time.monotonic()
+            if wait > 0:
+                await asyncio.sleep(wait)  # newer states replace the pending one meanwhile
+                while self._direct:
+                    await ws.send_text(self._direct.popleft())
+            text, self._state = self._state, None
+            if text is not None:
+                self._last_state_at = time.monotonic()
+                await ws.send_text(text)
+
+    async def flush(self, timeout: float = 0.5) -> None:
+        """Give the sender a moment to deliver what is queued (an error before a close)."""
+        deadline = time.monotonic() + timeout
+        while self._direct and time.monotonic() < deadline:
+            await asyncio.sleep(0.005)
 
 
 class Hub:
     def __init__(self) -> None:
-        self.clients: set[Client] = set()
+        self.connected: set[Client] = set()  # every open socket, handshake done or not
+        self.clients: dict[str, Client] = {}  # admitted to the fan-out, by id
         self._ids = itertools.count(1)
 
-    def join(self, websocket: WebSocket) -> Client:
-        client = Client(websocket, f"client-{next(self._ids)}")
-        client.sender = asyncio.create_task(client.pump())
-        self.clients.add(client)
-        return client
+    def connect(self, websocket: WebSocket) -> Client:
+        client = websocket.client
+        address = client.host if client is not None else "unknown"
+        c = Client(websocket, f"client-{next(self._ids)}", address)
+        c.sender = asyncio.create_task(c.pump())
+        self.connected.add(c)
+        return c
+
+    def admit(self, client: Client, role: str, messages: list[str]) -> None:
+        """End of the handshake: the client's own messages first, then the fan-out."""
+        if client not in self.connected:
+            return
+        client.role = role
+        for text in messages:
+            client.send(text)
+        self.clients[client.id] = client
+
+    def change_role(self, client_id: str, role: str, messages: list[str]) -> None:
+        """Control changed hands: tell the client before any state that reflects it."""
+        client = self.clients.get(client_id)
+        if client is not None:
+            client.role = role
+            for text in messages:
+                client.send(text)
 
     def leave(self, client: Client) -> None:
-        self.clients.discard(client)
+        self.connected.discard(client)
+        self.clients.pop(client.id, None)
         if client.sender is not None:
             client.sender.cancel()
 
-    def broadcast(self, message: dict) -> None:
-        for client in list(self.clients):
-            client.push(message)
+    def publish_state(self, text: str) -> None:
+        for client in self.clients.values():
+            client.offer_state(text)
 
     def count(self, role: str) -> int:
-        return sum(1 for c in self.clients if c.role == role)
+        return sum(1 for c in self.clients.values() if c.role == role)
+
+    async def close_all(self) -> None:
+        for client in list(self.connected):
+            with contextlib.suppress(Exception):
+                await client.websocket.close(code=1001)

@@ -19,8 +19,12 @@ class Metrics:
                                 "Solve requests refused with 503 because the queue was full",
                                 registry=self.registry)
         self.teleop_samples = Counter("dpso_teleop_samples_total",
-                                      "Gamepad samples by outcome (applied, dropped_old, "
-                                      "refused, invalid)", ["outcome"], registry=self.registry)
+                                      "Gamepad samples by outcome (received: handed to the "
+                                      "control loop; refused: from an observer)", ["outcome"],
+                                      registry=self.registry)
+        self.teleop_bad_frames = Counter("dpso_teleop_bad_frames_total",
+                                         "Teleop frames answered with an error, by code",
+                                         ["code"], registry=self.registry)
         self.active_clients = Gauge("dpso_active_clients", "Connected teleop clients by role",
                                     ["role"], registry=self.registry)
         for role in ("operator", "observer"):

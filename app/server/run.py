@@ -1,4 +1,4 @@
-"""`python -m app serve`: resolve the operator token, then run uvicorn with the app."""
+"""`python -m app serve`: resolve the tokens and the state directory, then run uvicorn."""
 
 from __future__ import annotations
 
@@ -9,22 +9,36 @@ import secrets
 import uvicorn
 
 from app.robot import Robot
+from app.server.access import OriginPolicy
 from app.server.app import create_app
+from app.server.station import Access
 
 TOKEN_ENV = "DPSO_OPERATOR_TOKEN"
+OBSERVER_TOKEN_ENV = "DPSO_OBSERVER_TOKEN"
+WS_PING_INTERVAL = 2.0  # s: a link that stops answering pings is closed after ~4 s
+WS_PING_TIMEOUT = 2.0
 
 
 def serve(args: argparse.Namespace, robot: Robot) -> int:
-    token = args.operator_token or os.environ.get(TOKEN_ENV)
-    if not token:
-        token = secrets.token_urlsafe(12)
-        print(f"operator token (generated; set --operator-token or {TOKEN_ENV} to choose one): "
-              f"{token}", flush=True)
     if args.workers < 1:
         raise ValueError("--workers must be at least 1")
-    print(f"console: http://{args.host}:{args.port}/?token={token}   observers: "
-          f"http://{args.host}:{args.port}/observer   API docs: http://{args.host}:{args.port}/docs",
-          flush=True)
-    uvicorn.run(create_app(robot, token, workers=args.workers), host=args.host, port=args.port,
-                log_level="info", ws_max_size=1 << 20)
+    token = args.operator_token or os.environ.get(TOKEN_ENV)
+    generated = not token
+    if generated:
+        token = secrets.token_urlsafe(12)
+    access = Access(operator_token=token,
+                    observer_token=args.observer_token or os.environ.get(OBSERVER_TOKEN_ENV),
+                    origins=OriginPolicy.of(args.allowed_origin), max_clients=args.max_clients)
+    base = f"http://{args.host}:{args.port}"
+    # The token goes in the fragment, which browsers never send: not in access logs or Referers.
+    console = f"{base}/#token={token}" if generated else f"{base}/ (the operator token you set)"
+    if generated:
+        print(f"operator token (generated; set --operator-token or {TOKEN_ENV} to choose one): "
+              f"{token}", flush=True)
+    print(f"console: {console}   observers: {base}/observer   API docs: {base}/docs   "
+          f"safety state: {os.path.abspath(args.state_dir)}", flush=True)
+    uvicorn.run(create_app(robot, token, workers=args.workers, state_dir=args.state_dir,
+                           access=access),
+                host=args.host, port=args.port, log_level="info", ws_max_size=1 << 20,
+                ws_ping_interval=WS_PING_INTERVAL, ws_ping_timeout=WS_PING_TIMEOUT)
     return 0

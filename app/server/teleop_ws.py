@@ -1,50 +1,73 @@
-"""The teleop websocket `/ws/teleop`: handshake, roles, gamepad samples, commands, watchdog.
+"""The teleop websocket `/ws/teleop`: the edge between the network and the control loop.
 
-Protocol (DESIGN.md, kept as a contract): the first message is
-{"type": "hello", "role": "operator" | "observer", "token": str}; the answer is
-{"type": "welcome", ...} or {"type": "error", "code", "message"}. Then gamepad samples and
-commands flow in and `state` messages flow out to every client. A refused operator (control
-held by someone else) stays connected as an observer and may retry with the "take" command.
-An observer's gamepad messages are refused; any client may press e-stop (anyone watching can
-stop the arm), only the operator may reset, home or change mode.
+Protocol (DESIGN.md, kept as a contract; codes in `protocol.ErrorCode`): the first message is
+{"type": "hello", "role": "operator" | "observer", "token": str}; the answer is a welcome or an
+error, and nothing else reaches the client before it (it joins the state fan-out only after).
+Then gamepad samples and commands flow in and states flow out. A refused operator (control held
+by a live link) stays connected as an observer and may retry with "take"; a holder whose link has
+been stale for more than `takeover_after` s is displaced by a take (or an operator hello) with the
+operator token. Observers cannot drive; anyone may press e-stop; only the operator may reset,
+home or change the mode or speed.
+
+Nothing here waits on the control loop for a sample: each is parsed and handed over at once, so
+the socket is read as fast as frames come and a backlog never forms (see `teleop.control`).
+Hostile input: the Origin is checked before the handshake; every bad frame gets an error with a
+code and the socket stays open until its bad-frame budget runs out; wrong tokens close the
+socket after a few and back off per address (`access`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import secrets
 import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
-from pydantic import ValidationError
 
-from app.server.hub import Client
-from app.server.schemas import Hello, describe_validation_error
+from app.server import protocol
+from app.server.access import SOCKET_FAILURES
+from app.server.hub import OBSERVER_RATE, Client
+from app.server.protocol import Command, ErrorCode, Gamepad, Ping, ProtocolError
 from app.server.station import Station
-from app.teleop.mapping import SampleError, parse_sample
+from app.teleop.safety import Claim, Refused
+from app.teleop.session import TeleopSession
+from app.teleop.statuses import status_table
 
 router = APIRouter()
 log = logging.getLogger(__name__)
 HELLO_TIMEOUT = 5.0  # s
-WATCHDOG_PERIOD = 0.02  # s: "stale" is reported within 20 ms of the 250 ms deadline
-MAX_MESSAGE = 16384  # bytes
-OPERATOR_ONLY = {"home", "reset", "mode", "speed"}
+POLICY_VIOLATION = 1008
+FAILURE_LOG_PERIOD = 10.0  # s
 
 
-def _error(code: str, message: str) -> dict:
-    return {"type": "error", "code": code, "message": message}
+class Closing(Exception):
+    """Close the socket after this error (the client has used up its chances)."""
+
+    def __init__(self, code: ErrorCode, message: str) -> None:
+        super().__init__(message)
+        self.code = code
 
 
-def _token_ok(st: Station, token: str | None) -> bool:
-    return token is not None and secrets.compare_digest(token.encode(), st.operator_token.encode())
+def _text(message: dict) -> str:
+    return json.dumps(message)
 
 
-def _welcome(st: Station, client: Client) -> dict:
-    return {"type": "welcome", "role": client.role, "client_id": client.id,
-            "robot": st.robot.as_dict(), "mapping": st.session.config.mapping.as_dict(),
-            "stale_after_ms": 1000 * st.session.config.stale_after, "state": st.session.state()}
+def _error(code: ErrorCode, message: str) -> str:
+    return _text(protocol.error(code, message))
+
+
+def _welcome(st: Station, client_id: str, role: str, session: TeleopSession) -> str:
+    """Built on the control thread, so its state is in order with the published ones."""
+    c = session.config
+    return _text({"type": "welcome", "role": role, "client_id": client_id,
+                  "robot": st.robot.as_dict(), "mapping": c.mapping.as_dict(),
+                  "stale_after_ms": 1000 * c.stale_after,
+                  "takeover_after_ms": 1000 * c.takeover_after,
+                  "observer_rate_hz": OBSERVER_RATE, "statuses": status_table(),
+                  "state": protocol.state_message(session.state(), None)})
 
 
 def _count_clients(st: Station) -> None:
@@ -52,77 +75,52 @@ def _count_clients(st: Station) -> None:
         st.metrics.active_clients.labels(role=role).set(st.hub.count(role))
 
 
-def _take_control(st: Station, client: Client, token: str | None) -> None:
-    """Make `client` the operator if its token is right and nobody else holds control."""
-    if not _token_ok(st, token):
-        client.push(_error("bad_token", "operator token missing or wrong; connected as observer"))
-        client.role = "observer"
-        return
-    if not st.session.claim(client.id):
-        client.push(_error("control_held", f"control is held by {st.session.operator}; you are "
-                                           "an observer until they release it or disconnect"))
-        client.role = "observer"
-        return
-    client.role, client.token = "operator", token
-
-
 @router.websocket("/ws/teleop")
 async def teleop(websocket: WebSocket) -> None:
     st: Station = websocket.app.state.station
+    origin = websocket.headers.get("origin")
+    if not st.access.origins.allows(origin, websocket.headers.get("host"),
+                                    websocket.url.scheme):
+        await _refuse(websocket, ErrorCode.origin_not_allowed,
+                      f"origin {origin[:100]!r} may not connect: open the console from this "
+                      "station, or start it with --allowed-origin")
+        return
+    if len(st.hub.connected) >= st.access.max_clients:
+        await _refuse(websocket, ErrorCode.too_many_clients,
+                      f"the station serves at most {st.access.max_clients} clients: try later")
+        return
     await websocket.accept()
-    client = st.hub.join(websocket)
+    client = st.hub.connect(websocket)
     try:
-        hello = await _handshake(st, client)
-        if hello is None:
-            await _drain(client)
-            await websocket.close(code=1008)
-            return
-        _count_clients(st)
-        client.push(_welcome(st, client))
-        if client.role == "operator":  # everyone sees who took control
-            st.hub.broadcast(st.session.state())
-        await _serve(st, client)
+        if await _handshake(st, client):
+            await _serve(st, client)
+    except Closing as exc:
+        await _close(client, exc.code, str(exc))
     except WebSocketDisconnect:
         pass
     finally:
         st.hub.leave(client)
         if client.role == "operator":
-            state = await st.in_teleop_thread(_release_and_show, st, client.id)
-            if state is not None:
-                st.hub.broadcast(state)
+            with contextlib.suppress(RuntimeError):  # the control loop stopped: shutting down
+                await st.run(lambda s: s.release(client.id), publish=True)
         _count_clients(st)
 
 
-async def _drain(client: Client) -> None:
-    """Let the sender deliver queued messages (the error) before the socket closes."""
-    for _ in range(50):
-        if client.queue.empty():
-            break
-        await asyncio.sleep(0.01)
-    await asyncio.sleep(0.01)
+async def _refuse(websocket: WebSocket, code: ErrorCode, message: str) -> None:
+    """Refuse before the handshake: say why, then close."""
+    await websocket.accept()
+    with contextlib.suppress(Exception):
+        await websocket.send_text(_error(code, message))
+        await websocket.close(code=POLICY_VIOLATION)
 
 
-async def _handshake(st: Station, client: Client) -> Hello | None:
-    try:
-        raw = await asyncio.wait_for(_receive_text(client.websocket), HELLO_TIMEOUT)
-    except TimeoutError:
-        client.push(_error("hello_timeout", f"send hello within {HELLO_TIMEOUT:.0f} s"))
-        return None
-    if raw is None:
-        raw = ""
-    try:
-        hello = Hello.model_validate_json(raw)
-    except ValidationError as exc:
-        client.push(_error("bad_hello", "first message must be {\"type\": \"hello\", \"role\": "
-                                        "\"operator\" | \"observer\", \"token\": ...}: "
-                                        + describe_validation_error(exc)))
-        return None
-    if hello.role == "operator":
-        if not _token_ok(st, hello.token):
-            client.push(_error("bad_token", "operator token missing or wrong"))
-            return None
-        _take_control(st, client, hello.token)
-    return hello
+async def _close(client: Client, code: ErrorCode, message: str) -> None:
+    """Stop the sender, send the last error ourselves, close."""
+    if client.sender is not None:
+        client.sender.cancel()
+    with contextlib.suppress(Exception):
+        await client.websocket.send_text(_error(code, message))
+        await client.websocket.close(code=POLICY_VIOLATION)
 
 
 async def _receive_text(ws: WebSocket) -> str | None:
@@ -133,126 +131,163 @@ async def _receive_text(ws: WebSocket) -> str | None:
     return message.get("text")
 
 
+# ----- the handshake ---------------------------------------------------------------------------
+async def _handshake(st: Station, client: Client) -> bool:
+    try:
+        raw = await asyncio.wait_for(_receive_text(client.websocket), HELLO_TIMEOUT)
+    except TimeoutError:
+        raise Closing(ErrorCode.hello_timeout, f"send hello within {HELLO_TIMEOUT:.0f} s") from None
+    try:
+        hello = protocol.parse_hello(raw)
+    except ProtocolError as exc:
+        raise Closing(exc.code, str(exc)) from None
+    if hello.role == "observer":
+        if st.access.observer_token is not None:
+            _check_token(st, client, hello.token, observer=True)
+        await st.run(lambda s: _admit_observer(st, client, s))
+    else:
+        _check_token(st, client, hello.token, observer=False)
+        await _claim(st, client, hello.token, in_handshake=True)
+    _count_clients(st)
+    return True
+
+
+def _check_token(st: Station, client: Client, token: str | None, observer: bool) -> None:
+    """Raise Closing unless `token` is right (the observer token or the operator's)."""
+    access, now = st.access, time.monotonic()
+    wait = access.limiter.retry_after(client.address, now)
+    if wait > 0:
+        raise Closing(ErrorCode.too_many_attempts,
+                      f"too many wrong tokens from {client.address}: retry in {wait:.0f} s")
+    accepted = [access.operator_token] + ([access.observer_token] if observer else [])
+    if token is not None and any(secrets.compare_digest(token.encode(), t.encode())
+                                 for t in accepted if t):
+        access.limiter.succeeded(client.address)
+        return
+    access.limiter.failed(client.address, now)
+    client.bad_tokens += 1
+    which = "observer or operator" if observer else "operator"
+    raise Closing(ErrorCode.bad_token, f"{which} token missing or wrong")
+
+
+def _admit_observer(st: Station, client: Client, session: TeleopSession) -> None:
+    welcome = _welcome(st, client.id, "observer", session)
+    st.loop.call_soon_threadsafe(st.hub.admit, client, "observer", [welcome])
+
+
+async def _claim(st: Station, client: Client, token: str | None, in_handshake: bool) -> None:
+    """Take control (hello as operator, or take); the answers are ordered on the control thread."""
+
+    def claim(session: TeleopSession) -> None:
+        outcome, other = session.claim(client.id, time.monotonic())
+        hub, call = st.hub, st.loop.call_soon_threadsafe
+        if outcome is Claim.HELD:
+            held = _error(ErrorCode.control_held,
+                          f"control is held by {other}; you are an observer until they release "
+                          "it, disconnect, or their link has been stale for "
+                          f"{session.config.takeover_after:.0f} s (then take it)")
+            messages = [held, _welcome(st, client.id, "observer", session)]
+            if in_handshake:
+                call(hub.admit, client, "observer", messages)
+            else:
+                call(hub.change_role, client.id, "observer", messages)
+            return
+        if outcome is Claim.DISPLACED and other is not None:
+            taken = _error(ErrorCode.control_taken, f"your link was stale: {client.id} took "
+                                                    "control; you are now an observer")
+            call(hub.change_role, other, "observer",
+                 [taken, _welcome(st, other, "observer", session)])
+        welcome = _welcome(st, client.id, "operator", session)
+        if in_handshake:
+            call(hub.admit, client, "operator", [welcome])
+        else:
+            call(hub.change_role, client.id, "operator", [welcome])
+
+    client.token = token
+    await st.run(claim, publish=True)
+
+
+# ----- after the handshake ---------------------------------------------------------------------
 async def _serve(st: Station, client: Client) -> None:
     ws = client.websocket
     while True:
         raw = await _receive_text(ws)
-        if raw is None:
-            client.push(_error("bad_message", "binary frames are not part of the protocol: "
-                                              "send JSON text"))
-            continue
-        if len(raw) > MAX_MESSAGE:
-            client.push(_error("too_large", f"messages are limited to {MAX_MESSAGE} bytes"))
-            continue
+        received = time.perf_counter()
         try:
-            msg = json.loads(raw)
-        except json.JSONDecodeError as exc:
-            client.push(_error("bad_json", f"not JSON: {exc.msg}"))
-            continue
-        if not isinstance(msg, dict):
-            client.push(_error("bad_message", "a message must be a JSON object with a type"))
-            continue
-        kind = msg.get("type")
-        if kind == "gamepad":
-            await _on_gamepad(st, client, msg)
-        elif kind == "command":
-            await _on_command(st, client, msg)
-        elif kind == "ping":
-            client.push({"type": "pong", "t": msg.get("t"), "server_time": time.time()})
-        else:
-            client.push(_error("bad_message", f"unknown message type {kind!r} "
-                                              "(gamepad, command, ping)"))
+            if raw is None:
+                raise ProtocolError(ErrorCode.bad_message, "binary frames are not part of the "
+                                                           "protocol: send JSON text")
+            msg = protocol.parse_message(raw)
+            if isinstance(msg, Gamepad):
+                _on_gamepad(st, client, msg, received)
+            elif isinstance(msg, Command):
+                await _on_command(st, client, msg)
+            elif isinstance(msg, Ping):
+                client.send(_text({"type": "pong", "t": msg.t, "server_time": time.time()}))
+            else:
+                raise ProtocolError(ErrorCode.bad_message, "hello was already done")
+        except ProtocolError as exc:
+            _bad_frame(st, client, exc.code, str(exc))
+        except Refused as exc:
+            client.send(_error(ErrorCode(exc.code), str(exc)))
+        except (Closing, WebSocketDisconnect):
+            raise
+        except Exception:  # a bug must not drop the socket, nor let a client flood the log
+            _log_failure(client)
+            client.send(_error(ErrorCode.internal, "the server could not handle this message"))
 
 
-async def _on_gamepad(st: Station, client: Client, msg: dict) -> None:
+_last_failure_log = [0.0]
+
+
+def _log_failure(client: Client) -> None:
+    """Log a handling failure with its traceback, at most once per FAILURE_LOG_PERIOD s."""
+    now = time.monotonic()
+    if now - _last_failure_log[0] >= FAILURE_LOG_PERIOD:
+        _last_failure_log[0] = now
+        log.exception("teleop message from %s failed (further failures for %.0f s are not "
+                      "logged)", client.id, FAILURE_LOG_PERIOD)
+
+
+def _bad_frame(st: Station, client: Client, code: ErrorCode, message: str) -> None:
+    st.metrics.teleop_bad_frames.labels(code=str(code)).inc()
+    if not client.frames.spend(time.monotonic()):
+        raise Closing(ErrorCode.rate_limited, "too many bad frames: closing")
+    client.send(_error(code, message))
+
+
+def _on_gamepad(st: Station, client: Client, msg: Gamepad, received: float) -> None:
     if client.role != "operator":
         st.metrics.teleop_samples.labels(outcome="refused").inc()
-        client.push(_error("read_only", "observers cannot drive: take control with the operator "
-                                        "token first"))
-        return
-    try:
-        sample = parse_sample(msg)
-    except SampleError as exc:
-        st.metrics.teleop_samples.labels(outcome="invalid").inc()
-        client.push(_error("bad_sample", str(exc)))
-        return
-    received = time.perf_counter()
-    state = await st.in_teleop_thread(st.session.handle_sample, sample, time.monotonic())
-    if state is None:
-        outcome = "pad1" if sample.pad == 1 else "dropped_old"
-        st.metrics.teleop_samples.labels(outcome=outcome).inc()
-        return
-    state["server_ms"] = 1000 * (time.perf_counter() - received)
-    st.hub.broadcast(state)
-    # The 3D view follows ~1 ms later on the same thread (so in order), off the reply's path.
-    st.teleop_thread.submit(_show, st, state)
-    st.metrics.teleop_samples.labels(outcome="applied").inc()
-    if state["status"] in ("moving", "joint_speed_limit", "workspace_limit", "homing"):
-        st.metrics.solve_seconds.labels(method="dpso", source="teleop").observe(
-            state["solve_time_ms"] / 1000)
+        raise ProtocolError(ErrorCode.read_only, "observers cannot drive: take control with the "
+                                                 "operator token first")
+    st.metrics.teleop_samples.labels(outcome="received").inc()
+    st.control.submit(client.id, msg.sample(), received)
 
 
-def _show(st: Station, state: dict) -> None:
-    try:
-        st.scene.show_state(state, moving=state["status"] != "deadman_released")
-    except Exception:  # a drawing failure must not stop the control loop: log it
-        log.exception("scene update failed")
-
-
-def _release_and_show(st: Station, client_id: str) -> dict | None:
-    state = st.session.release(client_id)
-    if state is not None:
-        st.scene.show_state(state, moving=False)
-    return state
-
-
-async def _on_command(st: Station, client: Client, msg: dict) -> None:
-    action = msg.get("action")
+async def _on_command(st: Station, client: Client, msg: Command) -> None:
+    action = msg.action
     if action == "take":
         if client.role != "operator":
-            await st.in_teleop_thread(_take_control, st, client, msg.get("token", client.token))
+            token = msg.token if msg.token is not None else client.token
+            try:
+                _check_token(st, client, token, observer=False)
+            except Closing as exc:
+                if exc.code is ErrorCode.bad_token and client.bad_tokens < SOCKET_FAILURES:
+                    raise ProtocolError(exc.code, str(exc)) from None
+                raise
+            await _claim(st, client, token, in_handshake=False)
             _count_clients(st)
-        client.push(_welcome(st, client))
-        if client.role == "operator":
-            st.hub.broadcast(st.session.state())
         return
     if action == "release":
         if client.role == "operator":
-            client.role = "observer"
-            state = await st.in_teleop_thread(_release_and_show, st, client.id)
+            def release(session: TeleopSession) -> None:
+                if session.release(client.id):
+                    st.loop.call_soon_threadsafe(st.hub.change_role, client.id, "observer",
+                                                 [_welcome(st, client.id, "observer", session)])
+            await st.run(release, publish=True)
             _count_clients(st)
-            client.push(_welcome(st, client))
-            if state is not None:
-                st.hub.broadcast(state)
         return
-    if action in OPERATOR_ONLY and client.role != "operator":
-        client.push(_error("read_only", f"only the operator may {action}"))
-        return
-    try:
-        state = await st.in_teleop_thread(_command_and_show, st, str(action), msg.get("value"))
-    except ValueError as exc:
-        client.push(_error("bad_command", str(exc)))
-        return
-    st.hub.broadcast(state)
-
-
-def _command_and_show(st: Station, action: str, value: object) -> dict:
-    state = st.session.handle_command(action, value)
-    st.scene.show_state(state, moving=False)
-    return state
-
-
-async def watchdog(st: Station) -> None:
-    """Hold the arm and tell everyone when the operator's samples stop arriving; also draw a
-    state the scene's refresh limit held back, so the scene always ends on the last state."""
-    while True:
-        await asyncio.sleep(WATCHDOG_PERIOD)
-        try:
-            if st.scene.has_pending:
-                await st.in_teleop_thread(st.scene.flush)
-            state = st.session.check_watchdog(time.monotonic())
-            if state is not None:
-                st.hub.broadcast(state)
-                await st.in_teleop_thread(st.scene.show_state, state, False)
-        except Exception:  # the watchdog must outlive any one failure: log it and go on
-            log.exception("teleop watchdog step failed")
+    if action in ("mode", "speed") and msg.value is None:
+        raise ProtocolError(ErrorCode.bad_command, f"{action} needs a value")
+    await st.run(lambda s: s.command(client.id, action, msg.value), publish=True)

@@ -28,10 +28,6 @@ MODES = ("rate", "absolute")
 MAX_AXES, MAX_BUTTONS = 16, 32
 
 
-class SampleError(ValueError):
-    """A gamepad message is malformed; the message names the field."""
-
-
 @dataclass(frozen=True)
 class PadMapping:
     """Which buttons and axes do what; configurable, with DESIGN.md's defaults."""
@@ -61,7 +57,7 @@ class PadMapping:
 
 @dataclass(frozen=True)
 class Sample:
-    """One validated gamepad message."""
+    """One validated gamepad message (parsed from the wire by `server.protocol`)."""
 
     seq: int
     axes: tuple[float, ...]
@@ -74,47 +70,6 @@ class Sample:
 
     def axis(self, index: int) -> float:
         return self.axes[index] if index < len(self.axes) else 0.0
-
-
-def parse_sample(msg: dict) -> Sample:
-    """Validate a {"type": "gamepad", "seq", "axes", "buttons"[, "pad", "t"]} message."""
-    seq = msg.get("seq")
-    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
-        raise SampleError("seq must be a non-negative integer")
-    axes = msg.get("axes")
-    if not isinstance(axes, list) or len(axes) > MAX_AXES:
-        raise SampleError(f"axes must be a list of at most {MAX_AXES} numbers")
-    clean_axes = []
-    for i, a in enumerate(axes):
-        if isinstance(a, bool) or not isinstance(a, int | float) or not math.isfinite(a):
-            raise SampleError(f"axes[{i}] must be a finite number")
-        clean_axes.append(max(-1.0, min(1.0, float(a))))
-    buttons = msg.get("buttons")
-    if not isinstance(buttons, list) or len(buttons) > MAX_BUTTONS:
-        raise SampleError(f"buttons must be a list of at most {MAX_BUTTONS} entries")
-    pressed = tuple(_pressed(b, i) for i, b in enumerate(buttons))
-    pad = msg.get("pad", 0)
-    if pad not in (0, 1) or isinstance(pad, bool):
-        raise SampleError("pad must be 0 (position pad) or 1 (orientation pad)")
-    t = msg.get("t")
-    if t is not None and (isinstance(t, bool) or not isinstance(t, int | float)
-                          or not math.isfinite(t)):
-        raise SampleError("t must be a number (client timestamp, ms)")
-    return Sample(seq, tuple(clean_axes), pressed, pad, t)
-
-
-def _pressed(button: object, index: int) -> bool:
-    """A button is {"pressed": bool, "value": float} or a number (pressed when > 0.5)."""
-    if isinstance(button, dict):
-        value = button.get("pressed", button.get("value", 0))
-        if isinstance(value, bool):
-            return value
-        button = value
-    if isinstance(button, bool):
-        return button
-    if isinstance(button, int | float) and math.isfinite(button):
-        return button > 0.5
-    raise SampleError(f"buttons[{index}] must be a number or {{pressed, value}}")
 
 
 def shaped(value: float, deadzone: float) -> float:

@@ -207,11 +207,11 @@ class Safety:
                              "holding; release and press the deadman to resume")
         if self.operator is None:
             return "no_operator", "nobody is operating: the arm holds"
+        goal = "go home" if self.homing else "move"
         if not self.deadman:
-            return "deadman_released", ("homing requested: hold the deadman (LB) to go home"
-                                        if self.homing else "hold the deadman (LB) to move")
+            return "deadman_released", f"hold the deadman (LB) to {goal}"
         if not self.armed:
-            return "deadman_released", "release and press the deadman (LB) again to resume"
+            return "deadman_released", f"release and press the deadman (LB) again to {goal}"
         return None
 
     @property
