@@ -23,7 +23,8 @@ import socket
 import subprocess
 import sys
 import time
-from contextlib import contextmanager
+from contextlib import asynccontextmanager, contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -38,18 +39,35 @@ P99_BUDGET_MS = 16.0
 LOOP_SECONDS = 6.0
 
 
+@dataclass
+class Station:
+    """A station process the benchmark started: its URL and the process itself."""
+
+    url: str
+    process: subprocess.Popen
+    port: int
+
+
 @contextmanager
-def station_process(robot_file: str | None):
-    """Start `python -m app serve` on a free port and stop it afterwards."""
+def station_process(robot_file: str | None, extra_args: tuple[str, ...] = (),
+                    stderr=subprocess.DEVNULL, port: int | None = None):
+    """Start `python -m app serve` on a free port (state in a fresh directory unless
+    `extra_args` says otherwise) and stop it afterwards."""
+    import tempfile
+
     import httpx
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    if port is None:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+    state = tempfile.TemporaryDirectory(prefix="dpso-bench-state-")
     cmd = [sys.executable, "-m", "app", "serve", "--port", str(port), "--operator-token", TOKEN]
+    if "--state-dir" not in extra_args:
+        cmd += ["--state-dir", state.name]
     if robot_file:
         cmd += ["--robot", robot_file]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    proc = subprocess.Popen([*cmd, *extra_args], stdout=subprocess.DEVNULL, stderr=stderr,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     url = f"http://127.0.0.1:{port}"
     try:
@@ -65,13 +83,14 @@ def station_process(robot_file: str | None):
             if time.monotonic() > deadline:
                 raise RuntimeError("the station did not start within 120 s")
             time.sleep(0.1)
-        yield url
+        yield Station(url, proc, port)
     finally:
         proc.terminate()
         try:
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()
+        state.cleanup()
 
 
 def _pad(seq: int, axes: tuple[float, ...], deadman: bool) -> str:
@@ -81,46 +100,72 @@ def _pad(seq: int, axes: tuple[float, ...], deadman: bool) -> str:
                        "t": time.perf_counter() * 1000})
 
 
+async def recv_json(ws, timeout: float = 5.0) -> dict:
+    return json.loads(await asyncio.wait_for(ws.recv(), timeout=timeout))
+
+
+@asynccontextmanager
+async def operator(url: str, arm: bool = True):
+    """An operator's websocket: hello, the e-stop reset (a station starts latched), the deadman
+    armed; control is released at the end so the next phase can take it at once."""
+    import websockets
+
+    async with websockets.connect(url.replace("http", "ws", 1) + "/ws/teleop",
+                                  max_size=None) as ws:
+        await ws.send(json.dumps({"type": "hello", "role": "operator", "token": TOKEN}))
+        welcome = await recv_json(ws)
+        if welcome.get("type") != "welcome" or welcome.get("role") != "operator":
+            raise RuntimeError(f"could not take control: {welcome}")
+        if arm:
+            await ws.send(_pad(1, (0, 0, 0, 0), False))
+            if welcome["state"]["estop"]:
+                await ws.send(json.dumps({"type": "command", "action": "reset"}))
+            await ws.send(_pad(2, (0, 0, 0, 0), False))
+            while (await recv_json(ws)).get("seq") != 2:
+                pass
+        yield ws
+        await ws.send(json.dumps({"type": "command", "action": "release"}))
+        while True:
+            msg = await recv_json(ws)
+            if msg.get("type") == "welcome":
+                break
+
+
 async def _home(ws) -> None:
     """Drive the arm home (deadman held) so that every run starts from the same pose."""
-    await ws.send(_pad(1, (0, 0, 0, 0), False))  # deadman up first: arms it
     await ws.send(json.dumps({"type": "command", "action": "home"}))
+    await ws.send(_pad(3, (0, 0, 0, 0), False))  # homing needs a fresh deadman press
     deadline = time.monotonic() + 30
-    seq = 2
+    seq = 4
     while time.monotonic() < deadline:
         await ws.send(_pad(seq, (0, 0, 0, 0), True))
         seq += 1
-        msg = json.loads(await asyncio.wait_for(ws.recv(), timeout=5))
-        if msg.get("type") == "state" and msg["status"] == "holding" and msg["seq"] > 2:
+        msg = await recv_json(ws)
+        if msg.get("type") == "state" and msg["status"] == "holding" and msg["seq"] > 4:
             break
         await asyncio.sleep(1 / 60)
     while True:  # let the replies to the homing samples drain (well inside the 250 ms watchdog)
         try:
-            json.loads(await asyncio.wait_for(ws.recv(), timeout=0.1))
+            await recv_json(ws, timeout=0.1)
         except TimeoutError:
             break
     await ws.send(_pad(seq, (0, 0, 0, 0), False))  # deadman up: re-armed even if it went stale
-    await asyncio.wait_for(ws.recv(), timeout=5)
+    await recv_json(ws)
 
 
 async def _stream(url: str, rate: float, seconds: float) -> dict:
     """Send samples at `rate` Hz along a figure-eight for `seconds`; collect the states."""
-    import websockets
-
-    async with websockets.connect(url.replace("http", "ws") + "/ws/teleop",
-                                  max_size=None) as ws:
-        await ws.send(json.dumps({"type": "hello", "role": "operator", "token": TOKEN}))
-        welcome = json.loads(await ws.recv())
-        if welcome.get("type") != "welcome" or welcome.get("role") != "operator":
-            raise RuntimeError(f"could not take control: {welcome}")
+    async with operator(url) as ws:
         await _home(ws)
         states: list[dict] = []
         received_at: list[float] = []
         total = int(rate * seconds)
 
         async def receive() -> None:
-            while len(states) < total:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), timeout=5))
+            """Until the state of the last sample: under load the control loop coalesces
+            samples, so there may be fewer states than samples, never a backlog."""
+            while not states or states[-1]["seq"] < seq0 + total:
+                msg = await recv_json(ws)
                 if msg.get("type") == "state" and msg["seq"] > seq0:
                     states.append(msg)
                     received_at.append(time.perf_counter() * 1000)
@@ -169,10 +214,9 @@ def _teleop(url: str, quick: bool) -> tuple[str, dict]:
     for rate in RATES:
         r = asyncio.run(_stream(url, rate, 1.5 if quick else 4))
         ramp.append(r)
-        if r["rtt_ms_p99"] > P99_BUDGET_MS or r["received"] < 0.98 * r["sent"]:
+        if r["rtt_ms_p99"] > P99_BUDGET_MS:
             break
-    sustained = max((r["rate"] for r in ramp if r["rtt_ms_p99"] <= P99_BUDGET_MS
-                     and r["received"] >= 0.98 * r["sent"]), default=0)
+    sustained = max((r["rate"] for r in ramp if r["rtt_ms_p99"] <= P99_BUDGET_MS), default=0)
     rows = [f"| {r['rate']} | {r['achieved_rate']:.0f} | {r['received']}/{r['sent']} | "
             f"{r['server_ms_median']:.3f} | {r['server_ms_p99']:.3f} | {r['rtt_ms_median']:.3f} | "
             f"{r['rtt_ms_p99']:.3f} | {r['max_joint_step']:.4f} |" for r in [main, *ramp]]
@@ -180,6 +224,9 @@ def _teleop(url: str, quick: bool) -> tuple[str, dict]:
         f"60 Hz stream for {5 if quick else 30} s along a figure-eight (rate mode, deadman held): "
         f"statuses {main['statuses']}, largest position error while `moving` "
         f"{main['max_position_error']:.2e} m",
+        "",
+        "Round trip: a sample's send to the state that applied it (the newest of a coalesced "
+        "batch); states/samples below 1 means the control loop coalesced.",
         "",
         "| asked Hz | sent Hz | states | server ms median | server ms p99 | round trip ms median |"
         " round trip ms p99 | largest joint step |",
@@ -233,7 +280,8 @@ def _load(url: str, robot: Robot, quick: bool) -> tuple[str, dict]:
 def run_teleop_bench(args: argparse.Namespace, robot: Robot) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with station_process(args.robot) as url:
+    with station_process(args.robot) as station:
+        url = station.url
         if args.suite == "teleop":
             title, (text, figures) = "Teleop websocket", _teleop(url, args.quick)
         else:

@@ -105,13 +105,14 @@
 
   // ----- token ---------------------------------------------------------------------------------
   function initToken() {
-    const params = new URLSearchParams(location.search);
-    let token = params.get("token");
+    // The token travels in the fragment (/#token=...), which browsers never send to a server.
+    const fragment = new URLSearchParams(location.hash.replace(/^#/, ""));
+    let token = fragment.get("token");
     if (token) {
       try { localStorage.setItem(TOKEN_KEY, token); } catch (_) { /* private mode */ }
-      params.delete("token"); // keep the secret out of the address bar and the history
-      const rest = params.toString();
-      history.replaceState(null, "", location.pathname + (rest ? `?${rest}` : "") + location.hash);
+      fragment.delete("token"); // keep the secret out of the address bar and the history
+      const rest = fragment.toString();
+      history.replaceState(null, "", location.pathname + location.search + (rest ? `#${rest}` : ""));
     } else {
       try { token = localStorage.getItem(TOKEN_KEY) || ""; } catch (_) { token = ""; }
     }
@@ -119,7 +120,6 @@
     ui.token.addEventListener("change", () => {
       try { localStorage.setItem(TOKEN_KEY, ui.token.value); } catch (_) { /* ignore */ }
     });
-    return params;
   }
 
   // ----- inputs --------------------------------------------------------------------------------
@@ -431,7 +431,8 @@
   for (const b of T.$$("button")) b.addEventListener("mouseup", () => b.blur());
 
   // ----- start ---------------------------------------------------------------------------------
-  const params = initToken();
+  initToken();
+  const params = new URLSearchParams(location.search);
   buildMappingTable();
   refreshControls();
   requestAnimationFrame(frame);

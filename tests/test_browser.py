@@ -20,6 +20,8 @@ import pytest
 from live_server import TOKEN
 from oracle import oracle_fk
 
+from app.server import protocol
+
 CHROMIUM = "/usr/bin/chromium"
 BROWSER_ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-gpu",
                 "--disable-background-networking", "--disable-component-update", "--no-first-run",
@@ -143,6 +145,14 @@ def connect_operator(page, server):
     page.click("#btn-operator")
     page.wait_for_function("window.__teleop.role === 'operator'", timeout=10000)
     wait_until(lambda: server.station.session.operator is not None, 5, "the server to see an operator")
+    if server_state(server.station)["estop"]:  # a station starts latched: the operator resets
+        page.click("#btn-reset")
+        page.wait_for_function("window.__teleop.state && !window.__teleop.state.estop")
+
+
+def server_state(st) -> dict:
+    """The session's state in its wire form, read from the test's thread."""
+    return protocol.state_message(st.session.state(), None)
 
 
 def joints_settle(server, hold=0.8) -> np.ndarray:
@@ -186,7 +196,7 @@ def test_console_gamepad_drives_the_arm(server, context, shots):
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
     page.add_init_script(FAKE_PAD)
-    page.goto(f"{server.url}/?token={TOKEN}")
+    page.goto(f"{server.url}/#token={TOKEN}")
     assert page.input_value("#token") == TOKEN
     assert "token=" not in page.url  # the secret leaves the address bar
     wait_for_scene(page)  # the 3D client's start-up (software WebGL) starves animation frames
@@ -200,7 +210,7 @@ def test_console_gamepad_drives_the_arm(server, context, shots):
     assert "Fake standard pad" in page.inner_text("#pads")
     assert page.inner_text("#deadman-local") == "RELEASED"
     time.sleep(0.4)
-    assert st.session.status == "deadman_released"  # fed continuously: never "stale"
+    assert server_state(st)["status"] == "deadman_released"  # fed continuously: never "stale"
     np.testing.assert_array_equal(st.session.joints, start)
     assert page.evaluate("window.__teleop.sent") > 10
 
@@ -211,7 +221,7 @@ def test_console_gamepad_drives_the_arm(server, context, shots):
     page.wait_for_function("document.querySelector('#deadman-local').textContent === 'HELD'")
     page.wait_for_function("document.querySelector('#status').dataset.status !== 'deadman_released'")
     time.sleep(1.5)
-    assert st.session.status != "stale"
+    assert server_state(st)["status"] != "stale"
     latency = float(page.get_attribute('[data-m="latency"]', "data-value"))
     assert 0 < latency < 250
     assert float(page.get_attribute('[data-m="rate"]', "data-value")) > 10  # software WebGL competes
@@ -222,18 +232,18 @@ def test_console_gamepad_drives_the_arm(server, context, shots):
     time.sleep(0.3)
     q = joints_settle(server)
     assert np.linalg.norm(q - start) > 1e-3 and np.linalg.norm(q - home) > 1e-3
-    assert st.session.status == "deadman_released"
-    server_state = st.session.state()
-    moved = np.array(server_state["pose"]["position"]) - oracle_fk(st.robot, start)[:3, 3]
+    assert server_state(st)["status"] == "deadman_released"
+    state_now = server_state(st)
+    moved = np.array(state_now["pose"]["position"]) - oracle_fk(st.robot, start)[:3, 3]
     assert moved[0] < -0.1 and moved[2] < -0.1, moved
 
     # The page shows exactly the server's joints, and the pose it shows is FK of them.
-    page.wait_for_function("(seq) => window.__teleop.state.seq >= seq", arg=server_state["seq"])
+    page.wait_for_function("(seq) => window.__teleop.state.seq >= seq", arg=state_now["seq"])
     shown_q = displayed_joints(page)
     np.testing.assert_allclose(shown_q, q, atol=1e-12)
     position, quaternion = displayed_pose(page)
     assert_pose_matches_fk(st.robot, shown_q, position, quaternion)
-    assert_pose_matches_fk(st.robot, q, server_state["pose"]["position"], server_state["pose"]["quaternion"])
+    assert_pose_matches_fk(st.robot, q, state_now["pose"]["position"], state_now["pose"]["quaternion"])
     assert page.get_attribute("#status", "data-status") == "deadman_released"
 
     # The 3D view rendered the arm (software WebGL): a busy picture, not a flat background.
@@ -275,7 +285,7 @@ def test_observer_page_shows_the_state_stream(server, context, browser, shots):
     try:
         console = other.new_page()
         console.add_init_script(FAKE_PAD)
-        console.goto(f"{server.url}/?token={TOKEN}")
+        console.goto(f"{server.url}/#token={TOKEN}")
         connect_operator(console, server)
         operator_id = console.evaluate("window.__teleop.clientId")
         wait_status(console, ["deadman_released"])
@@ -290,7 +300,7 @@ def test_observer_page_shows_the_state_stream(server, context, browser, shots):
         assert observer.evaluate("window.__teleop.states") - before > 20
         assert observer.inner_text('#operator-box [data-kv="operator"]') == operator_id
         observer.wait_for_function("(seq) => window.__teleop.state.seq >= seq",
-                                   arg=st.session.state()["seq"])
+                                   arg=server_state(st)["seq"])
         np.testing.assert_allclose(displayed_joints(observer), q, atol=1e-12)
         position, quaternion = displayed_pose(observer)
         assert_pose_matches_fk(st.robot, q, position, quaternion)
@@ -312,13 +322,13 @@ def test_second_pad_sets_the_orientation(server, context):
     st = server.station
     page = context.new_page()
     page.add_init_script(FAKE_PAD)
-    page.goto(f"{server.url}/?token={TOKEN}")
+    page.goto(f"{server.url}/#token={TOKEN}")
     page.evaluate("window.__fakePad.addSecond()")
     connect_operator(page, server)
     wait_status(page, ["deadman_released"])
     page.wait_for_function("document.querySelector('#pads').innerText.includes('pad 1')")
     assert "Fake orientation pad" in page.inner_text("#pads")
-    before = st.session.state()["target"]
+    before = server_state(st)["target"]
     # Deadman on pad 0 (sticks centred), pad 1's left stick right: roll only, the point stays.
     page.evaluate("window.__fakePad.setSecond([1, 0, 0, 0], [])")
     page.evaluate("window.__fakePad.set([0, 0, 0, 0], [4])")
@@ -327,7 +337,7 @@ def test_second_pad_sets_the_orientation(server, context):
     page.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
     page.evaluate("window.__fakePad.setSecond([0, 0, 0, 0], [])")
     wait_status(page, ["deadman_released"])
-    after = st.session.state()["target"]
+    after = server_state(st)["target"]
     np.testing.assert_allclose(after["position"], before["position"], atol=1e-9)
     turned = 2 * np.arccos(min(1.0, abs(float(np.dot(after["quaternion"], before["quaternion"])))))
     assert turned > 0.1, turned
@@ -336,7 +346,7 @@ def test_second_pad_sets_the_orientation(server, context):
 def test_keyboard_fallback_drives_the_arm(server, context, shots):
     st = server.station
     page = context.new_page()  # no fake pad: the console falls back to the keyboard
-    page.goto(f"{server.url}/?token={TOKEN}")
+    page.goto(f"{server.url}/#token={TOKEN}")
     connect_operator(page, server)
     wait_status(page, ["deadman_released"])
     assert page.inner_text("#input-active").startswith("keyboard")
@@ -365,7 +375,7 @@ def test_keyboard_fallback_drives_the_arm(server, context, shots):
     # Esc latches the e-stop from the keyboard; the Reset button clears it.
     page.keyboard.press("Escape")
     wait_status(page, ["estop"])
-    assert st.session.estop
+    assert server_state(st)["estop"]
     page.click("#btn-reset")
     page.wait_for_function("!window.__teleop.state.estop")
-    assert not st.session.estop
+    assert not server_state(st)["estop"]

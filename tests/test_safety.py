@@ -136,9 +136,7 @@ class SafetyRules(RuleBasedStateMachine):
         if pad != 0:
             return
         self.estop_button = estop
-        if self.stale:
-            self.stale = False
-            self._disarm()
+        self.stale = False  # R4: the deadman stays disarmed (the tick did it)
         self.last_sample = self.now
         new = pressed - self.previous_pressed
         self.previous_pressed = pressed

@@ -75,11 +75,15 @@ class Client:
                 self._last_state_at = time.monotonic()
                 await ws.send_text(text)
 
-    async def flush(self, timeout: float = 0.5) -> None:
-        """Give the sender a moment to deliver what is queued (an error before a close)."""
-        deadline = time.monotonic() + timeout
-        while self._direct and time.monotonic() < deadline:
-            await asyncio.sleep(0.005)
+    async def close(self, last: str, code: int) -> None:
+        """Stop the sender, deliver what was meant for this client and `last`, then close."""
+        if self.sender is not None:
+            self.sender.cancel()
+        with contextlib.suppress(Exception):
+            while self._direct:
+                await self.websocket.send_text(self._direct.popleft())
+            await self.websocket.send_text(last)
+            await self.websocket.close(code=code)
 
 
 class Hub:

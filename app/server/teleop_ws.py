@@ -95,7 +95,7 @@ async def teleop(websocket: WebSocket) -> None:
         if await _handshake(st, client):
             await _serve(st, client)
     except Closing as exc:
-        await _close(client, exc.code, str(exc))
+        await client.close(_error(exc.code, str(exc)), POLICY_VIOLATION)
     except WebSocketDisconnect:
         pass
     finally:
@@ -112,15 +112,6 @@ async def _refuse(websocket: WebSocket, code: ErrorCode, message: str) -> None:
     with contextlib.suppress(Exception):
         await websocket.send_text(_error(code, message))
         await websocket.close(code=POLICY_VIOLATION)
-
-
-async def _close(client: Client, code: ErrorCode, message: str) -> None:
-    """Stop the sender, send the last error ourselves, close."""
-    if client.sender is not None:
-        client.sender.cancel()
-    with contextlib.suppress(Exception):
-        await client.websocket.send_text(_error(code, message))
-        await client.websocket.close(code=POLICY_VIOLATION)
 
 
 async def _receive_text(ws: WebSocket) -> str | None:

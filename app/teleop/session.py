@@ -212,11 +212,16 @@ class TeleopSession:
             self._move(absolute_command(c.mapping, sample, pad1), dt)
 
     def _hold(self) -> None:
-        """R8: stop where the arm is; the goal and the target become its joints and pose."""
+        """R8: stop where the arm is: the goal becomes its joints, and the target its pose
+        unless the arm is already on the target (then the operator's target stays exact)."""
         if not self._held:
             self._held = True
             self.goal = self.arm.measured()
-            self.target = Target.of_pose(self.robot.fk(self.goal))
+            T = self.robot.fk(self.goal)
+            pos_err, ori_err = self.target.errors(T)
+            if pos_err > self.config.tolerance_position \
+                    or ori_err > self.config.tolerance_orientation:
+                self.target = Target.of_pose(T)
 
     def _home_step(self, dt: float) -> None:
         self.goal = np.array(self.robot.home)
