@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
 
     bench = sub.add_parser("bench", help="benchmarks: paper tables, TRAC-IK protocol, teleop")
-    bench.add_argument("suite", nargs="?", default="ik", choices=("ik", "teleop", "load"))
+    bench.add_argument("suite", nargs="?", default="ik", choices=("ik", "teleop", "load", "faults"))
     bench.add_argument("--quick", action="store_true", help="small run, under a minute")
     bench.add_argument("--out", default="bench-out", help="directory for the report and plots")
     bench.add_argument("--targets", type=int, help="random targets for the TRAC-IK protocol")
@@ -136,6 +136,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "solve":
             return run_solve(args)
+        if args.command == "bench" and args.suite == "faults":
+            from app.bench_faults import run_fault_bench
+
+            return run_fault_bench(args, load_robot(args.robot))
         if args.command == "bench":
             from app.bench import run_bench
 

@@ -33,7 +33,7 @@ from app.pose import matrix_to_quaternion
 from app.robot import Robot
 
 TOKEN = "bench-operator-token"
-DEADMAN = 4
+DEADMAN, ESTOP = 4, 1
 RATES = (60, 120, 250, 500, 750, 1000, 1500, 2000)
 P99_BUDGET_MS = 16.0
 LOOP_SECONDS = 6.0
@@ -93,9 +93,11 @@ def station_process(robot_file: str | None, extra_args: tuple[str, ...] = (),
         state.cleanup()
 
 
-def _pad(seq: int, axes: tuple[float, ...], deadman: bool) -> str:
-    buttons = [{"pressed": i == DEADMAN and deadman, "value": 1.0 if i == DEADMAN and deadman
-                else 0.0} for i in range(17)]
+def _pad(seq: int, axes: tuple[float, ...], deadman: bool, estop: bool = False) -> str:
+    pressed = {DEADMAN} if deadman else set()
+    if estop:
+        pressed.add(ESTOP)
+    buttons = [{"pressed": i in pressed, "value": float(i in pressed)} for i in range(17)]
     return json.dumps({"type": "gamepad", "seq": seq, "axes": list(axes), "buttons": buttons,
                        "t": time.perf_counter() * 1000})
 

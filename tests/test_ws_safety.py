@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+import viser
 from live_server import TOKEN, live_server
 from teleop_client import DEADMAN, ESTOP, Pad, operator_pad
 from websockets.exceptions import ConnectionClosed, InvalidStatus
@@ -306,8 +307,13 @@ def test_origins(server):
         assert closed(ws)
     with raw_client(server) as ws:  # no Origin: not a browser, the token governs
         assert hello(ws)["type"] == "welcome"
+    viser_protocol = [f"viser-v{viser.__version__}"]
+    with connect(f"{server.ws_url}/viser", origin=own, subprotocols=viser_protocol,
+                 open_timeout=5) as ws:
+        assert ws.recv(timeout=5)  # the scene's first messages
     with pytest.raises(InvalidStatus):
-        connect(f"{server.ws_url}/viser", origin="http://evil.example", open_timeout=5)
+        connect(f"{server.ws_url}/viser", origin="http://evil.example",
+                subprotocols=viser_protocol, open_timeout=5)
 
 
 def test_allowed_origin_and_observer_token_and_cap():

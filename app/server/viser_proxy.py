@@ -1,6 +1,6 @@
 """The viser client under /viser/ on the FastAPI port: its page from the wheel, its websocket
 proxied to the viser server bound to 127.0.0.1 (viser has no authentication of its own, so the
-FastAPI app is the only door). The browser asks for subprotocol viser-v<version>; the proxy
+FastAPI app is the only door, and it checks the browser's Origin as the teleop socket does). The browser asks for subprotocol viser-v<version>; the proxy
 accepts with the same one and opens the upstream connection with it, or viser closes (1002).
 """
 
@@ -32,7 +32,12 @@ async def viser_page() -> FileResponse:
 @router.websocket("/viser")  # the client drops the trailing slash of its page's URL
 @router.websocket("/viser/")
 async def viser_socket(websocket: WebSocket) -> None:
-    port = websocket.app.state.station.viser_port
+    st = websocket.app.state.station
+    if not st.access.origins.allows(websocket.headers.get("origin"),
+                                    websocket.headers.get("host"), websocket.url.scheme):
+        await websocket.close(code=1008)  # before accepting: the browser sees a refused upgrade
+        return
+    port = st.viser_port
     protocols = list(websocket.scope.get("subprotocols", []))
     try:
         upstream = await websockets.connect(f"ws://127.0.0.1:{port}/", subprotocols=protocols,
