@@ -100,7 +100,7 @@ class TeleopSession:
         self._last_step_at: float | None = None
         self._pad1: Sample | None = None
         self._pad1_at = -math.inf
-        self._sample_times: deque[float] = deque(maxlen=2048)
+        self._sample_times: deque[float] = deque(maxlen=4096)
         self._solve_time_ms = 0.0
         self._client_time: float | None = None
 
@@ -307,9 +307,9 @@ class TeleopSession:
         return Target(position, rotation), clamped
 
     def _sample_rate(self) -> float:
+        """Position-pad samples per second over the last second (times are in order)."""
         times = self._sample_times
-        if len(times) < 2:
-            return 0.0
-        recent = [t for t in times if times[-1] - t <= 1.0]
-        span = recent[-1] - recent[0]
-        return (len(recent) - 1) / span if span > 0 else 0.0
+        while times and times[-1] - times[0] > 1.0:
+            times.popleft()
+        span = times[-1] - times[0] if len(times) > 1 else 0.0
+        return (len(times) - 1) / span if span > 0 else 0.0
