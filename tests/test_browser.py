@@ -152,7 +152,7 @@ def connect_operator(page, server):
 
 def server_state(st) -> dict:
     """The session's state in its wire form, read from the test's thread."""
-    return protocol.state_message(st.session.state(), None)
+    return protocol.StateMessage.of(st.session.state(), None).model_dump()
 
 
 def joints_settle(server, hold=0.8) -> np.ndarray:

@@ -1,5 +1,5 @@
-"""The teleop websocket protocol (DESIGN.md): the client's messages as pydantic models, the error
-codes, and the wire form of what the server sends.
+"""The teleop websocket protocol (DESIGN.md) as pydantic models: what clients send (parsed here),
+the error codes, and what the server sends (serialised here); `json_schema` publishes both.
 
 Parsing is pydantic's (its Rust JSON parser bounds nesting and number sizes), so a hostile frame
 becomes a `ProtocolError` with a code and a one-line message, never an exception in the server.
@@ -148,20 +148,96 @@ def parse_message(text: str) -> Gamepad | Command | Ping | Hello:
         raise ProtocolError(code, _describe(exc, skip_tag=True)) from None
 
 
-def error(code: ErrorCode, message: str) -> dict:
-    return {"type": "error", "code": str(code), "message": message[:MAX_ERROR_TEXT]}
+# ----- what the server sends ---------------------------------------------------------------------
+class _Out(BaseModel):
+    model_config = ConfigDict(extra="forbid")
 
 
-def state_message(state: TeleopState, server_ms: float | None) -> dict:
-    """The wire form of a state (DESIGN.md's fields, plus the safety ones the README lists)."""
-    return {
-        "type": "state", "seq": state.seq, "joints": state.joints.tolist(),
-        "target": state.target.as_dict(), "pose": pose_dict(state.pose),
-        "reached": state.reached, "position_error": state.position_error,
-        "orientation_error": state.orientation_error, "solve_time_ms": state.solve_time_ms,
-        "status": state.status, "message": state.message, "mode": state.mode,
-        "speed": state.speed, "deadman": state.deadman, "estop": state.estop,
-        "estop_reason": state.estop_reason, "needs_rearm": state.needs_rearm,
-        "operator": state.operator, "sample_rate": state.sample_rate,
-        "client_time": state.client_time, "server_ms": server_ms,
-    }
+class PoseOut(_Out):
+    position: list[float] = Field(description="[x, y, z], metres, base frame.")
+    rpy: list[float] | None = Field(None, description="Intrinsic X-Y-Z roll, pitch, yaw, rad.")
+    quaternion: list[float] | None = Field(None, description="[w, x, y, z], w >= 0.")
+
+
+class StateMessage(_Out):
+    """One state of the session, sent to every client."""
+
+    type: Literal["state"] = "state"
+    seq: int = Field(description="The newest sample applied (-1: none since control changed).")
+    joints: list[float] = Field(description="[d1 (m), th2..th6 (rad)], where the arm is.")
+    target: PoseOut = Field(description="What was asked (position only: no rpy / quaternion).")
+    pose: PoseOut = Field(description="Forward kinematics of `joints`: what the arm does.")
+    reached: bool
+    position_error: float = Field(description="|target - pose|, metres.")
+    orientation_error: float = Field(description="Geodesic angle target -> pose, radians.")
+    solve_time_ms: float = Field(description="IK time spent in this step.")
+    status: str = Field(description="Why the arm moves or not (`statuses` in the welcome).")
+    message: str = Field(description="What the status means and what to do.")
+    mode: Literal["rate", "absolute"]
+    speed: Literal["slow", "normal", "fast"]
+    deadman: bool = Field(description="The deadman as the server last saw it.")
+    estop: bool = Field(description="The e-stop is latched.")
+    estop_reason: str | None = Field(description="Why it latched (null when not latched).")
+    needs_rearm: bool = Field(description="The deadman must be released and pressed again.")
+    operator: str | None = Field(description="client_id of the operator, null for nobody.")
+    sample_rate: float = Field(description="Position-pad samples/s over the last second.")
+    client_time: float | None = Field(description="`t` of the newest sample, echoed back.")
+    server_ms: float | None = Field(description="Receipt of the newest sample -> this state.")
+
+    @classmethod
+    def of(cls, state: TeleopState, server_ms: float | None) -> StateMessage:
+        """From the session's typed record (trusted: built without re-validation)."""
+        return cls.model_construct(
+            seq=state.seq, joints=state.joints.tolist(),
+            target=PoseOut.model_construct(**state.target.as_dict()),
+            pose=PoseOut.model_construct(**pose_dict(state.pose)), reached=state.reached,
+            position_error=state.position_error, orientation_error=state.orientation_error,
+            solve_time_ms=state.solve_time_ms, status=state.status, message=state.message,
+            mode=state.mode, speed=state.speed, deadman=state.deadman, estop=state.estop,
+            estop_reason=state.estop_reason, needs_rearm=state.needs_rearm,
+            operator=state.operator, sample_rate=state.sample_rate,
+            client_time=state.client_time, server_ms=server_ms)
+
+
+class StatusInfo(_Out):
+    level: Literal["stop", "warn", "ok", "idle"]
+    label: str
+
+
+class Welcome(_Out):
+    type: Literal["welcome"] = "welcome"
+    role: Literal["operator", "observer"]
+    client_id: str
+    robot: dict = Field(description="The robot model (the fields of GET /robot).")
+    mapping: dict = Field(description="The pad mapping: which button and axis does what.")
+    stale_after_ms: float = Field(description="Silence after which the link is stale.")
+    takeover_after_ms: float = Field(description="Staleness after which control may be taken.")
+    observer_rate_hz: float = Field(description="States per second an observer gets at most.")
+    statuses: dict[str, StatusInfo] = Field(description="Every status in precedence order.")
+    state: StateMessage
+
+
+class ErrorMessage(_Out):
+    type: Literal["error"] = "error"
+    code: ErrorCode
+    message: str = Field(max_length=MAX_ERROR_TEXT)
+
+
+class Pong(_Out):
+    type: Literal["pong"] = "pong"
+    t: float | None = Field(description="The ping's `t`, echoed back.")
+    server_time: float = Field(description="The server's clock (Unix seconds).")
+
+
+ServerMessage = Welcome | StateMessage | ErrorMessage | Pong
+
+
+def error(code: ErrorCode, message: str) -> str:
+    return ErrorMessage(code=code, message=message[:MAX_ERROR_TEXT]).model_dump_json()
+
+
+def json_schema() -> dict:
+    """The protocol as JSON Schema (GET /schema/teleop): what clients send and receive."""
+    client = TypeAdapter(Annotated[ClientMessage, Field(discriminator="type")])
+    server = TypeAdapter(Annotated[ServerMessage, Field(discriminator="type")])
+    return {"client_to_server": client.json_schema(), "server_to_client": server.json_schema()}

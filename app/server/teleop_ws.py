@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import secrets
 import time
@@ -51,28 +50,28 @@ class Closing(Exception):
         self.code = code
 
 
-def _text(message: dict) -> str:
-    return json.dumps(message)
-
-
-def _error(code: ErrorCode, message: str) -> str:
-    return _text(protocol.error(code, message))
+_error = protocol.error
 
 
 def _welcome(st: Station, client_id: str, role: str, session: TeleopSession) -> str:
     """Built on the control thread, so its state is in order with the published ones."""
     c = session.config
-    return _text({"type": "welcome", "role": role, "client_id": client_id,
-                  "robot": st.robot.as_dict(), "mapping": c.mapping.as_dict(),
-                  "stale_after_ms": 1000 * c.stale_after,
-                  "takeover_after_ms": 1000 * c.takeover_after,
-                  "observer_rate_hz": OBSERVER_RATE, "statuses": status_table(),
-                  "state": protocol.state_message(session.state(), None)})
+    return protocol.Welcome(
+        role=role, client_id=client_id, robot=st.robot.as_dict(), mapping=c.mapping.as_dict(),
+        stale_after_ms=1000 * c.stale_after, takeover_after_ms=1000 * c.takeover_after,
+        observer_rate_hz=OBSERVER_RATE, statuses=status_table(),
+        state=protocol.StateMessage.of(session.state(), None)).model_dump_json()
 
 
 def _count_clients(st: Station) -> None:
     for role in ("operator", "observer"):
         st.metrics.active_clients.labels(role=role).set(st.hub.count(role))
+
+
+@router.get("/schema/teleop", tags=["teleop"], summary="The teleop websocket protocol as JSON Schema")
+async def teleop_schema() -> dict:
+    """Every message a client may send and every message the server sends on /ws/teleop."""
+    return protocol.json_schema()
 
 
 @router.websocket("/ws/teleop")
@@ -214,7 +213,7 @@ async def _serve(st: Station, client: Client) -> None:
             elif isinstance(msg, Command):
                 await _on_command(st, client, msg)
             elif isinstance(msg, Ping):
-                client.send(_text({"type": "pong", "t": msg.t, "server_time": time.time()}))
+                client.send(protocol.Pong(t=msg.t, server_time=time.time()).model_dump_json())
             else:
                 raise ProtocolError(ErrorCode.bad_message, "hello was already done")
         except ProtocolError as exc:

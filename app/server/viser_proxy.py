@@ -1,6 +1,7 @@
 """The viser client under /viser/ on the FastAPI port: its page from the wheel, its websocket
 proxied to the viser server bound to 127.0.0.1 (viser has no authentication of its own, so the
-FastAPI app is the only door, and it checks the browser's Origin as the teleop socket does). The browser asks for subprotocol viser-v<version>; the proxy
+FastAPI app is the only door, and it checks the browser's Origin as the teleop socket does).
+The browser asks for subprotocol viser-v<version>; the proxy
 accepts with the same one and opens the upstream connection with it, or viser closes (1002).
 """
 

@@ -1,0 +1,95 @@
+"""The teleop protocol: parsing of client frames, the published schema against real messages, and
+the README's protocol section against the models."""
+
+import json
+import re
+from pathlib import Path
+
+import httpx
+import jsonschema
+import pytest
+from teleop_client import DEADMAN, Pad, operator_pad
+
+from app.server import protocol
+from app.server.protocol import ErrorCode, Gamepad, ProtocolError
+
+README = (Path(__file__).parents[1] / "README.md").read_text()
+
+
+def test_buttons_in_every_browser_format_and_axes_clamped():
+    msg = protocol.parse_message(json.dumps({
+        "type": "gamepad", "seq": 3, "axes": [2.0, -0.5, 1],
+        "buttons": [{"pressed": True, "value": 1.0}, {"value": 0.7}, 0.2, True,
+                    {"pressed": False, "touched": True}, 1]}))
+    assert isinstance(msg, Gamepad)
+    s = msg.sample()
+    assert s.axes == (1.0, -0.5, 1.0)
+    assert s.pressed == (True, True, False, True, False, True)
+    assert s.axis(7) == 0.0 and not s.button(30)
+
+
+@pytest.mark.parametrize("msg, code, where", [
+    ({"type": "gamepad", "seq": -1, "axes": [], "buttons": []}, "bad_sample", "seq"),
+    ({"type": "gamepad", "seq": True, "axes": [], "buttons": []}, "bad_sample", "seq"),
+    ({"type": "gamepad", "seq": 1, "axes": "x", "buttons": []}, "bad_sample", "axes"),
+    ({"type": "gamepad", "seq": 1, "axes": [0] * 40, "buttons": []}, "bad_sample", "axes"),
+    ({"type": "gamepad", "seq": 1, "axes": [], "buttons": ["on"]}, "bad_sample", "buttons.0"),
+    ({"type": "gamepad", "seq": 1, "axes": [], "buttons": [], "pad": 3}, "bad_sample", "pad"),
+    ({"type": "gamepad", "seq": 1, "axes": [], "buttons": [], "t": "now"}, "bad_sample", "t"),
+    ({"type": "command", "action": "fly"}, "bad_command", "action"),
+    ({"type": "command", "action": "take", "token": "x" * 300}, "bad_command", "token"),
+    ({"type": "ping", "t": "soon"}, "bad_message", "t"),
+    ({"kind": "gamepad"}, "bad_message", ""),
+])
+def test_bad_frames_name_the_code_and_the_field(msg, code, where):
+    with pytest.raises(ProtocolError) as err:
+        protocol.parse_message(json.dumps(msg))
+    assert err.value.code == code
+    assert where in str(err.value)
+
+
+def test_nan_is_not_json():
+    with pytest.raises(ProtocolError) as err:
+        protocol.parse_message('{"type": "gamepad", "seq": 1, "axes": [NaN], "buttons": []}')
+    assert err.value.code in (ErrorCode.bad_json, ErrorCode.bad_sample)
+
+
+def test_real_messages_validate_against_the_published_schema(server):
+    schema = httpx.get(server.url + "/schema/teleop", timeout=10).json()
+    validate = jsonschema.Draft202012Validator(schema["server_to_client"]).validate
+    client = jsonschema.Draft202012Validator(schema["client_to_server"])
+    pad = operator_pad(server)
+    try:
+        validate(pad.first)
+        state = pad.sample((0.4, 0, 0, 0), (DEADMAN,))
+        validate(state)
+        pad.ws.send(json.dumps({"type": "ping", "t": 5}))
+        validate(pad.recv_until(lambda m: m["type"] == "pong"))
+        pad.ws.send("not json")
+        validate(pad.recv_until(lambda m: m["type"] == "error"))
+        observer = Pad(server, role="observer")
+        validate(observer.first)
+        observer.close()
+    finally:
+        pad.close()
+    sample = {"type": "gamepad", "seq": 1, "axes": [0.1], "buttons": [{"pressed": True}, 0.3]}
+    client.validate(sample)
+    client.validate({"type": "command", "action": "mode", "value": "absolute"})
+    assert not client.is_valid({"type": "command", "action": "fly"})
+
+
+def _readme_fields(item: str) -> set[str]:
+    """The quoted field names in an item of the README's websocket section."""
+    section = README[README.index("## Teleop websocket"):README.index("## Command line")]
+    text = section[section.index(item):]
+    text = text[:text.index("\n4.") if item.startswith("3.") else text.index("\n2.")]
+    return set(re.findall(r'"([a-z_]+)"', text))
+
+
+def test_the_readme_lists_exactly_the_state_and_welcome_fields_and_the_error_codes():
+    assert _readme_fields("3. Everyone receives") - {"type", "state"} == \
+        set(protocol.StateMessage.model_fields) - {"type"}
+    welcome = set(protocol.Welcome.model_fields) - {"type"}
+    assert welcome <= _readme_fields("1. `{\"type\": \"hello\"")
+    section = README[README.index("4. Error codes"):README.index("## Command line")]
+    assert set(re.findall(r"`([a-z_]+)`", section)) == {c.value for c in ErrorCode}
