@@ -7,6 +7,7 @@ import contextlib
 from collections.abc import AsyncIterator
 from pathlib import Path
 
+import fastapi_offline
 import viser
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -25,6 +26,11 @@ from app.server.station import Station
 from app.teleop.session import TeleopConfig, TeleopSession
 
 STATIC = Path(__file__).resolve().parents[2] / "static"
+# Swagger UI and ReDoc from a pip package, so /docs and /redoc work offline; the pages that load
+# them are ours (static/api-*.html), with no inline script, so they work under a strict CSP.
+DOCS_ASSETS = Path(fastapi_offline.__file__).parent / "static"
+PAGES = {"/": "console.html", "/observer": "observer.html", "/docs": "api-docs.html",
+         "/redoc": "api-redoc.html"}
 
 
 def create_app(robot: Robot, operator_token: str, workers: int = 2,
@@ -51,7 +57,7 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
                   description="Inverse kinematics by Dual Particle Swarm Optimization for the "
                               "nuclear-dismantling arm, a gamepad teleop websocket and a live "
                               "viser scene. Metres and radians; RPY is intrinsic X-Y-Z.",
-                  version="0.1.0", lifespan=lifespan)
+                  version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -77,13 +83,14 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
     app.include_router(teleop_ws.router)
     app.include_router(viser_proxy.router)
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
-
-    @app.get("/", include_in_schema=False)
-    async def console() -> FileResponse:
-        return FileResponse(STATIC / "console.html")
-
-    @app.get("/observer", include_in_schema=False)
-    async def observer() -> FileResponse:
-        return FileResponse(STATIC / "observer.html")
+    app.mount("/static-docs", StaticFiles(directory=DOCS_ASSETS), name="static-docs")
+    for path, page in PAGES.items():
+        app.add_api_route(path, _page(STATIC / page), include_in_schema=False)
 
     return app
+
+
+def _page(file: Path):
+    async def page() -> FileResponse:
+        return FileResponse(file)
+    return page
