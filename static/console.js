@@ -13,6 +13,7 @@ import { PadView } from "./js/pad-view.js";
 import { deadmanView, StatusBanner } from "./js/status-banner.js";
 import { Telemetry } from "./js/telemetry.js";
 import { store, takeTokenFromUrl } from "./js/token.js";
+import { loadViewer } from "./js/viewer-frame.js";
 
 const TOKEN_KEY = "dpso-teleop.operator-token";
 const SEND_HZ = 60;
@@ -268,6 +269,7 @@ const { token, fromUrl } = takeTokenFromUrl(TOKEN_KEY);
 ui.token.value = token;
 padView.buildMapping(mapping);
 banner.showOffline("connecting to the station…");
+loadViewer($("#viewport"));
 refreshControls(true);
 loop.start();
 setInterval(() => drawInputs(performance.now()), 1000 / UI_HZ);

@@ -9,6 +9,7 @@ import { TeleopLink } from "./js/link.js";
 import { deadmanView, StatusBanner } from "./js/status-banner.js";
 import { Telemetry } from "./js/telemetry.js";
 import { store, takeTokenFromUrl } from "./js/token.js";
+import { loadViewer } from "./js/viewer-frame.js";
 
 const TOKEN_KEY = "dpso-teleop.viewer-token";
 const PLOT_HZ = 5;
@@ -117,4 +118,5 @@ setInterval(() => {
 const { token, fromUrl } = takeTokenFromUrl(TOKEN_KEY);
 $("#token").value = token;
 banner.showOffline("connecting to the station…");
+loadViewer($("#viewport"));
 link.connect("observer", fromUrl ? token : "");
