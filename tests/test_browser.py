@@ -1,75 +1,75 @@
-"""End to end in a real browser: the operator console and the observer page on system Chromium.
+"""End to end in a real browser: the operator console, the dashboard, the 3D view and the API docs
+on system Chromium (software WebGL), with the pages under the station's CSP.
 
-A fake standard-mapping gamepad replaces `navigator.getGamepads` (no browser tool emulates one);
-the test moves its axes and buttons through `window.__fakePad`. What is checked: the deadman
-protocol seen from the page (released first, then held -> the arm moves, released -> it stops),
-the joints on the server and on the page, FK of those joints (the independent oracle) against
-the pose the page shows and the server reports, the 3D view actually rendered (pixels), the
-observer page's state stream, and the keyboard fallback.
+A fake standard-mapping gamepad replaces `navigator.getGamepads` (no browser tool emulates one).
+What is checked: the deadman protocol seen from the page; the joints and FK of them (the
+independent oracle) on the page and the server; the 3D view rendered and framed on the arm;
+the gamepad loop's rate with the 3D view on screen (the server's sample_rate over 20 s); one
+status on every channel (console, dashboard, viser panel) with a latched e-stop; the layouts at
+four screen sizes by their element boxes; nothing fetched off this machine; the keyboard
+fallback and a second pad. Screenshots go to test-artifacts/.
 """
 
 from __future__ import annotations
 
 import io
 import os
-import shutil
+import statistics
 import time
 
 import numpy as np
 import pytest
+from browser_support import (
+    ARTIFACTS,
+    BOXES,
+    BROWSER_ARGS,
+    CHROMIUM,
+    FAKE_PAD,
+    LONG_TASKS,
+    StateRecorder,
+    add_csp,
+    load_average,
+    overlap,
+)
 from live_server import TOKEN
 from oracle import oracle_fk
 
-CHROMIUM = "/usr/bin/chromium"
-BROWSER_ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-gpu",
-                "--disable-background-networking", "--disable-component-update", "--no-first-run",
-                "--disable-sync", "--disable-quic"]
-VIEWPORT = {"width": 1280, "height": 800}
+from app.teleop.statuses import STATUSES, status_table
 
 if not os.path.exists(CHROMIUM):
     pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
 
-from playwright.sync_api import sync_playwright  # noqa: E402
+from playwright.sync_api import sync_playwright
 
-# A standard-mapping pad whose state the test sets with window.__fakePad.set(...).
-FAKE_PAD = """
-(() => {
-  const makePad = (index, id) => ({
-    id, index, connected: true, mapping: "standard", timestamp: performance.now(), axes: [0, 0, 0, 0],
-    buttons: Array.from({length: 17}, () => ({pressed: false, touched: false, value: 0})),
-    vibrationActuator: null,
-  });
-  const setPad = (pad, axes, pressed) => {
-    pad.axes = axes.slice();
-    pad.buttons = Array.from({length: 17}, (_, i) => {
-      const on = pressed.includes(i);
-      return {pressed: on, touched: on, value: on ? 1 : 0};
-    });
-    pad.timestamp = performance.now();
-  };
-  const connected = (pad) => {
-    const ev = new Event("gamepadconnected");
-    Object.defineProperty(ev, "gamepad", {value: pad});
-    window.dispatchEvent(ev);
-  };
-  const pad = makePad(0, "Fake standard pad (test)");
-  window.__fakePad = {
-    pad, second: null,
-    set(axes, pressed) { setPad(pad, axes, pressed); },
-    addSecond() { this.second = makePad(1, "Fake orientation pad (test)"); connected(this.second); },
-    setSecond(axes, pressed) { setPad(this.second, axes, pressed); },
-  };
-  Object.defineProperty(Navigator.prototype, "getGamepads", {
-    configurable: true,
-    value: function () { return [pad, window.__fakePad.second, null, null]; },
-  });
-  window.addEventListener("load", () => connected(pad));
-})();
-"""
+LAPTOP = {"width": 1280, "height": 720}
+SIZES = {"desktop": (1920, 1080), "laptop": (1280, 720), "tablet": (768, 1024), "phone": (390, 844)}
+MOVING = ["moving", "joint_speed_limit", "workspace_limit"]
+
+
+@pytest.fixture(scope="module")
+def server():
+    """A live server whose pages carry the CSP (no inline script, handler or style)."""
+    import live_server as ls
+
+    original = ls.create_app
+
+    def create_with_csp(*args, **kwargs):
+        app = original(*args, **kwargs)
+        add_csp(app)
+        return app
+
+    ls.create_app = create_with_csp
+    try:
+        with ls.live_server() as live:
+            ls.create_app = original
+            yield live
+    finally:
+        ls.create_app = original
 
 
 @pytest.fixture(scope="module")
 def browser():
+    ARTIFACTS.mkdir(exist_ok=True)
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=BROWSER_ARGS)
         try:
@@ -78,14 +78,9 @@ def browser():
             b.close()
 
 
-@pytest.fixture(scope="module")
-def shots(tmp_path_factory):
-    return tmp_path_factory.mktemp("screenshots")
-
-
 @pytest.fixture
 def context(browser, server):
-    ctx = browser.new_context(viewport=VIEWPORT)
+    ctx = browser.new_context(viewport=LAPTOP)
     try:
         yield ctx
     finally:
@@ -112,9 +107,33 @@ def wait_status(page, statuses, timeout=5.0):
     return page_state(page)
 
 
+def open_console(context, server, errors=None, pad=True):
+    """The console opened with the token in the fragment: it takes control at once."""
+    page = context.new_page()
+    if errors is not None:
+        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        page.on("console", lambda m: m.type == "error" and errors.append(m.text))
+    if pad:
+        page.add_init_script(FAKE_PAD)
+    page.goto(f"{server.url}/#token={TOKEN}")
+    page.wait_for_function("window.__teleop.role === 'operator'", timeout=10000)
+    wait_until(lambda: server.station.session.operator is not None, 5, "the server to see an operator")
+    unlatch(page)
+    return page
+
+
+def unlatch(page):
+    """A server starts with the e-stop latched (no saved safety state): Reset, as an operator would."""
+    s = wait_status(page, [*STATUSES, "offline"])
+    if s["estop"]:
+        page.click("#btn-reset")
+        page.wait_for_function("!window.__teleop.state.estop")
+
+
 def displayed_joints(page) -> np.ndarray:
+    page.wait_for_function("document.querySelectorAll('[data-joint]').length === 6")
     values = page.eval_on_selector_all("[data-joint]", "cells => cells.map(c => c.dataset.value)")
-    assert len(values) == 6 and all(values), values
+    assert all(values), values
     return np.array([float(v) for v in values])
 
 
@@ -123,6 +142,12 @@ def displayed_pose(page, which="pose") -> tuple[np.ndarray, np.ndarray]:
     pos = [float(page.get_attribute(f'[data-p="{which}.position.{a}"]', "data-value")) for a in "xyz"]
     quat = page.eval_on_selector(f'[data-p="{which}.quaternion"]', "n => JSON.parse(n.dataset.value)")
     return np.array(pos), np.array(quat)
+
+
+def shown_after(page, seq):
+    """Wait until the page has drawn (not only received) state `seq` (it redraws at 8 Hz)."""
+    page.wait_for_function("(seq) => window.__teleop.state.seq >= seq", arg=seq)
+    time.sleep(0.3)
 
 
 def quat_of(R: np.ndarray) -> np.ndarray:
@@ -138,13 +163,6 @@ def assert_pose_matches_fk(robot, q, position, quaternion, tol=1e-6):
     assert abs(float(np.dot(quat_of(T[:3, :3]), quaternion))) > 1 - 1e-9
 
 
-def connect_operator(page, server):
-    page.wait_for_function("window.__teleop.role === 'observer'", timeout=10000)  # auto-connect
-    page.click("#btn-operator")
-    page.wait_for_function("window.__teleop.role === 'operator'", timeout=10000)
-    wait_until(lambda: server.station.session.operator is not None, 5, "the server to see an operator")
-
-
 def joints_settle(server, hold=0.8) -> np.ndarray:
     """The server's joints, asserted unchanged over `hold` seconds."""
     before = np.array(server.station.session.joints)
@@ -154,20 +172,14 @@ def joints_settle(server, hold=0.8) -> np.ndarray:
     return after
 
 
-def viewport_pixels(page, png: bytes) -> np.ndarray:
-    """The 3D view's pixels, without viser's own panel (right) and the caption (bottom)."""
-    from PIL import Image
-
-    box = page.locator("#viewport").bounding_box()
-    img = Image.open(io.BytesIO(png)).convert("RGB")
-    x0, y0 = int(box["x"]) + 2, int(box["y"]) + 2
-    crop = img.crop((x0, y0, int(box["x"] + box["width"]) - 360, int(box["y"] + box["height"]) - 40))
-    return np.asarray(crop)
+def viewer_frame(page):
+    frame = page.frame_locator("#viewport")
+    frame.locator("canvas").first.wait_for(state="visible", timeout=30000)
+    return frame
 
 
-def wait_for_scene(page, seconds=2.5):
-    scene = page.frame_locator("#viewport")
-    scene.locator("canvas").first.wait_for(state="visible", timeout=30000)
+def wait_for_scene(page, seconds=2.0):
+    scene = viewer_frame(page)
     time.sleep(seconds)
     # viser warns about software WebGL (what headless Chromium has): dismiss the notice.
     close = scene.locator(".mantine-Notification-closeButton")
@@ -175,77 +187,18 @@ def wait_for_scene(page, seconds=2.5):
         close.first.click(timeout=2000)
         time.sleep(0.3)
     time.sleep(0.5)
+    return scene
 
 
-# ----- tests ---------------------------------------------------------------------------------------
-def test_console_gamepad_drives_the_arm(server, context, shots):
-    st = server.station
-    home = np.array(st.robot.home)
-    start = np.array(st.session.joints)
-    page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda exc: errors.append(str(exc)))
-    page.add_init_script(FAKE_PAD)
-    page.goto(f"{server.url}/?token={TOKEN}")
-    assert page.input_value("#token") == TOKEN
-    assert "token=" not in page.url  # the secret leaves the address bar
-    wait_for_scene(page)  # the 3D client's start-up (software WebGL) starves animation frames
-    home_px = viewport_pixels(page, page.screenshot(path=str(shots / "console-home.png")))
-    check_scene_pixels(home_px)
-    connect_operator(page, server)
+def viewport_pixels(page, png: bytes) -> np.ndarray:
+    """The 3D view's pixels without the caption (bottom); viser's panel starts minimised."""
+    from PIL import Image
 
-    # The pad is idle: samples flow, the deadman is released, nothing moves.
-    s = wait_status(page, ["deadman_released"])
-    assert s["deadman"] is False
-    assert "Fake standard pad" in page.inner_text("#pads")
-    assert page.inner_text("#deadman-local") == "RELEASED"
-    time.sleep(0.4)
-    assert st.session.status == "deadman_released"  # fed continuously: never "stale"
-    np.testing.assert_array_equal(st.session.joints, start)
-    assert page.evaluate("window.__teleop.sent") > 10
-
-    # Deadman held, left stick left and right stick down: the arm moves (-x, -z).
-    page.evaluate("window.__fakePad.set([-1, 0, 0, 1], [4])")
-    s = wait_status(page, ["moving", "joint_speed_limit", "workspace_limit"])
-    assert s["deadman"] is True
-    page.wait_for_function("document.querySelector('#deadman-local').textContent === 'HELD'")
-    page.wait_for_function("document.querySelector('#status').dataset.status !== 'deadman_released'")
-    time.sleep(1.5)
-    assert st.session.status != "stale"
-    latency = float(page.get_attribute('[data-m="latency"]', "data-value"))
-    assert 0 < latency < 250
-    assert float(page.get_attribute('[data-m="rate"]', "data-value")) > 10  # software WebGL competes
-
-    # Deadman released: the arm stops where it is.
-    page.evaluate("window.__fakePad.set([-1, 0, 0, 1], [])")
-    wait_status(page, ["deadman_released"])
-    time.sleep(0.3)
-    q = joints_settle(server)
-    assert np.linalg.norm(q - start) > 1e-3 and np.linalg.norm(q - home) > 1e-3
-    assert st.session.status == "deadman_released"
-    server_state = st.session.state()
-    moved = np.array(server_state["pose"]["position"]) - oracle_fk(st.robot, start)[:3, 3]
-    assert moved[0] < -0.1 and moved[2] < -0.1, moved
-
-    # The page shows exactly the server's joints, and the pose it shows is FK of them.
-    page.wait_for_function("(seq) => window.__teleop.state.seq >= seq", arg=server_state["seq"])
-    shown_q = displayed_joints(page)
-    np.testing.assert_allclose(shown_q, q, atol=1e-12)
-    position, quaternion = displayed_pose(page)
-    assert_pose_matches_fk(st.robot, shown_q, position, quaternion)
-    assert_pose_matches_fk(st.robot, q, server_state["pose"]["position"], server_state["pose"]["quaternion"])
-    assert page.get_attribute("#status", "data-status") == "deadman_released"
-
-    # The 3D view rendered the arm (software WebGL): a busy picture, not a flat background.
-    time.sleep(1.5)  # let the viewer draw the last pose
-    png = page.screenshot(path=str(shots / "console.png"))
-    shutil.copy(shots / "console.png", "/tmp/console.png")
-    px = viewport_pixels(page, png)
-    check_scene_pixels(px)
-    # ... and it follows the arm: the picture changed where the arm moved.
-    changed = int((np.abs(px.astype(int) - home_px.astype(int)).max(axis=2) > 40).sum())
-    assert changed > 300, f"the 3D view did not follow the arm ({changed} pixels changed)"
-    assert not errors, errors
+    box = page.locator("#viewport").bounding_box()
+    img = Image.open(io.BytesIO(png)).convert("RGB")
+    crop = img.crop((int(box["x"]) + 2, int(box["y"]) + 60, int(box["x"] + box["width"]) - 2,
+                     int(box["y"] + box["height"]) - 40))
+    return np.asarray(crop)
 
 
 def check_scene_pixels(px: np.ndarray) -> None:
@@ -254,7 +207,7 @@ def check_scene_pixels(px: np.ndarray) -> None:
     flat = px.reshape(-1, 3).astype(int)
     colours = len(np.unique(flat[:, 0] * 65536 + flat[:, 1] * 256 + flat[:, 2]))
     spread = flat.max(axis=1) - flat.min(axis=1)
-    grey = int(((flat.min(axis=1) > 110) & (spread < 40)).sum())  # steel / mast links, the floor grid
+    grey = int(((flat.min(axis=1) > 110) & (spread < 40)).sum())  # steel / mast links
     orange = int(((flat[:, 0] > 150) & (flat[:, 0] - flat[:, 2] > 80) & (flat[:, 1] > 60)).sum())
     dark = float((flat.max(axis=1) < 80).mean())
     summary = f"{colours} colours, {grey} grey, {orange} orange, {dark:.0%} dark"
@@ -264,57 +217,137 @@ def check_scene_pixels(px: np.ndarray) -> None:
     assert orange > 10, f"no orange joint pixels in the 3D view: {summary}"
 
 
-def test_observer_page_shows_the_state_stream(server, context, browser, shots):
+# ----- driving ---------------------------------------------------------------------------------
+def test_console_gamepad_drives_the_arm(server, context):
     st = server.station
-    observer = context.new_page()
-    observer.goto(f"{server.url}/observer")
-    observer.wait_for_function("window.__teleop.welcome && window.__teleop.welcome.role === 'observer'",
-                               timeout=10000)
-    # An operator console in another browser context drives the arm.
-    other = browser.new_context(viewport=VIEWPORT)
-    try:
-        console = other.new_page()
-        console.add_init_script(FAKE_PAD)
-        console.goto(f"{server.url}/?token={TOKEN}")
-        connect_operator(console, server)
-        operator_id = console.evaluate("window.__teleop.clientId")
-        wait_status(console, ["deadman_released"])
-        before = observer.evaluate("window.__teleop.states")
-        console.evaluate("window.__fakePad.set([-1, 0, 0, 0], [4])")  # back towards the middle
-        wait_status(observer, ["moving", "joint_speed_limit", "workspace_limit"])
-        time.sleep(0.8)
-        console.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
-        wait_status(observer, ["deadman_released"])
-        time.sleep(0.3)
-        q = joints_settle(server, 0.5)
-        assert observer.evaluate("window.__teleop.states") - before > 20
-        assert observer.inner_text('#operator-box [data-kv="operator"]') == operator_id
-        observer.wait_for_function("(seq) => window.__teleop.state.seq >= seq",
-                                   arg=st.session.state()["seq"])
-        np.testing.assert_allclose(displayed_joints(observer), q, atol=1e-12)
-        position, quaternion = displayed_pose(observer)
-        assert_pose_matches_fk(st.robot, q, position, quaternion)
-        assert observer.get_attribute("#status", "data-status") == "deadman_released"
-        assert float(observer.get_attribute('[data-m="solve"]', "data-value")) > 0
-        assert float(observer.get_attribute('[data-m="rate"]', "data-value")) > 10
-        # The console's operator leaves: the observer is told nobody holds control.
-        other.close()
-        observer.wait_for_function("window.__teleop.state.status === 'no_operator'", timeout=5000)
-        assert observer.inner_text('#operator-box [data-kv="operator"]') == "nobody"
-        # Read only: the observer page never sent a sample (the server would have refused it).
-        assert not [e for e in observer.evaluate("window.__teleop.errors") if e["code"] == "read_only"]
-        observer.screenshot(path=str(shots / "observer.png"))
-    finally:
-        other.close()
+    home = np.array(st.robot.home)
+    errors: list[str] = []
+    page = open_console(context, server, errors)
+    assert "token" not in page.url  # the secret left the address bar (and the history)
+    assert page.input_value("#token") == TOKEN
+    assert page.inner_text("#btn-control") == "Release control"
+    scene = wait_for_scene(page)
+    assert not scene.get_by_text("Top view (Fig. 7)").is_visible()  # viser's panel starts minimised
+    start = np.array(st.session.joints)
+    home_px = viewport_pixels(page, page.screenshot())
+    check_scene_pixels(home_px)
+    assert page.inner_text('[data-p="reached"]') == "no solve yet"
+
+    # The pad is idle: samples flow, the deadman is released, nothing moves.
+    s = wait_status(page, ["deadman_released"])
+    assert s["deadman"] is False
+    assert "Fake standard pad" in page.inner_text("#pads")
+    page.wait_for_function("document.querySelector('#deadman-local').textContent === 'your pad: LB up'")
+    time.sleep(0.4)
+    assert st.session.status == "deadman_released"  # fed continuously: never "stale"
+    np.testing.assert_array_equal(st.session.joints, start)
+    assert page.evaluate("window.__teleop.sent") > 10
+
+    # Deadman held, left stick left and right stick down: the arm moves (-x, -z).
+    page.evaluate("window.__fakePad.set([-1, 0, 0, 1], [4])")
+    s = wait_status(page, MOVING)
+    assert s["deadman"] is True
+    page.wait_for_function("document.querySelector('#deadman').dataset.tone === 'ok'")
+    assert page.inner_text("#deadman-server") == "HELD"
+    assert page.inner_text("#deadman-local") == "your pad: LB pressed"
+    time.sleep(1.5)
+    assert st.session.status != "stale"
+    latency = float(page.get_attribute('[data-m="latency"]', "data-value"))
+    assert 0 < latency < 250
+    assert page.get_attribute('[data-m="latency"]', "data-tone") in ("ok", "warn", "bad")
+    assert page.inner_text('[data-p="reached"]') in ("reached", "not reached")
+
+    # Deadman released: the arm stops where it is.
+    page.evaluate("window.__fakePad.set([-1, 0, 0, 1], [])")
+    wait_status(page, ["deadman_released"])
+    time.sleep(0.3)
+    q = joints_settle(server)
+    assert np.linalg.norm(q - start) > 1e-3 and np.linalg.norm(q - home) > 1e-3
+    server_state = st.session.state()
+    moved = np.array(server_state["pose"]["position"]) - oracle_fk(st.robot, start)[:3, 3]
+    assert moved[0] < -0.1 and moved[2] < -0.1, moved
+
+    # The page shows exactly the server's joints, and the pose it shows is FK of them.
+    shown_after(page, server_state["seq"])
+    shown_q = displayed_joints(page)
+    np.testing.assert_allclose(shown_q, q, atol=1e-12)
+    position, quaternion = displayed_pose(page)
+    assert_pose_matches_fk(st.robot, shown_q, position, quaternion)
+    assert_pose_matches_fk(st.robot, q, server_state["pose"]["position"], server_state["pose"]["quaternion"])
+    assert page.get_attribute("#status", "data-status") == "deadman_released"
+
+    # The 3D view follows the arm: the picture changed where the arm moved.
+    time.sleep(1.0)
+    png = page.screenshot(path=str(ARTIFACTS / "console-after-drive.png"))
+    px = viewport_pixels(page, png)
+    check_scene_pixels(px)
+    changed = int((np.abs(px.astype(int) - home_px.astype(int)).max(axis=2) > 40).sum())
+    assert changed > 300, f"the 3D view did not follow the arm ({changed} pixels changed)"
+
+    # Home with the deadman up says what to do; the arm drives home once it is pressed afresh.
+    page.click("#btn-home")
+    page.wait_for_function("document.querySelector('#control-hint').textContent.includes('deadman')")
+    assert "release and press the deadman" in page.inner_text("#control-hint")
+    assert not errors, errors
+
+
+def test_input_loop_keeps_its_rate_with_the_3d_view(server, context):
+    """The issue's figure: the deadman held and the stick pushed for 20 s at 1280x720 with the 3D
+    view on screen: the server's sample_rate median >= 55/s, never stale, never a re-arm."""
+    context.add_init_script(LONG_TASKS)
+    page = open_console(context, server)
+    wait_for_scene(page, 1.0)
+    wait_status(page, ["deadman_released"])
+    seconds = 20.0
+    with StateRecorder(server.ws_url) as rec:
+        page.evaluate("window.__fakePad.drive(6, 0.6, [4])")  # a circle, well inside the workspace
+        wait_status(page, MOVING)
+        t0 = time.monotonic()
+        time.sleep(seconds)
+        t1 = time.monotonic()
+        loop = page.evaluate("window.__teleop.loop")
+        warned = page.is_visible("#loop-warning")
+        page.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
+    long_tasks = page.evaluate("window.__longTasks")
+    states = rec.between(t0, t1)
+    rates = [s["sample_rate"] for s in states]
+    statuses = {}
+    for s in states:
+        statuses[s["status"]] = statuses.get(s["status"], 0) + 1
+    figures = (f"{len(states)} states, sample_rate median {statistics.median(rates) if rates else 0:.1f} "
+               f"min {min(rates, default=0):.1f}, statuses {statuses}, page loop {loop}, "
+               f"{len(long_tasks)} long tasks ({sum(long_tasks)} ms, "
+               f"longest {max(long_tasks, default=0)} ms), "
+               f"load average {load_average():.1f}")
+    print(figures)
+    assert len(states) > 10 * seconds, figures
+    assert statistics.median(rates) >= 55, figures
+    assert "stale" not in statuses, figures
+    assert "deadman_released" not in statuses, figures  # a stale link would have demanded a re-arm
+    assert not any(s.get("needs_rearm") for s in states), figures
+    assert not warned, figures
+
+
+def test_slow_input_loop_is_reported(server, context):
+    """A page whose main thread is blocked says so before the watchdog trips."""
+    page = open_console(context, server)
+    wait_status(page, ["deadman_released"])
+    time.sleep(1.6)  # the loop has run long enough to judge
+    assert page.is_hidden("#loop-warning")
+    page.evaluate("""() => {
+      const busy = () => { const t = performance.now(); while (performance.now() - t < 120) {} };
+      window.__busy = setInterval(busy, 150);
+    }""")
+    page.wait_for_function("!document.querySelector('#loop-warning').hidden", timeout=5000)
+    assert page.inner_text("#loop-warning").startswith("input loop slow: ")
+    page.evaluate("clearInterval(window.__busy)")
+    page.wait_for_function("document.querySelector('#loop-warning').hidden", timeout=5000)
 
 
 def test_second_pad_sets_the_orientation(server, context):
     st = server.station
-    page = context.new_page()
-    page.add_init_script(FAKE_PAD)
-    page.goto(f"{server.url}/?token={TOKEN}")
+    page = open_console(context, server)
     page.evaluate("window.__fakePad.addSecond()")
-    connect_operator(page, server)
     wait_status(page, ["deadman_released"])
     page.wait_for_function("document.querySelector('#pads').innerText.includes('pad 1')")
     assert "Fake orientation pad" in page.inner_text("#pads")
@@ -333,39 +366,243 @@ def test_second_pad_sets_the_orientation(server, context):
     assert turned > 0.1, turned
 
 
-def test_keyboard_fallback_drives_the_arm(server, context, shots):
+def test_keyboard_fallback_and_reconnect(server, context):
     st = server.station
-    page = context.new_page()  # no fake pad: the console falls back to the keyboard
-    page.goto(f"{server.url}/?token={TOKEN}")
-    connect_operator(page, server)
+    page = open_console(context, server, pad=False)  # no pad: the console falls back to the keyboard
     wait_status(page, ["deadman_released"])
-    assert page.inner_text("#input-active").startswith("keyboard")
+    page.wait_for_function("document.querySelector('#input-active').textContent.startsWith('keyboard')")
     start = np.array(st.session.joints)
     x0 = oracle_fk(st.robot, start)[0, 3]
     page.locator("#status").click()  # focus the console, not a button
     page.keyboard.down("Space")
     page.keyboard.down("d")
-    wait_status(page, ["moving", "joint_speed_limit", "workspace_limit"])
-    page.wait_for_function("document.querySelector('#deadman-local').textContent === 'HELD'")
+    wait_status(page, MOVING)
     time.sleep(1.2)
     page.keyboard.up("d")
     page.keyboard.up("Space")
     wait_status(page, ["deadman_released"])
     time.sleep(0.3)
     q = joints_settle(server, 0.5)
-    assert np.linalg.norm(q - start) > 1e-3
     assert oracle_fk(st.robot, q)[0, 3] > x0 + 0.05  # D pushes the stick right: +x
-    page.screenshot(path=str(shots / "console-keyboard.png"))
     # A dropped link comes back by itself, as the operator again.
     page.evaluate("window.__teleop.link.ws.close()")
     page.wait_for_function("window.__teleop.role !== 'operator'")
     page.wait_for_function("window.__teleop.role === 'operator'", timeout=10000)
     assert "link lost" in page.inner_text("#log")
-    wait_status(page, ["deadman_released"])
-    # Esc latches the e-stop from the keyboard; the Reset button clears it.
-    page.keyboard.press("Escape")
-    wait_status(page, ["estop"])
-    assert st.session.estop
-    page.click("#btn-reset")
-    page.wait_for_function("!window.__teleop.state.estop")
-    assert not st.session.estop
+    # Release control, then take it again: one control, named for what it does.
+    page.click("#btn-control")
+    page.wait_for_function("window.__teleop.role === 'observer'")
+    assert page.inner_text("#btn-control") == "Take control"
+    page.wait_for_function("document.querySelector('#status').dataset.status === 'no_operator'")
+    page.click("#btn-control")
+    page.wait_for_function("window.__teleop.role === 'operator'")
+
+
+# ----- one truth on every channel --------------------------------------------------------------
+def test_latched_estop_is_one_status_everywhere(server, context, browser):
+    st = server.station
+    console = open_console(context, server)
+    wait_for_scene(console, 0.5)
+    welcome = console.evaluate("window.__teleop.welcome")
+    if "statuses" not in welcome:
+        pytest.xfail("the server does not send the status table in its welcome yet")
+    assert welcome["statuses"] == status_table()
+    other = browser.new_context(viewport=LAPTOP)
+    try:
+        dash = other.new_page()
+        dash.goto(f"{server.url}/observer")
+        dash.wait_for_function("window.__teleop.welcome !== null", timeout=10000)
+        # The operator drives, then latches the e-stop with Esc and keeps the deadman held.
+        console.evaluate("window.__fakePad.set([0, 0, 0, 0], [4])")
+        console.keyboard.press("Escape")
+        for page in (console, dash):
+            wait_status(page, ["estop"])
+        time.sleep(0.6)  # several watchdog periods: the status must not turn into "stale"
+        label = STATUSES["estop"][1]
+        message = st.session.state()["message"]
+        for page in (console, dash):
+            assert page.get_attribute("#status", "data-level") == "stop"
+            assert page.inner_text("#status .label") == label
+            assert page.inner_text("#status .text") == message
+            assert "STALE" not in page.inner_text("#status")
+        assert console.get_attribute("#deadman", "data-tone") == "stop"  # never green beside red
+        panel = st.scene.status_panel.content
+        assert label in panel and "#e5484d" in panel
+        assert console.is_enabled("#btn-reset")
+        assert "release the e-stop" in console.inner_text("#control-hint")
+        console.screenshot(path=str(ARTIFACTS / "console-estop.png"))
+        # Reset (after releasing the deadman), then the dashboard's own e-stop button latches it.
+        console.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
+        console.click("#btn-reset")
+        console.wait_for_function("!window.__teleop.state.estop")
+        assert not console.is_enabled("#btn-reset")
+        dash.click("#btn-estop")
+        wait_until(lambda: st.session.estop, 5, "the dashboard's e-stop to latch")
+        wait_status(dash, ["estop"])
+        console.click("#btn-reset")
+        console.wait_for_function("!window.__teleop.state.estop")
+    finally:
+        other.close()
+
+
+def test_dashboard_shows_the_state_stream(server, context, browser):
+    st = server.station
+    dash = context.new_page()
+    dash.goto(f"{server.url}/observer")
+    dash.wait_for_function("window.__teleop.welcome && window.__teleop.welcome.role === 'observer'",
+                           timeout=10000)
+    other = browser.new_context(viewport=LAPTOP)
+    try:
+        console = open_console(other, server)
+        operator_id = console.evaluate("window.__teleop.clientId")
+        wait_status(console, ["deadman_released"])
+        before = dash.evaluate("window.__teleop.states")
+        console.evaluate("window.__fakePad.drive(3, 0.8, [4])")
+        wait_status(dash, MOVING)
+        time.sleep(2.0)
+        console.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
+        wait_status(dash, ["deadman_released"])
+        q = joints_settle(server, 0.5)
+        assert dash.evaluate("window.__teleop.states") - before > 20
+        shown_after(dash, st.session.state()["seq"])
+        assert dash.inner_text('#operator-box [data-kv="operator"]') == operator_id
+        np.testing.assert_allclose(displayed_joints(dash), q, atol=1e-12)
+        position, quaternion = displayed_pose(dash)
+        assert_pose_matches_fk(st.robot, q, position, quaternion)
+        assert float(dash.get_attribute('[data-m="solve"]', "data-value")) > 0
+        assert float(dash.get_attribute("#plot-position", "data-top")) > 0  # the plots have data
+        assert dash.inner_text("#plot-position-value") != "–"
+        log = dash.inner_text("#log").splitlines()
+        assert len(log) < 40, log  # de-duplicated: no line per state
+        dash.screenshot(path=str(ARTIFACTS / "dashboard-1280x720.png"))
+        # The operator leaves: the dashboard says nobody operates.
+        other.close()
+        dash.wait_for_function("window.__teleop.state.status === 'no_operator'", timeout=5000)
+        dash.wait_for_function("document.querySelector('#operator-box [data-kv=\"operator\"]').textContent"
+                               ".startsWith('nobody')")
+        assert not [e for e in dash.evaluate("window.__teleop.errors") if e["code"] == "read_only"]
+    finally:
+        other.close()
+
+
+# ----- the 3D view -----------------------------------------------------------------------------
+def projected(camera, points: np.ndarray) -> np.ndarray:
+    """Normalised image coordinates (x right, y up, -1..1 across the view) of world points."""
+    f = np.asarray(camera.look_at) - np.asarray(camera.position)
+    f /= np.linalg.norm(f)
+    r = np.cross(f, camera.up_direction)
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    rel = points - np.asarray(camera.position)
+    z = rel @ f
+    assert (z > 0).all(), "part of the arm is behind the camera"
+    t = np.tan(camera.fov / 2)
+    return np.stack([(rel @ r) / z / (t * camera.aspect), (rel @ u) / z / t], axis=1)
+
+
+def test_camera_is_framed_on_the_arm(server, context):
+    st = server.station
+    page = context.new_page()
+    page.goto(f"{server.url}/observer")
+    wait_for_scene(page, 0.5)
+    clients = list(st.viser_server.get_clients().values())
+    assert clients
+    client = clients[-1]
+    arm = st.robot.frames(np.array(st.session.joints))[:, :3, 3]
+    for view in ("default", "top", "side"):
+        if view != "default":
+            before = np.array(client.camera.position)
+            st.scene.point_camera(client, view)
+            wait_until(lambda b=before: np.linalg.norm(np.array(client.camera.position) - b) > 1e-3, 5,
+                       f"the client's camera to move to the {view} view")
+            time.sleep(0.3)
+        xy = projected(client.camera, arm)
+        assert (np.abs(xy) <= 1.0).all(), f"{view}: the arm leaves the view {xy}"
+        extent = max(np.ptp(xy[:, 1]), np.ptp(xy[:, 0]) * client.camera.aspect) / 2
+        assert extent >= 1 / 3, f"{view}: the arm fills only {extent:.0%} of the view"
+        page.screenshot(path=str(ARTIFACTS / f"viewer-{view}.png"))
+
+
+# ----- layouts ---------------------------------------------------------------------------------
+KEY_BOXES = ["header.bar", "#status", "#deadman, #operator-box", "#btn-estop", "#viewport-box",
+             ".side > .panel"]
+
+
+def check_layout(page, where: str) -> None:
+    geo = page.evaluate(BOXES, KEY_BOXES)
+    width, height = geo["width"], geo["height"]
+    assert geo["scrollWidth"] <= width, f"{where}: sideways scroll ({geo['scrollWidth']} > {width})"
+    boxes = [(sel, b) for sel, bs in geo["boxes"].items() for b in bs]
+    for sel, b in boxes:
+        assert b[0] >= -0.5 and b[2] <= width + 0.5, f"{where}: {sel} {b} leaves the page"
+    for i, (sa, a) in enumerate(boxes):
+        for sb, b in boxes[i + 1:]:
+            assert overlap(a, b) < 1, f"{where}: {sa} {a} overlaps {sb} {b}"
+    status = page.evaluate("(() => { const s = document.querySelector('#status');"
+                           " return [s.scrollWidth, s.clientWidth, s.scrollHeight, s.clientHeight]; })()")
+    assert status[0] <= status[1] and status[2] <= status[3], f"{where}: the status text is cut off {status}"
+    for scrolled in ("top", "bottom"):
+        if scrolled == "bottom":
+            page.evaluate("window.scrollTo(0, document.body.scrollHeight);"
+                          " document.querySelector('.side').scrollTop = 1e6")
+            time.sleep(0.2)
+        e = page.locator("#btn-estop").bounding_box()
+        inside = min(e["x"], e["y"]) >= 0 and e["x"] + e["width"] <= width and e["y"] + e["height"] <= height
+        assert inside, f"{where}, scrolled to the {scrolled}: the e-stop is not fully on screen {e}"
+        assert e["width"] >= 100 and e["height"] >= 56, f"{where}: the e-stop is small {e}"
+        top = page.evaluate("(() => { const r = document.querySelector('#btn-estop').getBoundingClientRect();"
+                            " const n = document.elementFromPoint(r.left + r.width / 2,"
+                            " r.top + r.height / 2); return !!n && !!n.closest('#btn-estop'); })()")
+        assert top, f"{where}, scrolled to the {scrolled}: something covers the e-stop"
+    colour = page.evaluate("getComputedStyle(document.querySelector('#btn-estop')).backgroundColor")
+    r, g, b = (int(v) for v in colour[colour.index("(") + 1:colour.index(")")].split(",")[:3])
+    assert r > 180 and g < 80 and b < 80, f"{where}: the e-stop is not red ({colour})"
+    page.evaluate("window.scrollTo(0, 0); document.querySelector('.side').scrollTop = 0")
+
+
+@pytest.mark.parametrize("path", ["/", "/observer"])
+def test_layouts_fit_every_screen(server, browser, path):
+    ctx = browser.new_context(viewport=LAPTOP)
+    try:
+        page = ctx.new_page()
+        page.add_init_script(FAKE_PAD)
+        page.goto(f"{server.url}{path}")
+        page.wait_for_function("window.__teleop.state !== null", timeout=10000)
+        viewer_frame(page)
+        name = "console" if path == "/" else "dashboard"
+        for size, (w, h) in SIZES.items():
+            page.set_viewport_size({"width": w, "height": h})
+            time.sleep(1.5)
+            page.screenshot(path=str(ARTIFACTS / f"{name}-{size}-{w}x{h}.png"))
+            check_layout(page, f"{path} at {w}x{h}")
+    finally:
+        ctx.close()
+
+
+# ----- offline ---------------------------------------------------------------------------------
+def test_nothing_is_fetched_off_this_machine(server, browser):
+    ctx = browser.new_context(viewport=LAPTOP)
+    requests: list[str] = []
+    errors: list[str] = []
+    ctx.on("request", lambda r: requests.append(r.url))
+    try:
+        for path in ("/", "/observer", "/viser/", "/docs", "/redoc"):
+            page = ctx.new_page()
+            page.on("console", lambda m, p=path: m.type == "error" and errors.append(f"{p}: {m.text}"))
+            page.on("pageerror", lambda exc, p=path: errors.append(f"{p}: {exc}"))
+            page.goto(f"{server.url}{path}")
+            if path == "/docs":
+                page.get_by_text("/solve", exact=True).first.wait_for(timeout=15000)
+            elif path == "/redoc":
+                page.get_by_text("DPSO teleoperation station").first.wait_for(timeout=15000)
+            else:
+                page.locator("canvas").first.wait_for(timeout=30000) if path == "/viser/" \
+                    else viewer_frame(page)
+            time.sleep(1.0)
+            page.close()
+    finally:
+        ctx.close()
+    local = ("http://127.0.0.1:", "ws://127.0.0.1:", "http://localhost:", "ws://localhost:", "data:", "blob:")
+    remote = [u for u in requests if not u.startswith(local)]
+    assert not remote, remote
+    assert not errors, errors

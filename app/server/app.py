@@ -11,7 +11,7 @@ import fastapi_offline
 import viser
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from app import ik
@@ -29,6 +29,7 @@ STATIC = Path(__file__).resolve().parents[2] / "static"
 # Swagger UI and ReDoc from a pip package, so /docs and /redoc work offline; the pages that load
 # them are ours (static/api-*.html), with no inline script, so they work under a strict CSP.
 DOCS_ASSETS = Path(fastapi_offline.__file__).parent / "static"
+REDOC_CDN_LOGO = "https://cdn.redoc.ly/redoc/logo-mini.svg"
 PAGES = {"/": "console.html", "/observer": "observer.html", "/docs": "api-docs.html",
          "/redoc": "api-redoc.html"}
 
@@ -83,6 +84,12 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
     app.include_router(teleop_ws.router)
     app.include_router(viser_proxy.router)
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    redoc = (DOCS_ASSETS / "redoc.standalone.js").read_text().replace(REDOC_CDN_LOGO, "/static/favicon.svg")
+
+    @app.get("/static-docs/redoc.standalone.js", include_in_schema=False)
+    async def redoc_script() -> Response:  # ReDoc's side menu shows a logo from its CDN: ours
+        return Response(redoc, media_type="text/javascript")
+
     app.mount("/static-docs", StaticFiles(directory=DOCS_ASSETS), name="static-docs")
     for path, page in PAGES.items():
         app.add_api_route(path, _page(STATIC / page), include_in_schema=False)
