@@ -15,8 +15,8 @@ Cost control. The server side: viser's property setters cost ~25 us each, so onl
 changed are written. The viewer side matters more: the 3D client renders on demand, one frame
 per batch of changes, and in a page that embeds it (the console) those frames share the page's
 main thread with the gamepad loop. So the arm is redrawn at most ARM_REFRESH_HZ times a second
-(the newest state waits in `_pending` and `flush()` writes it), the charts, trails and panel at
-most SLOW_REFRESH_HZ, and shadows are off. The control panel starts minimised: the view is for
+and the charts, trails and panel at most SLOW_REFRESH_HZ (the newest state waits and `flush()`
+writes it), and shadows are off. The control panel starts minimised: the view is for
 the arm; a viewer opens the panel with its button.
 """
 
@@ -122,7 +122,8 @@ class ArmScene:
         self._t0 = time.monotonic()
         self._last_slow = -math.inf
         self._last_arm = -math.inf
-        self._pending: dict | None = None
+        self._pending: dict | None = None  # the newest state the arm has not shown yet
+        self._pending_slow: dict | None = None  # ... that the trails, plots and panel have not
         self._written: dict[tuple[int, str], tuple] = {}
         self._desired: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
         self._actual: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
@@ -272,23 +273,17 @@ class ArmScene:
                 self._set(self.target_frame, "wxyz", np.asarray(target_pose["quaternion"]))
 
     def show_state(self, state: dict, moving: bool) -> None:
-        """Mirror a teleop state: the arm at ARM_REFRESH_HZ at most (the newest state is kept
-        for `flush`), trails, plots and the panel at SLOW_REFRESH_HZ."""
+        """Mirror a teleop state: the arm at most ARM_REFRESH_HZ times a second, the trails, plots
+        and panel at most SLOW_REFRESH_HZ; a state held back waits for `flush`. It runs on the
+        thread that handles the gamepad samples, so it must stay cheap at 60 states a second."""
         now = time.monotonic()
-        if moving and now - self._last_arm < 1.0 / ARM_REFRESH_HZ:
-            self._pending = state
-        else:
-            self._draw(state, now)
         with self._lock:
             if moving:
                 self._add_trail_point(state)
             self._plot.append((now - self._t0, 1000 * state["position_error"],
                                1000 * state["orientation_error"]))
-            slow_due = now - self._last_slow >= 1.0 / SLOW_REFRESH_HZ
-            if slow_due:
-                self._last_slow = now
-        if slow_due or not moving:
-            self._refresh_slow(state)
+            self._pending = self._pending_slow = state
+        self.flush(now)
 
     def _add_trail_point(self, state: dict) -> None:
         desired = np.asarray(state["target"]["position"], dtype=np.float32)
@@ -300,18 +295,20 @@ class ArmScene:
 
     @property
     def has_pending(self) -> bool:
-        return self._pending is not None
+        return self._pending is not None or self._pending_slow is not None
 
-    def flush(self) -> None:
-        """Draw a state held back by the arm's refresh limit (called by the station's ticker)."""
+    def flush(self, now: float | None = None) -> None:
+        """Draw what is held back and due (also called by the station's ticker, so the scene
+        always ends on the last state)."""
+        now = time.monotonic() if now is None else now
         state = self._pending
-        if state is not None:
-            self._draw(state, time.monotonic())
-
-    def _draw(self, state: dict, now: float) -> None:
-        self._pending = None
-        self._last_arm = now
-        self.update_arm(np.asarray(state["joints"]), state["target"])
+        if state is not None and now - self._last_arm >= 1.0 / ARM_REFRESH_HZ:
+            self._pending, self._last_arm = None, now
+            self.update_arm(np.asarray(state["joints"]), state["target"])
+        state = self._pending_slow
+        if state is not None and now - self._last_slow >= 1.0 / SLOW_REFRESH_HZ:
+            self._pending_slow, self._last_slow = None, now
+            self._refresh_slow(state)
 
     def _refresh_slow(self, state: dict) -> None:
         with self._lock, self.server.atomic():

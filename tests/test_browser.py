@@ -307,7 +307,8 @@ def test_input_loop_keeps_its_rate_with_the_3d_view(server, context):
     seconds = 20.0
     with StateRecorder(server.ws_url) as rec:
         page.evaluate("window.__fakePad.drive(6, 0.6, [4])")  # a circle, well inside the workspace
-        wait_status(page, MOVING)
+        page.wait_for_function("() => window.__teleop.state.deadman"
+                               " && window.__teleop.state.status !== 'deadman_released'")
         t0 = time.monotonic()
         time.sleep(seconds)
         t1 = time.monotonic()
