@@ -516,11 +516,14 @@ def test_camera_is_framed_on_the_arm(server, context):
     arm = st.robot.frames(np.array(st.session.joints))[:, :3, 3]
     for view in ("default", "top", "side"):
         if view != "default":
-            before = np.array(client.camera.position)
+            asked = time.time()
             st.scene.point_camera(client, view)
-            wait_until(lambda b=before: np.linalg.norm(np.array(client.camera.position) - b) > 1e-3, 5,
-                       f"the client's camera to move to the {view} view")
-            time.sleep(0.3)
+            aim, _ = st.scene.camera_for(view, client.camera.aspect)
+            # The browser reports its camera back: wait for a report of the new view.
+            wait_until(lambda a=aim, t=asked: client.camera.update_timestamp > t + 0.2
+                       and np.linalg.norm(np.array(client.camera.position) - a) < 1e-2, 10,
+                       f"the browser's camera to reach the {view} view")
+            time.sleep(0.5)
         xy = projected(client.camera, arm)
         assert (np.abs(xy) <= 1.0).all(), f"{view}: the arm leaves the view {xy}"
         extent = max(np.ptp(xy[:, 1]), np.ptp(xy[:, 0]) * client.camera.aspect) / 2

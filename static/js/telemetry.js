@@ -79,7 +79,7 @@ export class Telemetry {
     this.metric("server", finite(s.server_ms) ? s.server_ms : NaN, 2);
     this.metric("perr", 1000 * s.position_error, 2);
     this.metric("oerr", 1000 * s.orientation_error, 2);
-    this.kv("operator", s.operator || "nobody (no operator)");
+    this.kv("operator", s.operator || "nobody");
     this.kv("mode", s.mode || "–");
     this.kv("speed", s.speed || "–");
     this.kv("seq", String(s.seq));
