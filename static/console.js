@@ -3,6 +3,7 @@
  * decision (deadman, re-arm, watchdog, e-stop, limits) is the server's: this page reports the
  * inputs faithfully, keeps sending while an input is active so the watchdog stays fed, and shows
  * the server's status as the server states it. */
+import { showConnection } from "./js/connection.js";
 import { $, $$, fmt, setText } from "./js/dom.js";
 import { wireEstop } from "./js/estop.js";
 import { EventLog } from "./js/event-log.js";
@@ -53,14 +54,7 @@ let homeAsked = false;
 
 const link = new TeleopLink({
   onConn(phase, detail) {
-    if (phase === "retry") {
-      log.add("warn", `link lost (${detail.why}); retrying in ${(detail.delay / 1000).toFixed(1)} s`);
-      banner.showOffline("connection lost: reconnecting…");
-    } else if (phase === "closed") {
-      log.add("info", `disconnected: ${detail}`);
-      banner.showOffline("not connected to the station");
-    }
-    showConnection(phase, detail);
+    showConnection(phase, detail, { link, log, banner, pill: $("#conn") });
     refreshControls(true);
   },
   onWelcome(msg) {
@@ -154,14 +148,6 @@ function drawInputs(now) {
   }
   const pong = link.lastPongAt ? (now - link.lastPongAt) / 1000 : NaN;
   setText(ui.linkAge, link.isOpen() ? `link alive · last pong ${fmt(pong, 1)} s ago` : "no link");
-}
-
-function showConnection(phase, detail) {
-  const pill = $("#conn");
-  pill.className = `pill ${phase === "open" ? "ok" : phase === "connecting" ? "warn" : "bad"}`;
-  pill.textContent = phase === "open" ? `connected · ${link.role} · ${link.clientId}`
-    : phase === "connecting" ? "connecting…"
-      : phase === "retry" ? `reconnecting in ${(detail.delay / 1000).toFixed(1)} s` : "disconnected";
 }
 
 /** Buttons and hints follow the role and the server's state; redrawn when either changes. */

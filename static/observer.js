@@ -1,6 +1,7 @@
 /* The live dashboard (/observer), for a big screen in a visitors' room: the arm, the status and
  * who is operating at a glance, telemetry and the live error plots. It watches as an observer
  * and sends no gamepad samples; its one command is the e-stop, which anyone may press. */
+import { showConnection } from "./js/connection.js";
 import { $, fmt, setText } from "./js/dom.js";
 import { ErrorPlot } from "./js/error-plot.js";
 import { wireEstop } from "./js/estop.js";
@@ -41,15 +42,7 @@ function logStatus(s, level) {
 
 const link = new TeleopLink({
   onConn(phase, detail) {
-    if (phase === "retry") {
-      log.add("warn", `link lost (${detail.why}); retrying in ${(detail.delay / 1000).toFixed(1)} s`);
-      banner.showOffline("connection lost: reconnecting…");
-    } else if (phase === "closed") {
-      banner.showOffline(`not connected to the station (${detail})`);
-    }
-    const pill = $("#conn");
-    pill.className = `pill ${phase === "open" ? "ok" : phase === "connecting" ? "warn" : "bad"}`;
-    pill.textContent = phase === "open" ? `watching · ${link.clientId}` : phase === "connecting" ? "connecting…" : "disconnected";
+    showConnection(phase, detail, { link, log, banner, pill: $("#conn") });
   },
   onWelcome(msg) {
     dbg.welcome = msg;

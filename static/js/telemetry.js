@@ -16,7 +16,7 @@ export class Telemetry {
     this.state = null;
     this.drawn = null;
     this.solved = false; // "reached" means something only once a sample was solved
-    for (const node of $$("[data-pose-panel]", this.root)) buildPosePanel(node);
+    for (const node of $$("[data-readouts]", this.root)) node.replaceWith(...readoutPanels());
     setInterval(() => this.redraw(), 1000 / REDRAW_HZ);
   }
 
@@ -123,11 +123,20 @@ export class Telemetry {
   }
 }
 
+/** The joints panel and the end-effector panel, the same on every page. */
+function readoutPanels() {
+  const panel = (title, aside, body) => el("div", { class: "panel tight" },
+    el("h2", {}, title, el("span", { class: "aside" }, aside)), body);
+  const reached = el("span", { class: "badge idle", "data-p": "reached", text: "no solve yet" });
+  return [panel("Joints", "[d1, θ2 … θ6]", el("table", { id: "joints", class: "jt" })),
+    panel("End effector", reached, posePanel())];
+}
+
 /** The end-effector table: target and actual pose side by side, errors and quaternions below. */
 const POSE_COLS = [["x", "position.x", "m"], ["y", "position.y", "m"], ["z", "position.z", "m"],
   ["roll", "rpy.roll", "°"], ["pitch", "rpy.pitch", "°"], ["yaw", "rpy.yaw", "°"]];
 
-function buildPosePanel(root) {
+function posePanel() {
   const headRow = (cells) => el("tr", {}, el("th"), ...cells.map((t) => el("th", { text: t })));
   const row = (label, key) => el("tr", {}, el("td", { text: label }),
     ...POSE_COLS.map(([, path]) => el("td", { class: "v", "data-p": `${key}.${path}`, text: "–" })));
@@ -143,5 +152,5 @@ function buildPosePanel(root) {
     el("span", {}, "error ", num("position_error"), " mm · ", num("orientation_error"), " mrad"),
     quat("target", "target.quaternion", "target quaternion (w, x, y, z)"),
     quat("actual", "pose.quaternion", "actual quaternion (w, x, y, z), FK of the joints"));
-  root.replaceChildren(table, foot);
+  return el("div", {}, table, foot);
 }
