@@ -22,7 +22,7 @@ def serve(args: argparse.Namespace, robot: Robot) -> int:
               f"{token}", flush=True)
     if args.workers < 1:
         raise ValueError("--workers must be at least 1")
-    print(f"console: http://{args.host}:{args.port}/?token={token}   observers: "
+    print(f"console: http://{args.host}:{args.port}/#token={token}   observers: "
           f"http://{args.host}:{args.port}/observer   API docs: http://{args.host}:{args.port}/docs",
           flush=True)
     uvicorn.run(create_app(robot, token, workers=args.workers), host=args.host, port=args.port,
