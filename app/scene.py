@@ -48,12 +48,10 @@ STEEL, JOINT, MAST, BASE = (150, 160, 175), (240, 140, 40), (200, 200, 205), (70
 DESIRED, ACTUAL = (235, 50, 45), (45, 120, 245)
 LINK_RADIUS, JOINT_RADIUS = 0.07, 0.1
 LEVEL_COLOURS = {"stop": "#e5484d", "warn": "#f0b429", "ok": "#2fbf71", "idle": "#8b95a5"}
-# The three views: direction the camera looks along, its up vector, its field of view. The top
-# view looks from far away through a narrow field (near-orthographic, like Fig. 7's x-y plot),
-# or the mast's top, close to the camera, would fill the picture.
-VIEWS = {"default": ((-1.0, 1.0, -0.45), (0.0, 0.0, 1.0), FOV),
-         "side": ((0.0, 1.0, -0.08), (0.0, 0.0, 1.0), FOV),
-         "top": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0), math.radians(12.0))}
+# The three views: direction the camera looks along, its up vector.
+VIEWS = {"default": ((-1.0, 1.0, -0.45), (0.0, 0.0, 1.0)),
+         "side": ((0.0, 1.0, -0.08), (0.0, 0.0, 1.0)),
+         "top": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0))}
 
 
 def _z_to(direction: np.ndarray) -> np.ndarray:
@@ -220,7 +218,7 @@ class ArmScene:
         self._viewers[client.client_id] = _Viewer()
         self.point_camera(client, "default")
 
-    def camera_for(self, view: str, aspect: float) -> tuple[np.ndarray, np.ndarray]:
+    def camera_for(self, view: str, aspect: float, fov: float = FOV) -> tuple[np.ndarray, np.ndarray]:
         """Where the camera goes for a view: the whole arm (and, from the top, its trail) in frame."""
         frames = self.robot.frames(self._joints)[:, :3, 3]
         points = np.vstack([frames, [(0.7, 0.7, 0.35), (-0.7, -0.7, 0.35)]])
@@ -228,7 +226,7 @@ class ArmScene:
             with self._lock:
                 trail = np.array(self._desired, dtype=float).reshape(-1, 3)
             points = np.vstack([frames, trail])
-        look, up, fov = VIEWS[view]
+        look, up = VIEWS[view]
         return frame_points(points, look, up, fov, aspect, fill=0.7 if view == "top" else 0.8)
 
     def point_camera(self, client: viser.ClientHandle | None, view: str) -> None:
@@ -236,9 +234,8 @@ class ArmScene:
             return
         camera = client.camera
         aspect = camera.aspect if camera.aspect and camera.aspect > 0 else 1.6
-        position, look_at = self.camera_for(view, aspect)
+        position, look_at = self.camera_for(view, aspect, camera.fov or FOV)
         with client.atomic():
-            camera.fov = VIEWS[view][2]
             camera.up_direction = VIEWS[view][1]
             camera.position = tuple(position)
             camera.look_at = tuple(look_at)
