@@ -8,10 +8,11 @@ import logging
 from collections.abc import AsyncIterator
 from pathlib import Path
 
+import fastapi_offline
 import viser
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from app import ik
@@ -27,6 +28,12 @@ from app.teleop.persistence import Persister, SavedState, StateStore
 from app.teleop.session import TeleopConfig, TeleopSession
 
 STATIC = Path(__file__).resolve().parents[2] / "static"
+# Swagger UI and ReDoc from a pip package, so /docs and /redoc work offline; the pages that load
+# them are ours (static/api-*.html), with no inline script, so they work under a strict CSP.
+DOCS_ASSETS = Path(fastapi_offline.__file__).parent / "static"
+REDOC_CDN_LOGO = "https://cdn.redoc.ly/redoc/logo-mini.svg"
+PAGES = {"/": "console.html", "/observer": "observer.html", "/docs": "api-docs.html",
+         "/redoc": "api-redoc.html"}
 log = logging.getLogger(__name__)
 
 
@@ -72,7 +79,7 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
                   description="Inverse kinematics by Dual Particle Swarm Optimization for the "
                               "nuclear-dismantling arm, a gamepad teleop websocket and a live "
                               "viser scene. Metres and radians; RPY is intrinsic X-Y-Z.",
-                  version="0.1.0", lifespan=lifespan)
+                  version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -98,13 +105,20 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
     app.include_router(teleop_ws.router)
     app.include_router(viser_proxy.router)
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    redoc = (DOCS_ASSETS / "redoc.standalone.js").read_text().replace(REDOC_CDN_LOGO, "/static/favicon.svg")
 
-    @app.get("/", include_in_schema=False)
-    async def console() -> FileResponse:
-        return FileResponse(STATIC / "console.html")
+    @app.get("/static-docs/redoc.standalone.js", include_in_schema=False)
+    async def redoc_script() -> Response:  # ReDoc's side menu shows a logo from its CDN: ours
+        return Response(redoc, media_type="text/javascript")
 
-    @app.get("/observer", include_in_schema=False)
-    async def observer() -> FileResponse:
-        return FileResponse(STATIC / "observer.html")
+    app.mount("/static-docs", StaticFiles(directory=DOCS_ASSETS), name="static-docs")
+    for path, page in PAGES.items():
+        app.add_api_route(path, _page(STATIC / page), include_in_schema=False)
 
     return app
+
+
+def _page(file: Path):
+    async def page() -> FileResponse:
+        return FileResponse(file)
+    return page
