@@ -471,6 +471,7 @@ def test_dashboard_shows_the_state_stream(server, context, browser):
         console.evaluate("window.__fakePad.drive(3, 0.8, [4])")
         wait_status(dash, MOVING)
         time.sleep(2.0)
+        solving = float(dash.get_attribute('[data-m="solve"]', "data-value"))  # while moving
         console.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
         wait_status(dash, ["deadman_released"])
         q = joints_settle(server, 0.5)
@@ -480,7 +481,7 @@ def test_dashboard_shows_the_state_stream(server, context, browser):
         np.testing.assert_allclose(displayed_joints(dash), q, atol=1e-12)
         position, quaternion = displayed_pose(dash)
         assert_pose_matches_fk(st.robot, q, position, quaternion)
-        assert float(dash.get_attribute('[data-m="solve"]', "data-value")) > 0
+        assert solving > 0
         assert float(dash.get_attribute("#plot-position", "data-top")) > 0  # the plots have data
         assert dash.inner_text("#plot-position-value") != "–"
         log = dash.inner_text("#log").splitlines()
