@@ -275,7 +275,7 @@ class ArmScene:
     def show_state(self, state: dict, moving: bool) -> None:
         """Mirror a teleop state: the arm at most ARM_REFRESH_HZ times a second, the trails, plots
         and panel at most SLOW_REFRESH_HZ; a state held back waits for `flush`. It runs on the
-        thread that handles the gamepad samples, so it must stay cheap at 60 states a second."""
+        scene feed's own thread (`server.scene_feed`), never on the control loop's."""
         now = time.monotonic()
         with self._lock:
             if moving:
