@@ -9,7 +9,7 @@ from functools import cache
 import numpy as np
 
 from app import dh_kernels
-from app.ik.base import Attempt, IKResult, Problem, SolveError, SolveOptions
+from app.ik.base import MAX_POSITION, Attempt, Cancel, IKResult, Problem, SolveError, SolveOptions
 from app.ik.dpso import solve_dpso
 from app.ik.dpso_paper import solve_dpso_paper
 from app.ik.jacobian import solve_jacobian
@@ -27,7 +27,8 @@ METHODS: dict[str, Method] = {
 }
 DEFAULT_METHOD = "dpso"
 
-__all__ = ["DEFAULT_METHOD", "METHODS", "IKResult", "SolveError", "SolveOptions", "solve", "warm_up"]
+__all__ = ["DEFAULT_METHOD", "METHODS", "Cancel", "IKResult", "SolveError", "SolveOptions", "solve",
+           "warm_up"]
 
 
 # The first call of each compiled kernel loads it from numba's cache (~0.3 s, longer on a fresh
@@ -37,10 +38,13 @@ warm_up = cache(dh_kernels.warm_up)
 
 def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
           options: SolveOptions | None = None) -> IKResult:
-    """Solve IK with `method`; errors in the result are recomputed from FK of the joints."""
+    """Solve IK with `method`; errors in the result are recomputed from FK of the joints, which
+    are always finite and inside the limits."""
     options = options or SolveOptions()
     if method not in METHODS:
         raise SolveError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
+    if not np.all(np.abs(target.position) <= MAX_POSITION):
+        raise SolveError(f"position must be within +-{MAX_POSITION:g} m per coordinate")
     if options.seed_joints is not None:
         try:
             seed = robot.check_joints(options.seed_joints, "seed_joints")
@@ -52,10 +56,21 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
     start = time.perf_counter()
     attempt = METHODS[method](problem, options.rng(), start + options.time_budget)
     elapsed_ms = (time.perf_counter() - start) * 1000.0
-    joints = np.clip(attempt.joints, robot.lower, robot.upper)
+    joints = _finite_joints(attempt.joints, problem)
     T = robot.fk(joints)
     pos_err, ori_err = target.errors(T)
     return IKResult(joints=joints, reached=problem.within(pos_err, ori_err),
                     position_error=pos_err, orientation_error=ori_err,
                     iterations=attempt.iterations, evaluations=attempt.evaluations,
                     solve_time_ms=elapsed_ms, method=method, pose=T, history=attempt.history)
+
+
+def _finite_joints(joints: np.ndarray | None, problem: Problem) -> np.ndarray:
+    """The method's joints clipped to the limits; if it gave none or non-finite ones (eq. 8
+    diverging at a singularity), the seed, else the middle of every joint range: the caller
+    always gets joints it can command, and `reached` is judged on them."""
+    robot = problem.robot
+    for q in (joints, problem.options.seed_joints):
+        if q is not None and np.all(np.isfinite(q)):
+            return np.clip(q, robot.lower, robot.upper)
+    return 0.5 * (robot.lower + robot.upper)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import threading
+import time
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -14,12 +16,39 @@ from app.robot import Robot
 PAPER_TOLERANCE_POSITION = 0.005  # E_p, m
 PAPER_TOLERANCE_ORIENTATION = 0.008  # E_o, rad
 PAPER_TIME_ALLOWANCE = 0.25  # t_allow, s
+# The bounds of every solve (REST's schema documents the same numbers): past them a request is
+# meaningless for this arm, and the arithmetic would overflow or divide by nearly nothing.
 MIN_TOLERANCE = 1e-12
-MAX_TIME_BUDGET = 10.0
+MAX_TOLERANCE_POSITION = 1.0  # m: looser would call far-off answers "reached"
+MAX_TOLERANCE_ORIENTATION = math.pi  # rad: the largest geodesic angle there is
+MIN_TIME_BUDGET = 1e-4  # s
+MAX_TIME_BUDGET = 10.0  # s
+MAX_POSITION = 1000.0  # m from the base, per coordinate
 
 
 class SolveError(ValueError):
     """A solve was asked with bad arguments; the message names the argument."""
+
+
+class Cancel:
+    """Stops a running solve early: its client went away, its batch hit the time cap, or the
+    server is shutting down. The solvers poll it between rounds and swarm steps, so a solve
+    stops within one round and still answers with its best joints so far."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self._lock = threading.Lock()
+        self.reason: str | None = None
+
+    def set(self, reason: str) -> None:
+        """Cancel; the first reason given is the one reported."""
+        with self._lock:
+            if self.reason is None:
+                self.reason = reason
+                self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
 
 
 @dataclass(frozen=True)
@@ -32,14 +61,17 @@ class SolveOptions:
     random_seed: int | None = None
     seed_joints: np.ndarray | None = None
     record_history: bool = False
+    cancel: Cancel | None = None
 
     def __post_init__(self) -> None:
-        for name in ("tolerance_position", "tolerance_orientation"):
+        for name, upper in (("tolerance_position", MAX_TOLERANCE_POSITION),
+                            ("tolerance_orientation", MAX_TOLERANCE_ORIENTATION)):
             value = getattr(self, name)
-            if not _finite_number(value) or value < MIN_TOLERANCE:
-                raise SolveError(f"{name} must be a finite number >= {MIN_TOLERANCE:g}, got {value!r}")
-        if not _finite_number(self.time_budget) or not 0 < self.time_budget <= MAX_TIME_BUDGET:
-            raise SolveError(f"time_budget must be in (0, {MAX_TIME_BUDGET:g}] s, "
+            if not _finite_number(value) or not MIN_TOLERANCE <= value <= upper:
+                raise SolveError(f"{name} must be in [{MIN_TOLERANCE:g}, {upper:g}], got {value!r}")
+        if not _finite_number(self.time_budget) or not (
+                MIN_TIME_BUDGET <= self.time_budget <= MAX_TIME_BUDGET):
+            raise SolveError(f"time_budget must be in [{MIN_TIME_BUDGET:g}, {MAX_TIME_BUDGET:g}] s, "
                              f"got {self.time_budget!r}")
         if self.random_seed is not None and (isinstance(self.random_seed, bool)
                                              or not isinstance(self.random_seed, int)
@@ -115,3 +147,8 @@ class Problem:
 
     def within(self, pos_err: float, ori_err: float) -> bool:
         return pos_err <= self.options.tolerance_position and ori_err <= self.tolerance_orientation
+
+    def out_of_time(self, deadline: float) -> bool:
+        """Past the deadline, or cancelled: the solver stops and answers its best so far."""
+        cancel = self.options.cancel
+        return time.perf_counter() >= deadline or (cancel is not None and cancel.is_set())

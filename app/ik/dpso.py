@@ -30,7 +30,6 @@ full figures on 1000 targets in the same report):
 from __future__ import annotations
 
 import itertools
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,7 +87,7 @@ class _Best:
         self.iterations["polish"] += it
         self.evaluations += it + 1
         key = (not problem.within(pos, ori), pos + (ori if problem.orient else 0.0))
-        if key < self.key:
+        if self.joints is None or key < self.key:  # the first is kept even if its error is inf
             self.joints, self.key = joints, key
         self.exact = self.exact or it < max_iter
         return it < max_iter
@@ -122,7 +121,7 @@ def solve_dpso(problem: Problem, rng: np.random.Generator, deadline: float,
             first_reached = index
         if best.exact or (first_reached is not None
                           and index - first_reached >= extra_rounds) \
-                or time.perf_counter() >= deadline:
+                or problem.out_of_time(deadline):
             break
     return best.attempt()
 

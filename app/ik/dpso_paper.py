@@ -49,9 +49,14 @@ WARM_SPREAD = 0.05  # seed_joints given: PSO-1 starts within +-5 % of each range
 
 
 def particle_count(dof: int, time_allowance: float, tolerance_position: float) -> int:
-    """Eq. 13, N = n_dof * 10 / (t_allow * E_p), with E_p in millimetres."""
-    n = dof * 10 / (time_allowance * tolerance_position * 1000.0)
-    return int(min(max(round(n), MIN_PARTICLES), MAX_PARTICLES))
+    """Eq. 13, N = n_dof * 10 / (t_allow * E_p), with E_p in millimetres, clamped.
+
+    Compared before dividing: a tiny budget times a tiny tolerance can underflow to zero.
+    """
+    denominator = time_allowance * tolerance_position * 1000.0
+    if denominator * MAX_PARTICLES <= dof * 10:
+        return MAX_PARTICLES
+    return int(min(max(round(dof * 10 / denominator), MIN_PARTICLES), MAX_PARTICLES))
 
 
 def pso2_particle_count(it_pso1: int, t_pso1: float, tolerance_orientation: float, n: int) -> int:
@@ -68,8 +73,9 @@ def combined_error(swarm: Swarm) -> float:
 
 def run_swarm(swarm: Swarm, done, max_iterations: int, deadline: float,
               history: list[float] | None) -> None:
-    """Step the swarm until done(swarm), the iteration cap or the deadline."""
-    while not done(swarm) and swarm.iterations < max_iterations and time.perf_counter() < deadline:
+    """Step the swarm until done(swarm), the iteration cap, the deadline or a cancel."""
+    while (not done(swarm) and swarm.iterations < max_iterations
+           and not swarm.problem.out_of_time(deadline)):
         swarm.step()
         if history is not None:
             history.append(combined_error(swarm))

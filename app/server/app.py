@@ -12,11 +12,12 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException
 
 from app import ik
 from app.robot import Robot
 from app.scene import ArmScene
-from app.server import rest, teleop_ws, viser_proxy
+from app.server import guards, rest, teleop_ws, viser_proxy
 from app.server.hub import Hub
 from app.server.metrics import Metrics
 from app.server.pool import SolverPool
@@ -51,7 +52,9 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
                   description="Inverse kinematics by Dual Particle Swarm Optimization for the "
                               "nuclear-dismantling arm, a gamepad teleop websocket and a live "
                               "viser scene. Metres and radians; RPY is intrinsic X-Y-Z.",
-                  version="0.1.0", lifespan=lifespan)
+                  version="0.1.0", lifespan=lifespan, max_body_size=guards.MAX_BODY_BYTES)
+    app.add_middleware(guards.SecurityHeaders)
+    app.add_exception_handler(HTTPException, guards.http_error)
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(_: Request, exc: RequestValidationError) -> JSONResponse:

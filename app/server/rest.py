@@ -1,9 +1,15 @@
-"""REST routes (DESIGN.md's contract). Solves run in the worker pool, never on the event loop."""
+"""REST routes (DESIGN.md's contract). Solves run in the worker pool, never on the event loop,
+and stop early (answering their best so far) when the client hangs up, when a batch reaches
+BATCH_TIME_CAP, or when the server shuts down."""
 
 from __future__ import annotations
 
+import asyncio
+import math
 import time
+from collections.abc import Callable
 
+import numpy as np
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import PlainTextResponse
 from prometheus_client import CONTENT_TYPE_LATEST
@@ -15,8 +21,12 @@ from app.server.pool import PoolFull
 from app.server.schemas import MAX_BATCH, BatchRequest, BatchResponse, FKRequest, SolveRequest, SolveResponse
 from app.server.station import Station
 
+BATCH_TIME_CAP = 30.0  # s a /solve/batch request may take in all, its wait for a thread included
+POLL_INTERVAL = 0.1  # s between checks that the client is still connected
+
 router = APIRouter()
-ERRORS = {422: {"description": "Invalid input; `detail` names the field"},
+ERRORS = {413: {"description": "Body over 1 MiB"},
+          422: {"description": "Invalid input; `detail` names the field"},
           503: {"description": "Solver queue full; retry after the Retry-After seconds"}}
 
 
@@ -24,50 +34,85 @@ def station(request: Request) -> Station:
     return request.app.state.station
 
 
-def _solve(st: Station, req: SolveRequest, seed_joints: list[float] | None = None) -> dict:
-    result = ik.solve(st.robot, req.target(), req.method, req.options(seed_joints))
+def _solve(st: Station, req: SolveRequest, cancel: ik.Cancel,
+           seed_joints: list[float] | None = None) -> dict:
+    result = ik.solve(st.robot, req.target(), req.method, req.options(seed_joints, cancel))
     st.metrics.solve_seconds.labels(method=req.method, source="rest").observe(
         result.solve_time_ms / 1000)
+    # ik.solve promises finite joints; checked again here because JSON cannot carry NaN or inf.
+    if not (np.all(np.isfinite(result.joints)) and np.all(np.isfinite(result.pose))
+            and math.isfinite(result.position_error) and math.isfinite(result.orientation_error)):
+        raise ik.SolveError("the solver found no finite answer for this target")
     return result.as_dict()
 
 
-def _solve_batch(st: Station, batch: BatchRequest) -> dict:
+def _solve_batch(st: Station, batch: BatchRequest, cancel: ik.Cancel) -> dict:
     start = time.perf_counter()
     results: list[dict] = []
     for i, req in enumerate(batch.targets):
+        if cancel.is_set():
+            break
         seed = results[-1]["joints"] if batch.chain and results else None
         try:
-            results.append(_solve(st, req, seed))
+            results.append(_solve(st, req, cancel, seed))
         except ValueError as exc:
             raise ValueError(f"targets[{i}]: {exc}") from exc
-    return {"results": results, "reached": sum(r["reached"] for r in results),
-            "solve_time_ms": 1000 * (time.perf_counter() - start)}
+    answer = {"results": results, "reached": sum(r["reached"] for r in results),
+              "solve_time_ms": 1000 * (time.perf_counter() - start), "complete": not cancel.is_set()}
+    if cancel.is_set():
+        answer["detail"] = (f"stopped with {len(results)} of {len(batch.targets)} targets "
+                            f"answered (the last one possibly cut short): {cancel.reason}")
+    return answer
 
 
-async def _in_pool(st: Station, fn, *args):
+async def _in_pool(request: Request, fn: Callable[..., dict], *args: object, batch: bool = False,
+                   time_cap: float | None = None) -> dict:
+    """Run fn(station, *args, cancel) in the pool and wait for it, cancelling it when the client
+    disconnects, when time_cap seconds have passed, or when this request is cancelled."""
+    st = station(request)
+    cancel = ik.Cancel()
     try:
-        return await st.pool.run(fn, *args)
+        future = st.pool.submit(fn, st, *args, cancel, cancel=cancel, batch=batch)
     except PoolFull:
         st.metrics.rejected.inc()
         raise HTTPException(503, "solver queue full, retry shortly",
                             headers={"Retry-After": "1"}) from None
+    cap_at = None if time_cap is None else time.monotonic() + time_cap
+    try:
+        # After a cancel, keep waiting: the job stops within a solver round, and its thread is
+        # only free (and counted free) once it has.
+        while not future.done():
+            await asyncio.wait([future], timeout=POLL_INTERVAL)
+            if future.done():
+                break
+            if await request.is_disconnected():
+                cancel.set("the client disconnected")
+            elif cap_at is not None and time.monotonic() >= cap_at:
+                cancel.set(f"the batch time cap of {time_cap:g} s was reached")
+    except asyncio.CancelledError:
+        cancel.set("the request was cancelled (server shutdown)")
+        raise
+    return future.result()
 
 
 @router.post("/solve", response_model=SolveResponse, responses=ERRORS, tags=["ik"],
              summary="Solve IK for one target")
 async def solve(req: SolveRequest, request: Request) -> dict:
     """Unreachable targets answer 200 with `reached: false` and the best joints found."""
-    st = station(request)
-    return await _in_pool(st, _solve, st, req)
+    return await _in_pool(request, _solve, req)
 
 
 @router.post("/solve/batch", response_model=BatchResponse, responses=ERRORS, tags=["ik"],
-             summary=f"Solve up to {MAX_BATCH} targets, optionally as a chained trajectory")
+             summary=f"Solve up to {MAX_BATCH} targets, optionally as a chained trajectory",
+             description=(
+                 "With `chain: true` each target is warm-started from the previous answer, so the "
+                 "joints of a trajectory stay continuous (no jumps between IK branches).\n\n"
+                 f"A batch may take {BATCH_TIME_CAP:g} s in all, its wait for a thread included: "
+                 "then it answers 200 with the results so far, `complete: false` and a `detail` "
+                 "saying why. Batches run on threads of their own, so `/solve` keeps answering "
+                 "while they run."))
 async def solve_batch(batch: BatchRequest, request: Request) -> dict:
-    """With `chain: true` each target is warm-started from the previous answer, so the joints
-    of a trajectory stay continuous (no jumps between IK branches)."""
-    st = station(request)
-    return await _in_pool(st, _solve_batch, st, batch)
+    return await _in_pool(request, _solve_batch, batch, batch=True, time_cap=BATCH_TIME_CAP)
 
 
 @router.post("/fk", tags=["kinematics"], responses=ERRORS, summary="Forward kinematics")

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from app.ik import METHODS, SolveOptions
+from app.ik import METHODS, Cancel, SolveOptions
 from app.ik.base import (
+    MAX_POSITION,
     MAX_TIME_BUDGET,
+    MAX_TOLERANCE_ORIENTATION,
+    MAX_TOLERANCE_POSITION,
+    MIN_TIME_BUDGET,
     MIN_TOLERANCE,
     PAPER_TIME_ALLOWANCE,
     PAPER_TOLERANCE_ORIENTATION,
@@ -16,46 +21,81 @@ from app.ik.base import (
 )
 from app.pose import Target
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
-Vec4 = Annotated[list[Finite], Field(min_length=4, max_length=4)]
+# Every number on the wire is a JSON number (strict: no "1", no true; ints are fine for floats),
+# finite, and within +-MAX_NUMBER: past that nothing about this arm makes sense, and squares of
+# bigger numbers overflow. Positions are in metres, angles and revolute joints in radians.
+MAX_NUMBER = MAX_POSITION
+MAX_DOF = 32  # longest joint vector accepted; the robot checks its own length
+MIN_QUATERNION_NORM = 1e-6
+MAX_RANDOM_SEED = 2**63 - 1
 MAX_BATCH = 1000
+MAX_METHOD_NAME = 64
+
+Number = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-MAX_NUMBER, le=MAX_NUMBER)]
+Vec3 = Annotated[list[Number], Field(min_length=3, max_length=3)]
+Vec4 = Annotated[list[Number], Field(min_length=4, max_length=4)]
+Joints = Annotated[list[Number], Field(min_length=1, max_length=MAX_DOF)]
+BOUNDS = f"Numbers are finite and within +-{MAX_NUMBER:g}."
 
 
-class Tolerance(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    position: Finite = Field(PAPER_TOLERANCE_POSITION, ge=MIN_TOLERANCE,
-                             description="Position tolerance, metres (paper: 0.005).")
-    orientation: Finite = Field(PAPER_TOLERANCE_ORIENTATION, ge=MIN_TOLERANCE,
-                                description="Geodesic orientation tolerance, radians (paper: 0.008).")
+class Strict(BaseModel):
+    """Unknown fields are errors, and numbers must be JSON numbers."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
-class SolveRequest(BaseModel):
+class Tolerance(Strict):
+    position: float = Field(PAPER_TOLERANCE_POSITION, allow_inf_nan=False, ge=MIN_TOLERANCE,
+                            le=MAX_TOLERANCE_POSITION,
+                            description=f"Position tolerance, metres, in [{MIN_TOLERANCE:g}, "
+                                        f"{MAX_TOLERANCE_POSITION:g}] (paper: 0.005).")
+    orientation: float = Field(PAPER_TOLERANCE_ORIENTATION, allow_inf_nan=False, ge=MIN_TOLERANCE,
+                               le=MAX_TOLERANCE_ORIENTATION,
+                               description=f"Geodesic orientation tolerance, radians, in "
+                                           f"[{MIN_TOLERANCE:g}, pi] (paper: 0.008).")
+
+
+class SolveRequest(Strict):
     """One IK target. Neither rpy nor quaternion means position-only IK."""
 
-    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
+    model_config = ConfigDict(json_schema_extra={"examples": [
         {"position": [-1.99, 0.642, -3.14], "rpy": [-2.35, -0.82, -1.74]},
         {"position": [1.62, 1.62, -5.0], "quaternion": [0.5, -0.5, 0.5, 0.5], "method": "dpso",
          "tolerance": {"position": 1e-6, "orientation": 1e-6}, "random_seed": 7},
     ]})
     position: Vec3 = Field(description="Target position [x, y, z] in metres, base frame (z up; "
-                                       "the mast extends downward, so reachable z is negative).")
+                                       "the mast extends downward, so reachable z is negative). "
+                                       + BOUNDS)
     rpy: Vec3 | None = Field(None, description="Orientation as intrinsic X-Y-Z roll, pitch, yaw "
-                                               "(R = Rx Ry Rz), radians.")
-    quaternion: Vec4 | None = Field(None, description="Orientation as a quaternion [w, x, y, z].")
-    method: str = Field("dpso", description=f"Solver: one of {sorted(METHODS)}.")
-    seed_joints: list[Finite] | None = Field(
-        None, description="Warm start [d1, th2..th6]: the answer stays near it.")
+                                               "(R = Rx Ry Rz), radians. " + BOUNDS)
+    quaternion: Vec4 | None = Field(None, description="Orientation as a quaternion [w, x, y, z], "
+                                                      f"normalised here; its norm must be at least "
+                                                      f"{MIN_QUATERNION_NORM:g}. " + BOUNDS)
+    method: str = Field("dpso", max_length=MAX_METHOD_NAME,
+                        description=f"Solver: one of {sorted(METHODS)}.")
+    seed_joints: Joints | None = Field(
+        None, description="Warm start [d1, th2..th6], inside the joint limits: the answer stays "
+                          "near it.")
     tolerance: Tolerance = Field(default_factory=Tolerance)
-    time_budget: Finite = Field(PAPER_TIME_ALLOWANCE, gt=0, le=MAX_TIME_BUDGET,
-                                description="Seconds the solver may spend (paper: 0.25).")
-    random_seed: int | None = Field(None, ge=0, description="Makes the answer reproducible.")
+    time_budget: float = Field(PAPER_TIME_ALLOWANCE, allow_inf_nan=False, ge=MIN_TIME_BUDGET,
+                               le=MAX_TIME_BUDGET,
+                               description=f"Seconds the solver may spend, in [{MIN_TIME_BUDGET:g}, "
+                                           f"{MAX_TIME_BUDGET:g}] (paper: 0.25).")
+    random_seed: int | None = Field(None, ge=0, le=MAX_RANDOM_SEED,
+                                    description="Makes the answer reproducible; 0 to 2^63 - 1.")
 
     @field_validator("method")
     @classmethod
     def _known_method(cls, value: str) -> str:
         if value not in METHODS:
             raise ValueError(f"unknown method {value!r}; choose one of {sorted(METHODS)}")
+        return value
+
+    @field_validator("quaternion")
+    @classmethod
+    def _not_zero(cls, value: list[float] | None) -> list[float] | None:
+        if value is not None and math.hypot(*value) < MIN_QUATERNION_NORM:
+            raise ValueError(f"the norm must be at least {MIN_QUATERNION_NORM:g} (this is no rotation)")
         return value
 
     @model_validator(mode="after")
@@ -67,12 +107,13 @@ class SolveRequest(BaseModel):
     def target(self) -> Target:
         return Target.build(self.position, self.rpy, self.quaternion)
 
-    def options(self, seed_joints: list[float] | None = None) -> SolveOptions:
+    def options(self, seed_joints: list[float] | None = None, cancel: Cancel | None = None
+                ) -> SolveOptions:
         seed = self.seed_joints if seed_joints is None else seed_joints
         return SolveOptions(tolerance_position=self.tolerance.position,
                             tolerance_orientation=self.tolerance.orientation,
                             time_budget=self.time_budget, random_seed=self.random_seed,
-                            seed_joints=None if seed is None else list(seed))
+                            seed_joints=None if seed is None else list(seed), cancel=cancel)
 
 
 class PoseOut(BaseModel):
@@ -93,8 +134,7 @@ class SolveResponse(BaseModel):
     pose: PoseOut = Field(description="Forward kinematics of `joints`.")
 
 
-class BatchRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class BatchRequest(Strict):
     targets: list[SolveRequest] = Field(min_length=1, max_length=MAX_BATCH,
                                         description=f"Up to {MAX_BATCH} targets.")
     chain: bool = Field(False, description="Solve as a trajectory: each target is warm-started "
@@ -102,15 +142,19 @@ class BatchRequest(BaseModel):
 
 
 class BatchResponse(BaseModel):
-    results: list[SolveResponse]
+    results: list[SolveResponse] = Field(description="One per target solved, in order; fewer "
+                                                     "than the targets when `complete` is false.")
     reached: int = Field(description="How many targets were reached.")
     solve_time_ms: float
+    complete: bool = Field(True, description="False when the batch was stopped before every "
+                                             "target had its full solve (see `detail`).")
+    detail: str | None = Field(None, description="Why the batch stopped early, e.g. the batch "
+                                                 "time cap.")
 
 
-class FKRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid",
-                              json_schema_extra={"examples": [{"joints": [5, 0, 0, 0.5, 0.5, 0]}]})
-    joints: list[Finite] = Field(description="[d1 (m), th2..th6 (rad)].")
+class FKRequest(Strict):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"joints": [5, 0, 0, 0.5, 0.5, 0]}]})
+    joints: Joints = Field(description="[d1 (m), th2..th6 (rad)]. " + BOUNDS)
 
 
 class Hello(BaseModel):
@@ -127,6 +171,10 @@ def describe_validation_error(exc: Exception) -> str:
         return str(exc)
     parts = []
     for err in errors():
+        if err.get("type") == "json_invalid":  # its loc is a character offset, not a field
+            reason = err.get("ctx", {}).get("error", "")
+            parts.append(f"request: the body is not valid JSON ({reason})")
+            continue
         where = ".".join(str(p) for p in err.get("loc", ()) if p != "body") or "request"
         parts.append(f"{where}: {err.get('msg', 'invalid')}")
     return "; ".join(parts)
