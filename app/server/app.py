@@ -52,7 +52,10 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
                   description="Inverse kinematics by Dual Particle Swarm Optimization for the "
                               "nuclear-dismantling arm, a gamepad teleop websocket and a live "
                               "viser scene. Metres and radians; RPY is intrinsic X-Y-Z.",
-                  version="0.1.0", lifespan=lifespan, max_body_size=guards.MAX_BODY_BYTES)
+                  version="0.1.0", lifespan=lifespan)
+    # Added innermost first: headers go on every response, the 413s included.
+    app.add_middleware(guards.BodyLimit)
+    app.add_middleware(guards.CountRequests)
     app.add_middleware(guards.SecurityHeaders)
     app.add_exception_handler(HTTPException, guards.http_error)
 
@@ -65,16 +68,6 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
     @app.exception_handler(ValueError)
     async def invalid_value(_: Request, exc: ValueError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, 422)
-
-    @app.middleware("http")
-    async def count_requests(request: Request, call_next):
-        response = await call_next(request)
-        route = request.scope.get("route")
-        path = getattr(route, "path", "unmatched")
-        station = getattr(request.app.state, "station", None)
-        if station is not None:
-            station.metrics.requests.labels(route=path, status=str(response.status_code)).inc()
-        return response
 
     app.include_router(rest.router)
     app.include_router(teleop_ws.router)

@@ -1,15 +1,16 @@
-"""HTTP guards: the request body limit, security headers on every response, and a 422 (not 400)
-for bodies FastAPI cannot even parse.
+"""HTTP guards: a request body limit, security headers on every response, a 422 (not 400) for
+bodies FastAPI cannot even parse, and the per-route request counter.
 
-The body limit itself is FastAPI's `max_body_size` (Starlette's RequestBodyLimitMiddleware): a
-Content-Length over the limit is answered 413 before any of the body is read, and a chunked body
-is counted as it arrives and answered 413 as soon as it passes the limit.
+The middlewares are pure ASGI: Starlette's BaseHTTPMiddleware (`@app.middleware("http")`) runs
+the app's receive inside a task group, where `Request.is_disconnected()` never sees the client
+hang up, and the routes need that to cancel solves nobody waits for any more.
 """
 
 from __future__ import annotations
 
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.responses import JSONResponse, Response
+from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
 from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -18,22 +19,26 @@ MAX_BODY_BYTES = 1 << 20  # 1 MiB: a full 1000-target batch is ~250 kB
 
 _COMMON = "frame-ancestors 'self'; base-uri 'self'; form-action 'self'; object-src 'none'"
 # The console, the observer page and /static: same-origin scripts, styles, frames (the viser
-# iframe) and websockets only; data: for the inline SVG favicon. The pages' few inline style
-# attributes need 'unsafe-inline' for styles (never for scripts).
-PAGE_CSP = (f"default-src 'self'; img-src 'self' data:; style-src 'self' 'unsafe-inline'; "
-            f"{_COMMON}")
+# iframe) and websockets only; data: for the inline SVG favicon. Two exceptions, both for markup
+# in static/*.html: the console's one inline handler, onsubmit="return false" (allowed by its
+# hash alone, so no other inline script can run; without it Enter in the connect form would
+# submit the form and put the token in the URL), and a few inline style attributes.
+RETURN_FALSE_SHA256 = "'sha256-GZIcz60Uwd6wT3vaYke/atSr53TehbYAPepOa3d03Vw='"
+PAGE_CSP = (f"default-src 'self'; script-src 'self' 'unsafe-hashes' {RETURN_FALSE_SHA256}; "
+            f"img-src 'self' data:; style-src 'self' 'unsafe-inline'; {_COMMON}")
 # The viser client (/viser/) is a prebuilt single-file bundle: it unpacks itself from an inline
 # script, runs blob: workers and WebAssembly, and uses data:/blob: images and fonts.
 VISER_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' "
              "'wasm-unsafe-eval' blob:; style-src 'self' 'unsafe-inline'; "
              "img-src 'self' data: blob:; font-src 'self' data:; worker-src 'self' blob:; "
              f"connect-src 'self' data: blob:; {_COMMON}")
-# FastAPI's /docs and /redoc load Swagger UI / ReDoc from the jsDelivr CDN with an inline
-# bootstrap script. The one place to change once they are served from /static.
+# FastAPI's /docs and /redoc load Swagger UI / ReDoc (and ReDoc's Google fonts) from CDNs, with
+# an inline bootstrap script. The one place to change once they are served from /static.
 DOCS_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; "
-            "style-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; "
-            "img-src 'self' data: https://fastapi.tiangolo.com; worker-src 'self' blob:; "
-            f"{_COMMON}")
+            "style-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net https://fonts.googleapis.com; "
+            "font-src 'self' https://fonts.gstatic.com; "
+            "img-src 'self' data: https://fastapi.tiangolo.com; "
+            f"worker-src 'self' blob:; {_COMMON}")
 CSP_BY_PREFIX = (("/viser", VISER_CSP), ("/docs", DOCS_CSP), ("/redoc", DOCS_CSP))
 
 
@@ -65,6 +70,78 @@ class SecurityHeaders:
             await send(message)
 
         await self.app(scope, receive, send_with_headers)
+
+
+class BodyLimit:
+    """413 for a request body over MAX_BODY_BYTES: at once, reading nothing, when Content-Length
+    says so; else (chunked) as soon as the chunks received pass the limit. A body within the
+    limit is read here (at most 1 MiB held) and handed to the app in one piece."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int = MAX_BODY_BYTES) -> None:
+        self.app, self.max_bytes = app, max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = Headers(scope=scope).get("content-length", "")
+        if declared.isdigit() and int(declared) > self.max_bytes:
+            await self._too_large(scope, receive, send)
+            return
+        chunks: list[bytes] = []
+        size = 0
+        more = True
+        while more:
+            message = await receive()
+            if message["type"] != "http.request":
+                return  # the client left before sending its whole body: nobody to answer
+            chunks.append(message.get("body", b""))
+            size += len(chunks[-1])
+            if size > self.max_bytes:
+                await self._too_large(scope, receive, send)
+                return
+            more = message.get("more_body", False)
+        body: bytes | None = b"".join(chunks)
+
+        async def replay() -> Message:
+            nonlocal body
+            if body is None:
+                return await receive()  # after the body: wait for the disconnect
+            message, body = {"type": "http.request", "body": body, "more_body": False}, None
+            return message
+
+        await self.app(scope, replay, send)
+
+    async def _too_large(self, scope: Scope, receive: Receive, send: Send) -> None:
+        # Connection: close, since the rest of the body is never read.
+        response = JSONResponse({"detail": f"request: the body is over {self.max_bytes} bytes"},
+                                413, headers={"connection": "close"})
+        await response(scope, receive, send)
+
+
+class CountRequests:
+    """Counts every HTTP request by route template and status (`dpso_http_requests_total`)."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        status = 500
+
+        async def send_recording_status(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        await self.app(scope, receive, send_recording_status)
+        station = getattr(scope["app"].state, "station", None)
+        if station is not None:
+            path = getattr(scope.get("route"), "path", "unmatched")
+            station.metrics.requests.labels(route=path, status=str(status)).inc()
 
 
 async def http_error(request: Request, exc: HTTPException) -> Response:

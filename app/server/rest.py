@@ -17,7 +17,7 @@ from prometheus_client import CONTENT_TYPE_LATEST
 from app import ik
 from app.pose import pose_dict
 from app.robot import RobotError
-from app.server.pool import PoolFull
+from app.server.pool import SHUTDOWN, PoolFull
 from app.server.schemas import MAX_BATCH, BatchRequest, BatchResponse, FKRequest, SolveRequest, SolveResponse
 from app.server.station import Station
 
@@ -68,15 +68,19 @@ def _solve_batch(st: Station, batch: BatchRequest, cancel: ik.Cancel) -> dict:
 async def _in_pool(request: Request, fn: Callable[..., dict], *args: object, batch: bool = False,
                    time_cap: float | None = None) -> dict:
     """Run fn(station, *args, cancel) in the pool and wait for it, cancelling it when the client
-    disconnects, when time_cap seconds have passed, or when this request is cancelled."""
+    disconnects, when time_cap seconds have passed, or when the server shuts down.
+
+    A batch stopped by its time cap answers what it has (`complete: false`); a single solve
+    stopped early (its answer may be cut short) and any request still open at shutdown answer
+    503 with Retry-After.
+    """
     st = station(request)
     cancel = ik.Cancel()
     try:
         future = st.pool.submit(fn, st, *args, cancel, cancel=cancel, batch=batch)
     except PoolFull:
         st.metrics.rejected.inc()
-        raise HTTPException(503, "solver queue full, retry shortly",
-                            headers={"Retry-After": "1"}) from None
+        raise _unavailable("solver queue full, retry shortly") from None
     cap_at = None if time_cap is None else time.monotonic() + time_cap
     try:
         # After a cancel, keep waiting: the job stops within a solver round, and its thread is
@@ -90,9 +94,18 @@ async def _in_pool(request: Request, fn: Callable[..., dict], *args: object, bat
             elif cap_at is not None and time.monotonic() >= cap_at:
                 cancel.set(f"the batch time cap of {time_cap:g} s was reached")
     except asyncio.CancelledError:
-        cancel.set("the request was cancelled (server shutdown)")
-        raise
+        # uvicorn cancels the requests still open when its graceful-shutdown timeout ends, and
+        # exits right after: answer 503 at once (the job stops by itself within a solver
+        # round), rather than leave uvicorn to send a bare 500.
+        cancel.set(SHUTDOWN)
+        raise _unavailable(f"{SHUTDOWN}, retry shortly") from None
+    if future.cancelled() or (cancel.is_set() and not batch):
+        raise _unavailable(f"{cancel.reason or SHUTDOWN}, retry shortly")
     return future.result()
+
+
+def _unavailable(detail: str) -> HTTPException:
+    return HTTPException(503, detail, headers={"Retry-After": "1"})
 
 
 @router.post("/solve", response_model=SolveResponse, responses=ERRORS, tags=["ik"],
