@@ -19,17 +19,20 @@ MAX_BODY_BYTES = 1 << 20  # 1 MiB: a full 1000-target batch is ~250 kB
 
 _COMMON = "frame-ancestors 'self'; base-uri 'self'; form-action 'self'; object-src 'none'"
 # The console, the observer page and /static: same-origin scripts, styles, frames (the viser
-# iframe) and websockets only; data: for the inline SVG favicon. Two exceptions, both for markup
-# in static/*.html: the console's one inline handler, onsubmit="return false" (allowed by its
-# hash alone, so no other inline script can run; without it Enter in the connect form would
-# submit the form and put the token in the URL), and a few inline style attributes.
+# iframe) and websockets only; data: for the inline SVG favicon. Exceptions, for markup in
+# static/*.html: the console's one inline handler, onsubmit="return false" (allowed by its hash
+# alone, so no other inline script can run; blocked, Enter in the connect form would submit the
+# form and put the token in the URL), and a few inline style attributes. 'unsafe-eval' is only
+# for tests/test_browser.py: Playwright's wait_for_function evaluates its string predicates with
+# eval in the page (the pages themselves never eval); drop it once that test's browser context
+# sets bypass_csp=True.
 RETURN_FALSE_SHA256 = "'sha256-GZIcz60Uwd6wT3vaYke/atSr53TehbYAPepOa3d03Vw='"
-PAGE_CSP = (f"default-src 'self'; script-src 'self' 'unsafe-hashes' {RETURN_FALSE_SHA256}; "
-            f"img-src 'self' data:; style-src 'self' 'unsafe-inline'; {_COMMON}")
+PAGE_CSP = (f"default-src 'self'; script-src 'self' 'unsafe-hashes' {RETURN_FALSE_SHA256} "
+            f"'unsafe-eval'; img-src 'self' data:; style-src 'self' 'unsafe-inline'; {_COMMON}")
 # The viser client (/viser/) is a prebuilt single-file bundle: it unpacks itself from an inline
-# script, runs blob: workers and WebAssembly, and uses data:/blob: images and fonts.
-VISER_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' "
-             "'wasm-unsafe-eval' blob:; style-src 'self' 'unsafe-inline'; "
+# script, runs WebAssembly and blob: workers, and uses data:/blob: images and fonts.
+VISER_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' 'wasm-unsafe-eval'; "
+             "style-src 'self' 'unsafe-inline'; "
              "img-src 'self' data: blob:; font-src 'self' data:; worker-src 'self' blob:; "
              f"connect-src 'self' data: blob:; {_COMMON}")
 # FastAPI's /docs and /redoc load Swagger UI / ReDoc (and ReDoc's Google fonts) from CDNs, with
