@@ -21,7 +21,7 @@ from app.server import guards, rest, teleop_ws, viser_proxy
 from app.server.hub import Hub
 from app.server.metrics import Metrics
 from app.server.pool import SolverPool
-from app.server.schemas import describe_validation_error
+from app.server.schemas import describe_validation_error, state_joint_count
 from app.server.station import Station
 from app.teleop.session import TeleopConfig, TeleopSession
 
@@ -58,6 +58,8 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
     app.add_middleware(guards.CountRequests)
     app.add_middleware(guards.SecurityHeaders)
     app.add_exception_handler(HTTPException, guards.http_error)
+    build_openapi = app.openapi
+    app.openapi = lambda: app.openapi_schema or state_joint_count(build_openapi(), robot.dof)
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(_: Request, exc: RequestValidationError) -> JSONResponse:

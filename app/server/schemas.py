@@ -71,7 +71,7 @@ class SolveRequest(Strict):
     quaternion: Vec4 | None = Field(None, description="Orientation as a quaternion [w, x, y, z], "
                                                       f"normalised here; its norm must be at least "
                                                       f"{MIN_QUATERNION_NORM:g}. " + BOUNDS)
-    method: str = Field("dpso", max_length=MAX_METHOD_NAME,
+    method: str = Field("dpso", max_length=MAX_METHOD_NAME, json_schema_extra={"enum": sorted(METHODS)},
                         description=f"Solver: one of {sorted(METHODS)}.")
     seed_joints: Joints | None = Field(
         None, description="Warm start [d1, th2..th6], inside the joint limits: the answer stays "
@@ -162,6 +162,18 @@ class Hello(BaseModel):
     type: Literal["hello"]
     role: Literal["operator", "observer"]
     token: str | None = None
+
+
+def state_joint_count(spec: dict, dof: int) -> dict:
+    """Write the robot's joint count into an OpenAPI spec (in place), which the models cannot:
+    they serve any robot, and only the running app knows which one."""
+    models = spec["components"]["schemas"]
+    for model, name in (("FKRequest", "joints"), ("SolveRequest", "seed_joints")):
+        field = models[model]["properties"][name]
+        for variant in field.get("anyOf", [field]):
+            if variant.get("type") == "array":
+                variant.update(minItems=dof, maxItems=dof)
+    return spec
 
 
 def describe_validation_error(exc: Exception) -> str:
