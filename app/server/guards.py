@@ -21,8 +21,8 @@ _COMMON = "frame-ancestors 'self'; base-uri 'self'; form-action 'self'; object-s
 # The console, the observer page and /static: same-origin scripts, styles, frames (the viser
 # iframe) and websockets only; data: for the inline SVG favicon. Exceptions, for markup in
 # static/*.html: the console's one inline handler, onsubmit="return false" (allowed by its hash
-# alone, so no other inline script can run; blocked, Enter in the connect form would submit the
-# form and put the token in the URL), and a few inline style attributes. 'unsafe-eval' is only
+# alone, so no other inline script can run; blocked, Enter in the token field would submit the
+# form and reload the page), and a few inline style attributes. 'unsafe-eval' is only
 # for tests/test_browser.py: Playwright's wait_for_function evaluates its string predicates with
 # eval in the page (the pages themselves never eval); drop it once that test's browser context
 # sets bypass_csp=True.
