@@ -181,9 +181,12 @@ def test_a_declared_oversize_body_is_413_before_any_is_sent(server):
 
 
 def test_a_chunked_body_is_413_once_past_the_limit(server):
+    """1 MiB + 1 byte in chunks, and the body never ends (its last chunk not even closed): the
+    server answers anyway. (Nothing is sent past the limit: bytes the server never reads would
+    make its close a reset that could swallow the answer.)"""
     block = b" " * 65536
-    chunks = tuple(b"%x\r\n%s\r\n" % (len(block), block)
-                   for _ in range(guards.MAX_BODY_BYTES // len(block) + 1))  # never terminated
+    full = b"%x\r\n%s\r\n" % (len(block), block)
+    chunks = (*[full] * (guards.MAX_BODY_BYTES // len(block)), b"1\r\n ")
     reply = raw_exchange(server.port, b"POST /solve HTTP/1.1\r\nHost: x\r\n"
                                       b"Content-Type: application/json\r\n"
                                       b"Transfer-Encoding: chunked\r\n\r\n", chunks)

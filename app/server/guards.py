@@ -52,9 +52,9 @@ def csp_for(path: str) -> str:
     return PAGE_CSP
 
 
-class SecurityHeaders:
-    """Adds the CSP for the path, nosniff and no-referrer to every HTTP response (pure ASGI, so
-    streamed and file responses pass through untouched)."""
+class _AtResponseStart:
+    """Pure ASGI middleware that sees, and may change, the start message of every HTTP response
+    (status and headers); bodies, streamed or files, pass through untouched."""
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -63,16 +63,26 @@ class SecurityHeaders:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+
+        async def send_started(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message = self.started(scope, message)
+            await send(message)
+
+        await self.app(scope, receive, send_started)
+
+    def started(self, scope: Scope, message: Message) -> Message:
+        raise NotImplementedError
+
+
+class SecurityHeaders(_AtResponseStart):
+    """Adds the CSP for the path, nosniff and no-referrer to every HTTP response."""
+
+    def started(self, scope: Scope, message: Message) -> Message:
         extra = [(b"content-security-policy", csp_for(scope["path"]).encode()),
                  (b"x-content-type-options", b"nosniff"),
                  (b"referrer-policy", b"no-referrer")]
-
-        async def send_with_headers(message: Message) -> None:
-            if message["type"] == "http.response.start":
-                message = {**message, "headers": [*message.get("headers", []), *extra]}
-            await send(message)
-
-        await self.app(scope, receive, send_with_headers)
+        return {**message, "headers": [*message.get("headers", []), *extra]}
 
 
 class BodyLimit:
@@ -122,29 +132,15 @@ class BodyLimit:
         await response(scope, receive, send)
 
 
-class CountRequests:
-    """Counts every HTTP request by route template and status (`dpso_http_requests_total`)."""
+class CountRequests(_AtResponseStart):
+    """Counts every HTTP response by route template and status (`dpso_http_requests_total`)."""
 
-    def __init__(self, app: ASGIApp) -> None:
-        self.app = app
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-        status = 500
-
-        async def send_recording_status(message: Message) -> None:
-            nonlocal status
-            if message["type"] == "http.response.start":
-                status = message["status"]
-            await send(message)
-
-        await self.app(scope, receive, send_recording_status)
+    def started(self, scope: Scope, message: Message) -> Message:
         station = getattr(scope["app"].state, "station", None)
         if station is not None:
             path = getattr(scope.get("route"), "path", "unmatched")
-            station.metrics.requests.labels(route=path, status=str(status)).inc()
+            station.metrics.requests.labels(route=path, status=str(message["status"])).inc()
+        return message
 
 
 async def http_error(request: Request, exc: HTTPException) -> Response:
