@@ -1,6 +1,6 @@
 """REST routes (DESIGN.md's contract). Solves run in the worker pool, never on the event loop,
-and stop early (answering their best so far) when the client hangs up, when a batch reaches
-BATCH_TIME_CAP, or when the server shuts down."""
+and stop early when the client hangs up, when a batch reaches BATCH_TIME_CAP, or when the server
+shuts down."""
 
 from __future__ import annotations
 
@@ -27,7 +27,8 @@ POLL_INTERVAL = 0.1  # s between checks that the client is still connected
 router = APIRouter()
 ERRORS = {413: {"description": "Body over 1 MiB"},
           422: {"description": "Invalid input; `detail` names the field"},
-          503: {"description": "Solver queue full; retry after the Retry-After seconds"}}
+          503: {"description": "Solver queue full or server shutting down; retry after the "
+                               "Retry-After seconds"}}
 
 
 def station(request: Request) -> Station:
