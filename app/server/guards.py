@@ -30,8 +30,10 @@ RETURN_FALSE_SHA256 = "'sha256-GZIcz60Uwd6wT3vaYke/atSr53TehbYAPepOa3d03Vw='"
 PAGE_CSP = (f"default-src 'self'; script-src 'self' 'unsafe-hashes' {RETURN_FALSE_SHA256} "
             f"'unsafe-eval'; img-src 'self' data:; style-src 'self' 'unsafe-inline'; {_COMMON}")
 # The viser client (/viser/) is a prebuilt single-file bundle: it unpacks itself from an inline
-# script, runs WebAssembly and blob: workers, and uses data:/blob: images and fonts.
-VISER_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' 'wasm-unsafe-eval'; "
+# script, evaluates strings once its scene is live, runs WebAssembly and blob: workers, and uses
+# data:/blob: images and fonts.
+VISER_CSP = ("default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' "
+             "'wasm-unsafe-eval'; "
              "style-src 'self' 'unsafe-inline'; "
              "img-src 'self' data: blob:; font-src 'self' data:; worker-src 'self' blob:; "
              f"connect-src 'self' data: blob:; {_COMMON}")
