@@ -6,6 +6,7 @@ their client had gone and survived SIGTERM, a 200 MB body read into memory.
 """
 
 import contextlib
+import json
 import os
 import signal
 import socket
@@ -53,10 +54,15 @@ def idle(server, timeout: float = 5.0) -> bool:
     return eventually(lambda: server.station.pool.pending == 0, timeout)
 
 
-def hang_up_after(url: str, path: str, body: dict, seconds: float) -> None:
-    """A client that gives up waiting after `seconds` and closes its connection."""
-    with contextlib.suppress(httpx.ReadTimeout):
-        httpx.post(url + path, json=body, timeout=seconds)
+@contextlib.contextmanager
+def open_request(server, path: str, body: dict):
+    """A POST sent on a raw connection that stays open, unanswered, until the block ends; then
+    the client is gone."""
+    data = json.dumps(body).encode()
+    with socket.create_connection(("127.0.0.1", server.port)) as sock:
+        sock.sendall(b"POST %s HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                     b"Content-Length: %d\r\n\r\n%s" % (path.encode(), len(data), data))
+        yield
 
 
 # ----- bounds and strict numbers -----------------------------------------------------------------
@@ -269,27 +275,24 @@ def test_a_batch_stops_at_its_time_cap(server, robot, monkeypatch):
 @pytest.mark.parametrize("path, body", [("/solve", UNREACHABLE),
                                         ("/solve/batch", {"targets": [UNREACHABLE] * 20})])
 def test_the_work_stops_when_the_client_disconnects(server, path, body):
-    """10 s (or 200 s) of solving, abandoned after 0.5 s: the thread is free again at once."""
+    """10 s (or 200 s) of solving, abandoned: the thread is free again at once."""
     assert idle(server)
-    hang_up_after(server.url, path, body, 0.5)
+    with open_request(server, path, body):
+        assert eventually(lambda: server.station.pool.pending == 1)
     assert idle(server), "the solve kept running after its client left"
 
 
 def test_solve_answers_while_batches_fill_their_lane(server):
     assert idle(server)
-    slow_batch = {"targets": [UNREACHABLE] * 20}
-    clients = [threading.Thread(target=hang_up_after, args=(server.url, "/solve/batch", slow_batch, 3))
-               for _ in range(2)]  # the batch lane with workers=2: one running, one queued
-    for c in clients:
-        c.start()
-    assert eventually(lambda: server.station.pool.pending == 2)
-    r = post(server, "/solve", GOOD, timeout=5)
-    assert r.status_code == 200 and r.json()["reached"]
-    assert server.station.pool.pending >= 2  # answered while the batches were still there
-    full = post(server, "/solve/batch", {"targets": [GOOD]}, timeout=5)
-    assert full.status_code == 503 and full.headers["retry-after"] == "1"
-    for c in clients:
-        c.join()
+    slow = {"targets": [UNREACHABLE] * 20}  # 200 s of work each, cut at the 30 s cap
+    # The batch lane with workers=2: one batch running, one queued.
+    with open_request(server, "/solve/batch", slow), open_request(server, "/solve/batch", slow):
+        assert eventually(lambda: server.station.pool.pending == 2)
+        r = post(server, "/solve", GOOD, timeout=10)
+        assert r.status_code == 200 and r.json()["reached"]
+        assert server.station.pool.pending == 2  # answered while both batches were there
+        full = post(server, "/solve/batch", {"targets": [GOOD]}, timeout=10)
+        assert full.status_code == 503 and full.headers["retry-after"] == "1"
     assert idle(server)
 
 
