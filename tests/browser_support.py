@@ -17,15 +17,6 @@ BROWSER_ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-gpu",
                 "--disable-background-networking", "--disable-component-update", "--no-first-run",
                 "--disable-sync", "--disable-quic"]
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
-# The policy the security middleware applies to the pages (no inline script, handler or style),
-# with the 3D view's second address (see static/js/viewer-frame.js) allowed as a frame.
-CSP = ("default-src 'self'; frame-ancestors 'self'; "
-       "frame-src 'self' http://localhost:* http://127.0.0.1:*")
-CSP_PAGES = ("/", "/observer", "/docs")
-# ReDoc styles itself with inline <style> elements (styled-components) and data: icons.
-REDOC_CSP = ("default-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; worker-src blob:; "
-             "frame-ancestors 'self'")
-
 # A standard-mapping pad whose state the test sets with window.__fakePad.set(axes, pressed);
 # drive(period_s, amp) moves the left stick round a circle, computed at each read (no timer).
 FAKE_PAD = """
@@ -119,19 +110,6 @@ class StateRecorder:
 
     def between(self, t0: float, t1: float) -> list[dict]:
         return [s for t, s in self.states if t0 <= t <= t1]
-
-
-def add_csp(app) -> None:
-    """Serve the station's pages under the CSP the security middleware will apply."""
-
-    @app.middleware("http")
-    async def csp(request, call_next):
-        response = await call_next(request)
-        if request.url.path in CSP_PAGES:
-            response.headers["Content-Security-Policy"] = CSP
-        elif request.url.path == "/redoc":
-            response.headers["Content-Security-Policy"] = REDOC_CSP
-        return response
 
 
 BOXES = """(sels) => {

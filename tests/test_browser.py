@@ -27,7 +27,6 @@ from browser_support import (
     FAKE_PAD,
     LONG_TASKS,
     StateRecorder,
-    add_csp,
     load_average,
     overlap,
 )
@@ -46,27 +45,6 @@ from playwright.sync_api import sync_playwright
 LAPTOP = {"width": 1280, "height": 720}
 SIZES = {"desktop": (1920, 1080), "laptop": (1280, 720), "tablet": (768, 1024), "phone": (390, 844)}
 MOVING = ["moving", "joint_speed_limit", "workspace_limit"]
-
-
-@pytest.fixture(scope="module")
-def server():
-    """A live server whose pages carry the CSP (no inline script, handler or style)."""
-    import live_server as ls
-
-    original = ls.create_app
-
-    def create_with_csp(*args, **kwargs):
-        app = original(*args, **kwargs)
-        add_csp(app)
-        return app
-
-    ls.create_app = create_with_csp
-    try:
-        with ls.live_server() as live:
-            ls.create_app = original
-            yield live
-    finally:
-        ls.create_app = original
 
 
 @pytest.fixture(scope="module")

@@ -14,15 +14,16 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException
 
 from app import ik
 from app.robot import Robot
 from app.scene import ArmScene
-from app.server import rest, teleop_ws, viser_proxy
+from app.server import guards, rest, teleop_ws, viser_proxy
 from app.server.hub import Hub
 from app.server.metrics import Metrics
 from app.server.pool import SolverPool
-from app.server.schemas import describe_validation_error
+from app.server.schemas import describe_validation_error, state_joint_count
 from app.server.station import Access, Station
 from app.teleop.persistence import Persister, SavedState, StateStore
 from app.teleop.session import TeleopConfig, TeleopSession
@@ -80,6 +81,13 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
                               "nuclear-dismantling arm, a gamepad teleop websocket and a live "
                               "viser scene. Metres and radians; RPY is intrinsic X-Y-Z.",
                   version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
+    # Added innermost first: headers go on every response, the 413s included.
+    app.add_middleware(guards.BodyLimit)
+    app.add_middleware(guards.CountRequests)
+    app.add_middleware(guards.SecurityHeaders, origins=tuple(sorted(access.origins.allowed)))
+    app.add_exception_handler(HTTPException, guards.http_error)
+    build_openapi = app.openapi
+    app.openapi = lambda: app.openapi_schema or state_joint_count(build_openapi(), robot.dof)
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -90,16 +98,6 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
     @app.exception_handler(ValueError)
     async def invalid_value(_: Request, exc: ValueError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, 422)
-
-    @app.middleware("http")
-    async def count_requests(request: Request, call_next):
-        response = await call_next(request)
-        route = request.scope.get("route")
-        path = getattr(route, "path", "unmatched")
-        station = getattr(request.app.state, "station", None)
-        if station is not None:
-            station.metrics.requests.labels(route=path, status=str(response.status_code)).inc()
-        return response
 
     app.include_router(rest.router)
     app.include_router(teleop_ws.router)

@@ -17,6 +17,7 @@ TOKEN_ENV = "DPSO_OPERATOR_TOKEN"
 OBSERVER_TOKEN_ENV = "DPSO_OBSERVER_TOKEN"
 WS_PING_INTERVAL = 2.0  # s: a link that stops answering pings is closed after ~4 s
 WS_PING_TIMEOUT = 2.0
+GRACEFUL_SHUTDOWN_S = 2
 
 
 def serve(args: argparse.Namespace, robot: Robot) -> int:
@@ -40,5 +41,9 @@ def serve(args: argparse.Namespace, robot: Robot) -> int:
     uvicorn.run(create_app(robot, token, workers=args.workers, state_dir=args.state_dir,
                            access=access),
                 host=args.host, port=args.port, log_level="info", ws_max_size=1 << 20,
-                ws_ping_interval=WS_PING_INTERVAL, ws_ping_timeout=WS_PING_TIMEOUT)
+                ws_ping_interval=WS_PING_INTERVAL, ws_ping_timeout=WS_PING_TIMEOUT,
+                # On SIGTERM uvicorn waits for open requests and sockets up to the graceful
+                # timeout, then cancels them; the lifespan's exit then cancels any solve still
+                # running (ik.Cancel), so the process is gone within ~3 s even mid-batch.
+                timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
     return 0
