@@ -345,14 +345,18 @@ def test_second_pad_sets_the_orientation(server, context):
     page.evaluate("window.__fakePad.setSecond([1, 0, 0, 0], [])")
     page.evaluate("window.__fakePad.set([0, 0, 0, 0], [4])")
     wait_status(page, ["moving", "joint_speed_limit"])
-    time.sleep(0.8)
+
+    def turned() -> float:
+        q = server_state(st)["target"]["quaternion"]
+        return 2 * np.arccos(min(1.0, abs(float(np.dot(q, before["quaternion"])))))
+
+    # Near a singular wrist the joint speed limits slow the turn: wait for it, within reason.
+    wait_until(lambda: turned() > 0.1, 8, "the target to turn by 0.1 rad")
     page.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
     page.evaluate("window.__fakePad.setSecond([0, 0, 0, 0], [])")
     wait_status(page, ["deadman_released"])
     after = server_state(st)["target"]
     np.testing.assert_allclose(after["position"], before["position"], atol=1e-9)
-    turned = 2 * np.arccos(min(1.0, abs(float(np.dot(after["quaternion"], before["quaternion"])))))
-    assert turned > 0.1, turned
 
 
 def test_keyboard_fallback_and_reconnect(server, context):
