@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -150,6 +151,16 @@ class Target:
     @property
     def position_only(self) -> bool:
         return self.rotation is None
+
+    @cached_property
+    def goal(self) -> np.ndarray:
+        """The target as one contiguous (4, 4) pose (identity rotation when position only): the
+        form the compiled kernels take, built once per target."""
+        goal = np.eye(4)
+        goal[:3, 3] = self.position
+        if self.rotation is not None:
+            goal[:3, :3] = self.rotation
+        return goal
 
     def toward(self, other: Target, fraction: float) -> Target:
         """The pose `fraction` of the way to `other` (straight line, geodesic rotation)."""

@@ -11,6 +11,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -21,6 +22,14 @@ JOINT_KINDS = ("prismatic", "revolute")
 
 class RobotError(ValueError):
     """A robot description or a joint vector is invalid; the message names the problem."""
+
+
+class Singularity(NamedTuple):
+    """How close a configuration is to a singularity (both 0 at one): Yoshikawa's manipulability
+    sqrt(det(J J^T)) and the Jacobian's smallest singular value (m/s or rad/s per joint unit)."""
+
+    manipulability: float
+    min_singular_value: float
 
 
 @dataclass(frozen=True)
@@ -59,7 +68,8 @@ class Robot:
     name: str
     joints: tuple[Joint, ...]
     home: tuple[float, ...] = ()
-    dh: tuple = field(init=False, repr=False, compare=False)
+    # The kernels' (MODEL_ROWS, dof) array: DH rows, precomputed cos/sin alpha, signs, limits.
+    model: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not self.joints:
@@ -68,11 +78,18 @@ class Robot:
         if len(set(names)) != len(names):
             raise RobotError(f"joint names must be unique, got {names}")
         js = self.joints
-        dh = tuple(np.array(col, dtype=float) for col in (
-            [1.0 if j.kind == "prismatic" else 0.0 for j in js], [j.theta for j in js],
-            [j.d for j in js], [j.a for j in js], [j.alpha for j in js],
-            [-1.0 if j.flip else 1.0 for j in js]))
-        object.__setattr__(self, "dh", dh)
+        rows = {dh_kernels.IS_PRISMATIC: [float(j.kind == "prismatic") for j in js],
+                dh_kernels.THETA: [j.theta for j in js], dh_kernels.D: [j.d for j in js],
+                dh_kernels.A: [j.a for j in js],
+                dh_kernels.COS_ALPHA: [math.cos(j.alpha) for j in js],
+                dh_kernels.SIN_ALPHA: [math.sin(j.alpha) for j in js],
+                dh_kernels.SIGN: [-1.0 if j.flip else 1.0 for j in js],
+                dh_kernels.LOWER: [j.lower for j in js], dh_kernels.UPPER: [j.upper for j in js]}
+        model = np.empty((dh_kernels.MODEL_ROWS, len(js)))
+        for row, values in rows.items():
+            model[row] = values
+        model.flags.writeable = False
+        object.__setattr__(self, "model", model)
         home = self.home or tuple(0.5 * (j.lower + j.upper) for j in js)
         if len(home) != len(js):
             raise RobotError(f"home must have {len(js)} values, got {len(home)}")
@@ -85,11 +102,17 @@ class Robot:
 
     @property
     def lower(self) -> np.ndarray:
-        return np.array([j.lower for j in self.joints])
+        """Lower joint limits (a read-only view: no copy on the hot path)."""
+        return self.model[dh_kernels.LOWER]
 
     @property
     def upper(self) -> np.ndarray:
-        return np.array([j.upper for j in self.joints])
+        return self.model[dh_kernels.UPPER]
+
+    @property
+    def revolute(self) -> np.ndarray:
+        """True for each revolute joint (whose angles are equal up to 2 pi)."""
+        return self.model[dh_kernels.IS_PRISMATIC] < 0.5
 
     @property
     def max_velocity(self) -> np.ndarray:
@@ -120,14 +143,20 @@ class Robot:
 
     def fk_batch(self, Q: np.ndarray) -> np.ndarray:
         """End-effector poses (n, 4, 4) of an (n, dof) array, in one compiled pass."""
-        Q = np.ascontiguousarray(Q, dtype=float)
-        return dh_kernels.fk_batch(Q, self.dh, np.empty((Q.shape[0], 4, 4)))
+        # A private C-ordered writable copy: numba compiles one version per array type.
+        Q = np.array(Q, dtype=float, order="C")
+        return dh_kernels.fk_batch(Q, self.model, np.empty((Q.shape[0], 4, 4)))
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """Geometric Jacobian (6, dof): rows vx, vy, vz, wx, wy, wz in the base frame."""
         J = np.empty((6, self.dof))
-        dh_kernels.jacobian(np.ascontiguousarray(q, dtype=float), self.dh, J)
+        dh_kernels.jacobian(np.array(q, dtype=float), self.model, J)
         return J
+
+    def singularity(self, q: np.ndarray) -> Singularity:
+        """Manipulability and smallest singular value at q (compiled, ~2 us): what the teleop
+        session slows down on near a singularity, and what every IK result reports."""
+        return Singularity(*dh_kernels.singularity(np.array(q, dtype=float), self.model))
 
     def frames(self, q: np.ndarray) -> np.ndarray:
         """Poses (dof + 1, 4, 4) of every DH frame, base first: what the scene draws."""

@@ -3,19 +3,20 @@
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 
 from app.pose import Target, pose_dict
-from app.robot import Robot
+from app.robot import Robot, Singularity
 
 PAPER_TOLERANCE_POSITION = 0.005  # E_p, m
 PAPER_TOLERANCE_ORIENTATION = 0.008  # E_o, rad
 PAPER_TIME_ALLOWANCE = 0.25  # t_allow, s
 MIN_TOLERANCE = 1e-12
 MAX_TIME_BUDGET = 10.0
+MASK64 = (1 << 64) - 1
 
 
 class SolveError(ValueError):
@@ -46,67 +47,108 @@ class SolveOptions:
                                              or self.random_seed < 0):
             raise SolveError(f"random_seed must be a non-negative integer, got {self.random_seed!r}")
 
-    def rng(self) -> np.random.Generator:
-        return np.random.default_rng(self.random_seed)
+    def random_state(self) -> np.ndarray:
+        """The kernels' generator state: from random_seed (reproducible) or fresh entropy."""
+        seed = random.getrandbits(64) if self.random_seed is None else self.random_seed
+        return np.array([seed & MASK64], dtype=np.uint64)
 
 
 def _finite_number(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
-@dataclass
 class IKResult:
-    """The one result record of every method (DESIGN.md's response fields)."""
+    """The one result record of every method (DESIGN.md's response fields).
 
-    joints: np.ndarray
-    reached: bool
-    position_error: float
-    orientation_error: float
-    iterations: dict[str, int]
-    evaluations: int
-    solve_time_ms: float
-    method: str
-    pose: np.ndarray = field(repr=False, default_factory=lambda: np.eye(4))
-    history: list[float] = field(default_factory=list, repr=False)
+    Cheap to make: the pose, the singularity measures and the wire form are computed on first
+    use (the teleop loop and the benchmark mostly need the joints and errors only).
+    `branch` is "local" when a warm start's local solve from seed_joints answered, "global" when
+    the answer came from a search not tied to the seed (every cold solve, and a warm start whose
+    local solve found nothing within tolerance).
+    """
+
+    __slots__ = ("_pose", "_singularity", "branch", "evaluations", "history", "iterations",
+                 "joints", "method", "orientation_error", "position_error", "reached", "robot",
+                 "solve_time_ms")
+
+    def __init__(self, robot: Robot, joints: np.ndarray, reached: bool, position_error: float,
+                 orientation_error: float, iterations: dict[str, int], evaluations: int,
+                 solve_time_ms: float, method: str, branch: str,
+                 history: list[float] | None = None) -> None:
+        self.robot, self.joints, self.reached = robot, joints, reached
+        self.position_error, self.orientation_error = position_error, orientation_error
+        self.iterations, self.evaluations = iterations, evaluations
+        self.solve_time_ms, self.method, self.branch = solve_time_ms, method, branch
+        self.history = history or []
+        self._pose: np.ndarray | None = None
+        self._singularity: Singularity | None = None
+
+    def __repr__(self) -> str:
+        return (f"IKResult(method={self.method!r}, reached={self.reached}, branch={self.branch!r}, "
+                f"position_error={self.position_error:.3g}, "
+                f"orientation_error={self.orientation_error:.3g}, joints={self.joints.tolist()})")
+
+    @property
+    def pose(self) -> np.ndarray:
+        """Forward kinematics (4, 4) of the joints."""
+        if self._pose is None:
+            self._pose = self.robot.fk(self.joints)
+        return self._pose
+
+    @property
+    def singularity(self) -> Singularity:
+        if self._singularity is None:
+            self._singularity = self.robot.singularity(self.joints)
+        return self._singularity
+
+    @property
+    def manipulability(self) -> float:
+        """Yoshikawa's sqrt(det(J J^T)) at the answer: 0 at a singularity."""
+        return self.singularity.manipulability
+
+    @property
+    def min_singular_value(self) -> float:
+        """The Jacobian's smallest singular value at the answer: 0 at a singularity."""
+        return self.singularity.min_singular_value
 
     def as_dict(self) -> dict:
         return {"joints": self.joints.tolist(), "reached": self.reached,
                 "position_error": self.position_error, "orientation_error": self.orientation_error,
                 "iterations": dict(self.iterations), "evaluations": self.evaluations,
                 "solve_time_ms": self.solve_time_ms, "method": self.method,
-                "pose": pose_dict(self.pose)}
+                "branch": self.branch, "manipulability": self.manipulability,
+                "min_singular_value": self.min_singular_value, "pose": pose_dict(self.pose)}
 
 
 @dataclass
 class Attempt:
-    """What a method hands back to the dispatcher: joints and how much work they cost."""
+    """What a method hands back to the dispatcher: joints, how much work they cost, and whether
+    they came from the local solve from seed_joints or from a search (IKResult.branch)."""
 
     joints: np.ndarray
     iterations: dict[str, int]
     evaluations: int
     history: list[float] = field(default_factory=list)
+    branch: str = "global"
 
 
 @dataclass(frozen=True)
 class Problem:
-    """A validated solve: robot, target as contiguous arrays for the kernels, and options."""
+    """A validated solve: robot, target, options, and the validated seed joints (or None)."""
 
     robot: Robot
     target: Target
     options: SolveOptions
+    seed: np.ndarray | None = None
 
     @property
     def orient(self) -> bool:
         return self.target.rotation is not None
 
-    @cached_property
-    def target_rotation(self) -> np.ndarray:
-        R = self.target.rotation
-        return np.ascontiguousarray(np.eye(3) if R is None else R)
-
-    @cached_property
-    def target_position(self) -> np.ndarray:
-        return np.ascontiguousarray(self.target.position)
+    @property
+    def goal(self) -> np.ndarray:
+        """The target as the kernels' (4, 4) array."""
+        return self.target.goal
 
     @property
     def tolerance_orientation(self) -> float:
@@ -115,3 +157,9 @@ class Problem:
 
     def within(self, pos_err: float, ori_err: float) -> bool:
         return pos_err <= self.options.tolerance_position and ori_err <= self.tolerance_orientation
+
+    def tolerances(self, margin: float) -> np.ndarray:
+        """[tolerance p, o, then margin * each (never below MIN_TOLERANCE)]: what the kernels
+        count as reached, and the tighter figure a polish aims at."""
+        p, o = self.options.tolerance_position, self.tolerance_orientation
+        return np.array([p, o, max(p * margin, MIN_TOLERANCE), max(o * margin, MIN_TOLERANCE)])

@@ -5,25 +5,32 @@ orientation swarm (PSO-2, eq. 17 velocity, eq. 18 objective with geodesic orient
 
 Added, and why (`python -m app bench`, section "dpso ablation", 300 random reachable targets;
 full figures on 1000 targets in the same report):
-1. Damped least-squares polish (`jacobian.refine`, Levenberg-Marquardt on the geometric Jacobian)
-   of the swarms' best particles. The paper's steps alone (100 PSO-1 + 50 PSO-2 iterations, no
-   polish) reached 0.0 % of random targets even at 5 mm / 0.008 rad: a swarm stalls centimetres
-   away. The polish converges quadratically inside a solution's basin, which also makes
-   tolerances down to 1e-9 reachable, and it aims at POLISH_MARGIN * tolerance.
+1. Damped least-squares polish (`lm.damped_least_squares`, Levenberg-Marquardt on the geometric
+   Jacobian) of the swarms' best particles. The paper's steps alone (100 PSO-1 + 50 PSO-2
+   iterations, no polish) reached 0.0 % of random targets even at 5 mm / 0.008 rad: a swarm stalls
+   centimetres away. The polish converges quadratically inside a solution's basin, which also
+   makes tolerances down to 1e-9 reachable, and it aims at POLISH_MARGIN * tolerance.
 2. Several candidates per round and restarts with a fresh, re-seeded swarm until the time budget
    is spent: one polish of PSO-1's best reached 46-47 %, three candidates per round with restarts
-   100.0 % (1000 targets, at 5 mm and at 1e-6: median 0.14 ms, p99 1.2-1.7 ms).
+   100.0 % (1000 targets, at 5 mm and at 1e-6).
 3. Swarm iterations on a schedule (DpsoSettings.pso1_schedule / pso2_schedule): the first round
    only ranks its 48 particles by eq. 15 and polishes the best; PSO-1 then PSO-2 iterate in the
    later rounds, for the targets the first polish missed. Measured honestly: on this arm the
    iterations do not raise the success rate (polish without any swarm iterations also reached
-   100 %, p99 0.55 ms vs 1.25 ms with them); they are kept because they are the paper's idea and
-   they cost nothing at the median.
-4. Warm start: given seed_joints, the seed is polished first (a target 5 mm away: median
-   0.038 ms, largest joint change median 0.009 rad), then swarms are drawn around the seed with a
-   spread that widens each round, and only the last rounds search the whole joint space; the
-   first answer found near the seed is returned rather than an exact one on another branch.
-5. Once an answer is within tolerance but not within the margin (a joint pinned at a limit a few
+   100 %); they are kept because they are the paper's idea and they cost nothing at the median.
+4. Each round is one compiled call (app/ik/dpso_kernels.py): Python runs once per round, and
+   most solves take one round.
+5. Warm start (seed_joints): the answer is the local one. A downhill-only, step-limited LM from
+   the seed (`lm.local_least_squares`, up to `local_iterations` steps) first; if it ends outside
+   the tolerance, a continuation that walks the pose from the seed's to the target's in
+   `continuation_steps` and tracks it with the same local solve. Only when neither is within
+   tolerance does the search widen: swarms around the seed with a spread that grows each round
+   (`warm_spreads`), then the whole joint space; the result's branch says "global" then.
+   Before, a 20-iteration Chan polish that was not yet within tolerance near a singular Jacobian
+   sent the solve to the widening rounds, which returned the first exact answer anywhere (up
+   to a 2 pi turn of a joint away): the bench's warm-start figure compares the largest joint
+   change with an exact local least-squares reference (scipy).
+6. Once an answer is within tolerance but not within the margin (a joint pinned at a limit a few
    mm off, Table 3's pose 1), up to `extra_rounds` more rounds look for an exact one.
 """
 
@@ -32,13 +39,15 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 
+from app.ik import dpso_kernels as dk
 from app.ik.base import PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION, Attempt, Problem
 from app.ik.dpso_paper import PSO1, PSO2, VMAX_FRACTION, particle_count
-from app.ik.jacobian import refine
-from app.ik.swarm import Swarm, initial_particles
+from app.ik.lm import local_least_squares
+from app.pose import Target
 
 
 @dataclass(frozen=True)
@@ -47,13 +56,19 @@ class DpsoSettings:
 
     # Swarm iterations per round (the last entry repeats): the first round only ranks its
     # particles, since polishing those reaches most targets; later rounds search longer.
-    pso1_schedule: tuple[int, ...] = (0, 2, 4, 8)
-    pso2_schedule: tuple[int, ...] = (0, 1, 2, 4)
+    pso1_schedule: tuple[int, ...] = (0, 0, 2, 4)
+    pso2_schedule: tuple[int, ...] = (0, 0, 1, 2)
     extra_rounds: int = 3  # rounds spent looking for an exact answer once one is within tolerance
     position_switch: float = 0.05  # m: PSO-1 hands over once its best is this close
-    candidates: int = 3  # particles polished per round
+    candidates: int = 8  # particles polished per round (at most)
     polish_iterations: int = 15
-    warm_iterations: int = 20
+    polish_damping: float = 0.1  # Chan-Lawrence k; measured 0.01-1 converge alike, rtb's choice
+    polish_max_step: float = 1.0  # rad or m per joint per step: keeps a far start from flying off
+    polish_check_at: int = 6  # a candidate still above polish_give_up (pos + ori) after these
+    polish_give_up: float = 0.1  # steps is dropped for the next one (-1: never)
+    local_iterations: int = 100  # warm start: the local solve's steps
+    local_max_step: float = 0.2  # rad or m per joint per step of the local solve
+    continuation_steps: int = 4
     warm_spreads: tuple[float, ...] = (0.02, 0.1, 0.3)  # fraction of each joint range per round
     pso2_spread: float = 0.05
 
@@ -62,111 +77,116 @@ DEFAULT_SETTINGS = DpsoSettings()
 # The polish aims at a thousandth of the tolerance: convergence is quadratic, so the extra step or
 # two costs ~1 us and the operator gets sub-micron answers instead of ones just inside 5 mm.
 POLISH_MARGIN = 1e-3
+COEFFICIENTS = {name: np.array([c["w"], c["w_damp"], c["c1"], c["c2"], c["rho"], c["sigma"]])
+                for name, c in (("pso1", PSO1), ("pso2", PSO2))}
 
 
-class _Best:
-    """The best joints seen so far (reached first, then smallest pos + ori) and the work spent."""
-
-    def __init__(self) -> None:
-        self.joints: np.ndarray | None = None
-        self.key = (True, np.inf)  # (not reached, pos + ori): smaller is better
-        self.iterations = {"pso1": 0, "pso2": 0, "polish": 0, "rounds": 0}
-        self.evaluations = 0
-        self.exact = False
-
-    @property
-    def reached(self) -> bool:
-        return not self.key[0]
-
-    def polish(self, problem: Problem, q: np.ndarray, max_iter: int) -> bool:
-        """Polish q; True when it converged to POLISH_MARGIN * tolerance (nothing left to gain).
-
-        An answer inside the tolerance but not the margin (e.g. a joint pinned at its limit a few
-        mm off) is kept, and the caller goes on looking for an exact one within the round.
-        """
-        joints, it, pos, ori = refine(problem, q, max_iter, margin=POLISH_MARGIN)
-        self.iterations["polish"] += it
-        self.evaluations += it + 1
-        key = (not problem.within(pos, ori), pos + (ori if problem.orient else 0.0))
-        if key < self.key:
-            self.joints, self.key = joints, key
-        self.exact = self.exact or it < max_iter
-        return it < max_iter
-
-    def attempt(self) -> Attempt:
-        return Attempt(self.joints, dict(self.iterations), self.evaluations)
+@cache
+def _params(settings: DpsoSettings, n: int) -> np.ndarray:
+    """The round kernel's settings array (dpso_kernels' params layout)."""
+    values = {dk.N_PARTICLES: n, dk.CANDIDATES: settings.candidates,
+              dk.POLISH_ITERATIONS: settings.polish_iterations,
+              dk.POSITION_SWITCH: settings.position_switch, dk.PSO2_SPREAD: settings.pso2_spread,
+              dk.VMAX_FRACTION: VMAX_FRACTION, dk.DAMPING: settings.polish_damping,
+              dk.MAX_STEP: settings.polish_max_step, dk.CHECK_AT: settings.polish_check_at,
+              dk.GIVE_UP_ABOVE: settings.polish_give_up}
+    params = np.empty(len(values))
+    for index, value in values.items():
+        params[index] = value
+    return params
 
 
-def solve_dpso(problem: Problem, rng: np.random.Generator, deadline: float,
+class _Work:
+    """The best answer so far (in the kernels' info layout) and the work the solve has spent."""
+
+    def __init__(self, dof: int) -> None:
+        self.joints = np.empty(dof)
+        self.info = np.zeros(dk.INFO_SIZE)
+        self.info[dk.NOT_REACHED], self.info[dk.ERROR] = 1.0, np.inf
+        self.local = 0
+
+    def offer(self, problem: Problem, q: np.ndarray, pos: float, ori: float) -> bool:
+        """Keep q if it beats the best; True when it is within tolerance."""
+        missed = 0.0 if problem.within(pos, ori) else 1.0
+        error = pos + ori if problem.orient else pos
+        if (missed, error) < (self.info[dk.NOT_REACHED], self.info[dk.ERROR]):
+            self.joints[:] = q
+            self.info[dk.NOT_REACHED], self.info[dk.ERROR] = missed, error
+        return not missed
+
+    def attempt(self, branch: str) -> Attempt:
+        info = self.info
+        iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
+                      "polish": int(info[dk.POLISH_IT]), "local": self.local}
+        return Attempt(self.joints, iterations, int(info[dk.EVALUATIONS]), branch=branch)
+
+
+def solve_dpso(problem: Problem, rng: np.ndarray, deadline: float,
                settings: DpsoSettings = DEFAULT_SETTINGS) -> Attempt:
-    robot, opts = problem.robot, problem.options
-    best = _Best()
-    seed = opts.seed_joints
-    if seed is not None:
-        best.polish(problem, seed, settings.warm_iterations)
-        if best.reached:  # near the seed beats exact elsewhere: no jump between IK branches
-            return best.attempt()
+    work = _Work(problem.robot.dof)
+    seed = problem.seed
+    if seed is not None and _local(problem, settings, work):
+        attempt = work.attempt("local")
+        attempt.iterations["rounds"] = 0
+        return attempt
     # Eq. 13 at the paper's E_p and t_allow (48 here), whatever the caller's tolerance: the
     # polish, not the swarm size, is what reaches a tight tolerance.
-    n = particle_count(robot.dof, PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION)
+    n = particle_count(problem.robot.dof, PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION)
+    centers = (np.zeros(problem.robot.dof) if seed is None else seed).reshape(1, -1)
     spreads = settings.warm_spreads if seed is not None else ()
-    first_reached: int | None = None
-    # Warm starts take the first answer found near the seed rather than hunt for an exact one
-    # on another IK branch.
+    # A warm start that had to widen takes the first answer found near the seed rather than
+    # hunt for an exact one on another IK branch.
     extra_rounds = 0 if seed is not None else settings.extra_rounds
+    args = (problem.robot.model, problem.goal, problem.orient, problem.tolerances(POLISH_MARGIN),
+            rng, centers)
+    params = _params(settings, n)
+    first_reached: int | None = None
     for index in itertools.count():
-        _round(problem, rng, n, spreads[index] if index < len(spreads) else None, index,
-               settings, best)
-        best.iterations["rounds"] = index + 1
-        if best.reached and first_reached is None:
+        exact = dk.dpso_round(*args, spreads[index] if index < len(spreads) else -1.0,
+                              _scheduled(settings.pso1_schedule, index),
+                              _scheduled(settings.pso2_schedule, index), COEFFICIENTS["pso1"],
+                              COEFFICIENTS["pso2"], params, work.joints, work.info)
+        if first_reached is None and not work.info[dk.NOT_REACHED]:
             first_reached = index
-        if best.exact or (first_reached is not None
-                          and index - first_reached >= extra_rounds) \
+        if exact or (first_reached is not None and index - first_reached >= extra_rounds) \
                 or time.perf_counter() >= deadline:
             break
-    return best.attempt()
+    attempt = work.attempt("global")
+    attempt.iterations["rounds"] = index + 1
+    return attempt
 
 
-def _round(problem: Problem, rng: np.random.Generator, n: int, spread: float | None,
-           index: int, settings: DpsoSettings, best: _Best) -> None:
-    """One PSO-1 -> PSO-2 -> polish round, recording its best answer in `best`.
+def _scheduled(schedule: tuple[int, ...], index: int) -> int:
+    return schedule[min(index, len(schedule) - 1)]
 
-    Round `index` runs the swarm iterations its schedule gives.
+
+def _local(problem: Problem, settings: DpsoSettings, work: _Work) -> bool:
+    """The warm start's local solve, then the continuation; True when one is within tolerance.
+
+    Its best answer stays in `work` either way, so an unreachable target gets the nearest
+    best effort on the seed's own branch unless the wider search does better.
     """
-    k1 = settings.pso1_schedule[min(index, len(settings.pso1_schedule) - 1)]
-    k2 = settings.pso2_schedule[min(index, len(settings.pso2_schedule) - 1)]
+    assert problem.seed is not None
+    aim = problem.tolerances(POLISH_MARGIN)[dk.AIM_P:]
     robot = problem.robot
-    X = robot.random_joints(rng, n) if spread is None else initial_particles(problem, rng, n,
-                                                                             spread)
-    pso1 = Swarm(problem, X, rng, vmax_fraction=VMAX_FRACTION, **PSO1)
-    while pso1.iterations < k1 and pso1.best_errors[0] > settings.position_switch:
-        pso1.step()
-    best.iterations["pso1"] += pso1.iterations
-    best.evaluations += pso1.evaluations
-    swarms = [pso1]
-    if problem.orient and k2 > 0:
-        half = settings.pso2_spread * (robot.upper - robot.lower)
-        ranked = pso1.ranked()
-        m = max(2, n // 2)
-        X2 = ranked[np.arange(m) % len(ranked)] + rng.uniform(-half, half, (m, robot.dof))
-        X2[0] = ranked[0]
-        pso2 = Swarm(problem, X2, rng, vmax_fraction=VMAX_FRACTION, **PSO2)
-        for _ in range(k2):
-            pso2.step()
-        best.iterations["pso2"] += pso2.iterations
-        best.evaluations += pso2.evaluations
-        swarms.insert(0, pso2)
-    for q in _candidates(swarms, settings.candidates):
-        if best.polish(problem, q, settings.polish_iterations):
-            return
+    q = problem.seed.copy()
+    if _track(problem, settings, work, q, problem.target, aim):
+        return True
+    start = Target.of_pose(robot.fk(problem.seed))
+    q = problem.seed.copy()
+    steps = settings.continuation_steps
+    for k in range(1, steps):
+        _track(problem, settings, work, q, start.toward(problem.target, k / steps), aim,
+               offer=False)
+    return _track(problem, settings, work, q, problem.target, aim)
 
 
-def _candidates(swarms: list[Swarm], k: int) -> list[np.ndarray]:
-    """The k best personal bests, taken in turn from each swarm (best swarm first)."""
-    ranked = [s.ranked() for s in swarms]
-    out: list[np.ndarray] = []
-    for i in range(k):
-        for r in ranked:
-            if len(out) < k and i < len(r):
-                out.append(r[i])
-    return out
+def _track(problem: Problem, settings: DpsoSettings, work: _Work, q: np.ndarray, target: Target,
+           aim: np.ndarray, offer: bool = True) -> bool:
+    """Local solve of q toward target, in place; offers the answer to `work` when asked."""
+    it, evaluations, pos, ori = local_least_squares(
+        q, problem.robot.model, target.goal, problem.orient, aim[0], aim[1],
+        settings.local_iterations, settings.local_max_step)
+    work.local += it
+    work.info[dk.EVALUATIONS] += evaluations
+    return offer and work.offer(problem, q, pos, ori)

@@ -30,11 +30,12 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from app.ik.base import Attempt, Problem
-from app.ik.swarm import Swarm, initial_particles
+from app.ik.swarm import Swarm, particles
 
 PSO1 = {"w": 0.5, "w_damp": 0.99, "c1": 1.5, "c2": 1.5, "rho": 1.0, "sigma": 0.0}
 PSO2 = {"w": 0.5, "w_damp": 0.9, "c1": 0.0, "c2": 1.0, "rho": 0.25, "sigma": 0.75}
@@ -46,6 +47,42 @@ PSO2_SPREAD = 0.1
 VMAX_FRACTION = 0.2
 MIN_PARTICLES, MAX_PARTICLES = 8, 1000
 WARM_SPREAD = 0.05  # seed_joints given: PSO-1 starts within +-5 % of each range around it
+
+
+@dataclass(frozen=True)
+class Reading:
+    """The choices Section 3.2 leaves open, as one reading of it takes them."""
+
+    pso1_tolerance: float | None  # m; None: the caller's position tolerance (Step 6's E_p)
+    pso2_spread: float  # Step 7's "around the global best", as a fraction of each joint range
+    pso2_particles: int | None  # None: eq. 16 (floored and capped as below)
+    orientation_only: bool  # Step 9 literally: PSO-2 stops once the orientation alone is in
+    pso2_max_iterations: int
+
+
+# The method `dpso-paper`: the reading documented above.
+PROJECT_READING = Reading(None, PSO2_SPREAD, None, False, PSO2_MAX_ITERATIONS)
+# The one reading (of ~40 tried, ../shared/notes/fidelity.md) that reproduces Table 5's figures:
+# PSO-1 to 0.5 mm (the text's "+-5" read as 5e-4 m, as Table 5's E_p of 0.20-0.49 mm implies),
+# 34 particles within +-30 %, Step 9 literally, at most 14 iterations. It is a bookkeeping
+# reading: Table 5's E_p is then PSO-1's error and E_o PSO-2's, two different joint vectors.
+BOOKKEEPING_READING = Reading(0.0005, 0.3, PAPER_PSO2_PARTICLES, True, 14)
+
+
+@dataclass
+class PaperRun:
+    """Both swarms of one run, for the answer and for Table 5's per-swarm bookkeeping."""
+
+    pso1: Swarm
+    pso2: Swarm | None
+    history: list[float]
+
+    def attempt(self) -> Attempt:
+        last = self.pso2 or self.pso1
+        iterations = {"pso1": self.pso1.iterations,
+                      "pso2": 0 if self.pso2 is None else self.pso2.iterations}
+        evaluations = self.pso1.evaluations + (0 if self.pso2 is None else self.pso2.evaluations)
+        return Attempt(last.gbest.copy(), iterations, evaluations, self.history)
 
 
 def particle_count(dof: int, time_allowance: float, tolerance_position: float) -> int:
@@ -60,41 +97,42 @@ def pso2_particle_count(it_pso1: int, t_pso1: float, tolerance_orientation: floa
     return int(min(max(m, PAPER_PSO2_PARTICLES), n))
 
 
-def combined_error(swarm: Swarm) -> float:
-    """pos + ori of the swarm's best: the y axis of the convergence plots (Figs. 2-3)."""
-    pos, ori = swarm.best_errors
-    return pos + ori
-
-
 def run_swarm(swarm: Swarm, done, max_iterations: int, deadline: float,
               history: list[float] | None) -> None:
     """Step the swarm until done(swarm), the iteration cap or the deadline."""
     while not done(swarm) and swarm.iterations < max_iterations and time.perf_counter() < deadline:
         swarm.step()
         if history is not None:
-            history.append(combined_error(swarm))
+            history.append(swarm.objective)
 
 
-def solve_dpso_paper(problem: Problem, rng: np.random.Generator, deadline: float) -> Attempt:
+def run_paper(problem: Problem, rng: np.ndarray, deadline: float,
+              reading: Reading = PROJECT_READING) -> PaperRun:
+    """Steps 1-10 under `reading`."""
     robot, opts = problem.robot, problem.options
     history: list[float] | None = [] if opts.record_history else None
     n = particle_count(robot.dof, opts.time_budget, opts.tolerance_position)
     start = time.perf_counter()
-    X = initial_particles(problem, rng, n, WARM_SPREAD)
-    pso1 = Swarm(problem, X, rng, vmax_fraction=VMAX_FRACTION, **PSO1)
-    run_swarm(pso1, lambda s: s.best_errors[0] <= opts.tolerance_position,
-              PSO1_MAX_ITERATIONS, deadline, history)
+    pso1 = Swarm(problem, particles(problem, rng, n, problem.seed, WARM_SPREAD), rng,
+                 vmax_fraction=VMAX_FRACTION, **PSO1)
+    tol1 = opts.tolerance_position if reading.pso1_tolerance is None else reading.pso1_tolerance
+    run_swarm(pso1, lambda s: s.best_errors[0] <= tol1, PSO1_MAX_ITERATIONS, deadline, history)
     t_pso1 = time.perf_counter() - start
-    iterations = {"pso1": pso1.iterations, "pso2": 0}
     if not problem.orient:
-        return Attempt(pso1.gbest.copy(), iterations, pso1.evaluations, history or [])
-    m = pso2_particle_count(pso1.iterations, t_pso1, opts.tolerance_orientation, n)
-    spread = PSO2_SPREAD * (robot.upper - robot.lower)
-    X = pso1.gbest + rng.uniform(-spread, spread, size=(m, robot.dof))
-    X[0] = pso1.gbest
-    pso2 = Swarm(problem, X, rng, vmax_fraction=VMAX_FRACTION, **PSO2)
-    run_swarm(pso2, lambda s: problem.within(*s.best_errors), PSO2_MAX_ITERATIONS, deadline,
-              history)
-    iterations["pso2"] = pso2.iterations
-    return Attempt(pso2.gbest.copy(), iterations, pso1.evaluations + pso2.evaluations,
-                   history or [])
+        return PaperRun(pso1, None, history or [])
+    m = reading.pso2_particles or pso2_particle_count(pso1.iterations, t_pso1,
+                                                      opts.tolerance_orientation, n)
+    pso2 = Swarm(problem, particles(problem, rng, m, pso1.gbest, reading.pso2_spread), rng,
+                 vmax_fraction=VMAX_FRACTION, **PSO2)
+    if reading.orientation_only:
+        def done(s: Swarm) -> bool:
+            return s.best_errors[1] <= opts.tolerance_orientation
+    else:
+        def done(s: Swarm) -> bool:
+            return problem.within(*s.best_errors)
+    run_swarm(pso2, done, reading.pso2_max_iterations, deadline, history)
+    return PaperRun(pso1, pso2, history or [])
+
+
+def solve_dpso_paper(problem: Problem, rng: np.ndarray, deadline: float) -> Attempt:
+    return run_paper(problem, rng, deadline).attempt()

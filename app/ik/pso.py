@@ -18,17 +18,17 @@ from app.ik.dpso_paper import (
     particle_count,
     run_swarm,
 )
-from app.ik.swarm import Swarm, initial_particles
+from app.ik.swarm import Swarm, particles
 
 CLASSICAL = {**PSO1, "rho": 1.0, "sigma": 1.0}
 
 
-def solve_pso(problem: Problem, rng: np.random.Generator, deadline: float) -> Attempt:
+def solve_pso(problem: Problem, rng: np.ndarray, deadline: float) -> Attempt:
     robot, opts = problem.robot, problem.options
     history: list[float] | None = [] if opts.record_history else None
     n = particle_count(robot.dof, opts.time_budget, opts.tolerance_position)
-    swarm = Swarm(problem, initial_particles(problem, rng, n, WARM_SPREAD), rng, vmax_fraction=VMAX_FRACTION,
-                  **CLASSICAL)
+    swarm = Swarm(problem, particles(problem, rng, n, problem.seed, WARM_SPREAD), rng,
+                  vmax_fraction=VMAX_FRACTION, **CLASSICAL)
     run_swarm(swarm, lambda s: problem.within(*s.best_errors), PSO1_MAX_ITERATIONS, deadline,
               history)
     return Attempt(swarm.gbest.copy(), {"pso": swarm.iterations}, swarm.evaluations,
