@@ -40,11 +40,14 @@ def build_parser() -> argparse.ArgumentParser:
     orient.add_argument("--rpy", **_floats(3, "A"))
     orient.add_argument("--quaternion", **_floats(4, "Q"))
     solve.add_argument("--method", default="dpso")
-    solve.add_argument("--seed-joints", **_floats(6, "Q"))
+    solve.add_argument("--seed-joints", nargs="+", type=float, metavar="Q",
+                       help="warm start: one value per joint of the robot")
     solve.add_argument("--random-seed", type=int)
     solve.add_argument("--tolerance", **_floats(2, "TOL"), help="position (m) orientation (rad)")
     solve.add_argument("--time-budget", type=float)
-    solve.add_argument("--batch", help="JSON lines file of targets ('-' for stdin)")
+    solve.add_argument("--batch", help="JSON lines file of targets ('-' for stdin), solved over "
+                                        "all cores; one JSON result per line, in order")
+    solve.add_argument("--workers", type=int, help="threads for --batch (default: every core)")
     solve.add_argument("--json", action="store_true", help="print the result as JSON")
     solve.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
 
@@ -69,18 +72,27 @@ def _request_from_args(args: argparse.Namespace) -> dict:
     return req
 
 
-def _solve_one(robot: Robot, request: object) -> dict:
-    """Validate one request as REST does and solve it; raises ValueError naming the problem."""
+def _parse(robot: Robot, request: object) -> tuple:
+    """Validate one request as REST does: (target, method, options); raises ValueError naming
+    the problem (including seed_joints of the wrong length for this robot)."""
     from pydantic import ValidationError
 
-    from app import ik
     from app.server.schemas import SolveRequest, describe_validation_error
 
     try:
         req = SolveRequest.model_validate(request)
-        return ik.solve(robot, req.target(), req.method, req.options()).as_dict()
     except ValidationError as exc:
         raise ValueError(describe_validation_error(exc)) from exc
+    opts = req.options()
+    if opts.seed_joints is not None:
+        robot.check_joints(opts.seed_joints, "seed_joints")
+    return req.target(), req.method, opts
+
+
+def _solve_one(robot: Robot, request: object) -> dict:
+    from app import ik
+
+    return ik.solve(robot, *_parse(robot, request)).as_dict()
 
 
 def run_solve(args: argparse.Namespace) -> int:
@@ -88,16 +100,8 @@ def run_solve(args: argparse.Namespace) -> int:
     if args.batch is not None:
         stream = sys.stdin if args.batch == "-" else _open(args.batch)
         with stream:
-            for number, line in enumerate(stream, start=1):
-                if not line.strip():
-                    continue
-                try:
-                    out = _solve_one(robot, json.loads(line))
-                except json.JSONDecodeError as exc:
-                    out = {"error": f"line {number}: not JSON ({exc.msg})"}
-                except ValueError as exc:
-                    out = {"error": f"line {number}: {exc}"}
-                print(json.dumps(out), flush=True)
+            for row in _solve_batch(robot, stream.readlines(), args.workers):
+                print(json.dumps(row))
         return 0
     try:
         result = _solve_one(robot, _request_from_args(args))
@@ -112,6 +116,31 @@ def run_solve(args: argparse.Namespace) -> int:
               f"{result['position_error']:.3g} m, orientation error "
               f"{result['orientation_error']:.3g} rad")
     return 0 if result["reached"] else 1
+
+
+def _solve_batch(robot: Robot, lines: list[str], workers: int | None) -> list[dict]:
+    """One output row per non-empty line, in order: the result, or an error naming the line.
+    The valid lines are solved together by ik.solve_many, spread over the cores."""
+    from app import ik
+
+    rows: list[dict] = []
+    jobs: list[tuple[int, tuple]] = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            jobs.append((len(rows), _parse(robot, json.loads(line))))
+            rows.append({})
+        except json.JSONDecodeError as exc:
+            rows.append({"error": f"line {number}: not JSON ({exc.msg})"})
+        except ValueError as exc:
+            rows.append({"error": f"line {number}: {exc}"})
+    if jobs:
+        targets, methods, opts = zip(*(job for _, job in jobs), strict=True)
+        results = ik.solve_many(robot, targets, methods, opts, workers=workers)
+        for (index, _), result in zip(jobs, results, strict=True):
+            rows[index] = result.as_dict()
+    return rows
 
 
 def _open(path: str):

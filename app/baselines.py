@@ -31,6 +31,10 @@ RTB_DAMPING = 0.1
 TRACIK_TIMEOUT = 0.005  # s
 TRACIK_EPS = 1e-5  # the reference setting; tighter when the benchmark asks a tighter tolerance
 BASE_LINK, TIP_LINK, WRIST_TIP_LINK = "base", "tip", "wrist_tip"
+# roboticstoolbox's standard-DH models that the benchmark also solves (the six arms a new user
+# was asked to try); joints without limits there get +-2 pi (what UR arms allow).
+RTB_MODELS = ("UR5", "Puma560", "Stanford", "LWR4", "IRB140", "KR5")
+UNLIMITED = 2 * math.pi
 
 
 class Baseline(Protocol):
@@ -43,15 +47,42 @@ class Baseline(Protocol):
         ...
 
 
-def available_baselines(robot: Robot, tolerance_position: float,
-                        tolerance_orientation: float) -> list[Baseline]:
-    """Adapters for whichever of roboticstoolbox-python / pytracik import; [] when none do."""
+def available_baselines(robot: Robot, tolerance_position: float, tolerance_orientation: float,
+                        tracik_timeout: float = TRACIK_TIMEOUT) -> list[Baseline]:
+    """Adapters for whichever of roboticstoolbox-python / pytracik import; [] when none do.
+
+    TRAC-IK stops on a wall-clock timeout, so on a loaded machine it finds less: the tests,
+    which check correctness and not speed, give it a longer one.
+    """
     out: list[Baseline] = []
     with contextlib.suppress(ImportError):
         out.append(RtbBaseline(robot, tolerance_position, tolerance_orientation))
     with contextlib.suppress(ImportError):
         out.append(TracIkBaseline(robot, min(TRACIK_EPS, RTB_TOLERANCE_MARGIN * min(
-            tolerance_position, tolerance_orientation))))
+            tolerance_position, tolerance_orientation)), tracik_timeout))
+    return out
+
+
+def rtb_model_dicts(names: tuple[str, ...] = RTB_MODELS) -> dict[str, dict]:
+    """roboticstoolbox's DH models in the project's robot JSON form (DH rows only: a model's
+    base and tool transforms are left out, for our solvers and ik_LM alike)."""
+    import roboticstoolbox as rtb
+
+    out = {}
+    for name in names:
+        model = getattr(rtb.models.DH, name)()
+        if model.mdh:
+            raise ValueError(f"{name} uses modified DH; the project's model is standard DH")
+        joints = []
+        for i, link in enumerate(model.links):
+            lower, upper = (-UNLIMITED, UNLIMITED) if link.qlim is None else map(float, link.qlim)
+            prismatic = bool(link.isprismatic)
+            joints.append({"name": f"q{i + 1}", "kind": "prismatic" if prismatic else "revolute",
+                           "theta": float(link.theta if prismatic else link.offset),
+                           "d": float(link.offset if prismatic else link.d), "a": float(link.a),
+                           "alpha": float(link.alpha), "lower": lower, "upper": upper,
+                           "flip": bool(link.isflip)})
+        out[name] = {"name": name, "joints": joints}
     return out
 
 
@@ -99,12 +130,13 @@ class TracIkBaseline:
 
     name = "trac-ik"
 
-    def __init__(self, robot: Robot, eps: float = TRACIK_EPS) -> None:
+    def __init__(self, robot: Robot, eps: float = TRACIK_EPS,
+                 timeout: float = TRACIK_TIMEOUT) -> None:
         import pytracik
 
         def make(tip: str) -> object:
-            return pytracik.TRAC_IK(BASE_LINK, tip, robot_urdf(robot), TRACIK_TIMEOUT,
-                                    eps, pytracik.SolveType.Speed)
+            return pytracik.TRAC_IK(BASE_LINK, tip, robot_urdf(robot), timeout, eps,
+                                    pytracik.SolveType.Speed)
 
         self._ik = pytracik.ik
         self._pose_solver, self._position_solver = make(TIP_LINK), make(WRIST_TIP_LINK)

@@ -2,182 +2,46 @@
 
 Every error in the report is recomputed from FK of the returned joints (never the solver's own
 figure), times include failures, and each figure is a median (or a percentile) over many runs,
-because this machine is shared and noisy. Everything runs on one core, in this process.
+because this machine is shared and noisy: compare ratios measured in the same run. Everything
+runs on one core in this process, except the batch throughput figure.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from app import ik
-from app.ik import SolveOptions
+from app import dh_kernels, ik
+from app.bench_arms import other_arms
+from app.bench_common import (
+    LOOSE,
+    RUN_HEADER,
+    TIGHT,
+    TOLERANCES,
+    Run,
+    options,
+    random_targets,
+    run_baseline,
+    run_method,
+    table,
+    within,
+)
+from app.bench_paper import convergence_plot, paper_comparisons, table5, verdict
+from app.bench_warm import warm_start
 from app.ik.base import Problem
 from app.ik.dpso import DEFAULT_SETTINGS, DpsoSettings, solve_dpso
+from app.ik.lm import ROTATION_VECTOR, damped_least_squares
 from app.pose import Target
 from app.robot import Robot
 
-TABLE3 = [((-1.99, 0.642, -3.14), (-2.35, -0.82, -1.74)),
-          ((-0.6, 0.425, -2.84), (-1.43, 0.87, -3.03)),
-          ((-0.002, 0.82, -10.0), (1.57, 1.57, 0.0)),
-          ((1.62, 1.62, -5.0), (-1.57, 0.78, 0.78))]
-PAPER_TABLE5 = [(0.000234, 0.0033, 29, 8, 0.21), (0.000202, 0.0056, 21, 12, 0.23),
-                (0.000381, 0.0049, 23, 14, 0.2), (0.000493, 0.0009, 29, 9, 0.24)]
-LOOSE = (0.005, 0.008)  # the paper's E_p, E_o
-STRICT = (1e-4, 1e-3)  # TRAC-IK's protocol
-TIGHT = (1e-6, 1e-6)
-
-
-@dataclass
-class Run:
-    """Outcome of many solves of one method at one tolerance (errors checked by FK)."""
-
-    label: str
-    ok: np.ndarray
-    ms: np.ndarray
-    evaluations: np.ndarray | None = None  # None for third-party solvers (not reported)
-
-    def row(self, *references: Run | None) -> list[str]:
-        ratios = ["-" if r is None else f"{np.median(self.ms) / np.median(r.ms):.2f}x"
-                  for r in references]
-        return [self.label, f"{100 * self.ok.mean():.1f}", f"{np.median(self.ms):.3f}",
-                f"{np.percentile(self.ms, 95):.3f}", f"{np.percentile(self.ms, 99):.3f}",
-                "-" if self.evaluations is None else f"{np.median(self.evaluations):.0f}", *ratios]
-
-    def figures(self) -> dict:
-        return {"success_pct": 100 * float(self.ok.mean()), "median_ms": float(np.median(self.ms)),
-                "p95_ms": float(np.percentile(self.ms, 95)),
-                "p99_ms": float(np.percentile(self.ms, 99))}
-
-
-def _table(header: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines)
-
-
-def _within(robot: Robot, q: np.ndarray, target: Target, tol: tuple[float, float]) -> bool:
-    pos, ori = target.errors(robot.fk(q))
-    return bool(pos <= tol[0] and ori <= tol[1]) and bool(
-        np.all(q >= robot.lower) and np.all(q <= robot.upper))
-
-
-def random_targets(robot: Robot, n: int, seed: int = 2026) -> tuple[list[Target], np.ndarray]:
-    """Reachable targets (FK of random joints inside the limits) and random start joints."""
-    rng = np.random.default_rng(seed)
-    T = robot.fk_batch(robot.random_joints(rng, n))
-    return [Target.of_pose(t) for t in T], robot.random_joints(rng, n)
-
-
-def run_method(robot: Robot, method: str, targets: list[Target], starts: np.ndarray,
-               tol: tuple[float, float], label: str | None = None) -> Run:
-    """Each target solved once, seeded by its index; `jacobian` starts from the random joints."""
-    ok, ms, ev = [], [], []
-    for i, target in enumerate(targets):
-        seed_joints = starts[i] if method == "jacobian" else None
-        opts = SolveOptions(tolerance_position=tol[0], tolerance_orientation=tol[1],
-                            random_seed=i, seed_joints=seed_joints)
-        res = ik.solve(robot, target, method, opts)
-        ok.append(_within(robot, res.joints, target, tol))
-        ms.append(res.solve_time_ms)
-        ev.append(res.evaluations)
-    return Run(label or method, np.array(ok), np.array(ms), np.array(ev))
-
-
-def run_baseline(robot: Robot, baseline, targets: list[Target], starts: np.ndarray,
-                 tol: tuple[float, float]) -> Run:
-    ok, ms = [], []
-    for target, start in zip(targets, starts, strict=True):
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = target.rotation, target.position
-        t0 = time.perf_counter()
-        q = baseline.solve(T, start, False)
-        ms.append(1000 * (time.perf_counter() - t0))
-        ok.append(_within(robot, np.asarray(q, dtype=float), target, tol))
-    return Run(baseline.name, np.array(ok), np.array(ms))
-
-
-def table5(robot: Robot, runs: int) -> tuple[str, dict]:
-    """Table 5 on Table 3's poses: medians over `runs` seeds, beside the paper's row."""
-    rows, figures = [], {}
-    for method in ("dpso-paper", "dpso"):
-        for i, (position, rpy) in enumerate(TABLE3):
-            target = Target.build(position, rpy)
-            res = [ik.solve(robot, target, method, SolveOptions(random_seed=s))
-                   for s in range(runs)]
-            it1 = np.median([r.iterations.get("pso1", 0) for r in res])
-            it2 = np.median([r.iterations.get("pso2", 0) for r in res])
-            reached = 100 * np.mean([r.reached for r in res])
-            paper = PAPER_TABLE5[i]
-            rows.append([method, str(i + 1), f"{np.median([r.position_error for r in res]):.2e}",
-                         f"{np.median([r.orientation_error for r in res]):.2e}", f"{it1:.0f}",
-                         f"{it2:.0f}", f"{np.median([r.solve_time_ms for r in res]):.3f} ms",
-                         f"{reached:.0f}",
-                         f"{paper[0]:.6f} / {paper[1]:.4f} / {paper[2]} / {paper[3]} / {paper[4]} s"])
-            figures[f"{method}/pose{i + 1}"] = {"reached_pct": reached}
-    header = ["method", "pose", "E_p (m)", "E_o (rad)", "it_PSO1", "it_PSO2", "T_R", "reached %",
-              "paper E_p / E_o / it1 / it2 / T_R"]
-    return _table(header, rows), figures
-
-
-def paper_comparisons(robot: Robot, runs: int, targets: list[Target], starts: np.ndarray
-                      ) -> tuple[str, dict, dict]:
-    """Fig. 2 vs 3 (average iterations on Table 3) and Section 5.1's accuracy comparison."""
-    iters: dict[str, list[int]] = {"pso": [], "dpso-paper": []}
-    histories: dict[str, list[list[float]]] = {"pso": [], "dpso-paper": []}
-    for method in iters:
-        for position, rpy in TABLE3:
-            for s in range(runs):
-                res = ik.solve(robot, Target.build(position, rpy), method,
-                               SolveOptions(random_seed=s, record_history=True))
-                iters[method].append(sum(res.iterations.values()))
-                histories[method].append(res.history)
-    jac = run_method(robot, "jacobian", targets, starts, LOOSE)
-    dps = run_method(robot, "dpso", targets, starts, LOOSE)
-    text = _table(["comparison", "measured", "paper"], [
-        ["classical PSO, average iterations (Table 3 poses)", f"{np.mean(iters['pso']):.0f}", "75"],
-        ["dpso-paper, average iterations PSO-1 + PSO-2", f"{np.mean(iters['dpso-paper']):.0f}", "32"],
-        ["inverse-Jacobian accuracy (random targets, 5 mm / 0.008 rad)",
-         f"{100 * jac.ok.mean():.1f} %", "55 %"],
-        ["dpso accuracy (same targets)", f"{100 * dps.ok.mean():.1f} %", "99 %"],
-    ])
-    figures = {"pso_avg_iterations": float(np.mean(iters["pso"])),
-               "dpso_paper_avg_iterations": float(np.mean(iters["dpso-paper"])),
-               "jacobian_accuracy_pct": 100 * float(jac.ok.mean()),
-               "dpso_accuracy_pct": 100 * float(dps.ok.mean())}
-    return text, figures, histories
-
-
-def convergence_plot(histories: dict[str, list[list[float]]], path: Path) -> str:
-    """Figs. 2-3: best pos + ori error of the swarm per iteration, median over the runs."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return "(matplotlib not installed: `pip install -e .[bench]` for the convergence plot)"
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for method, runs in histories.items():
-        length = max(len(h) for h in runs)
-        padded = np.array([h + [h[-1]] * (length - len(h)) if h else [np.nan] * length
-                           for h in runs])
-        ax.semilogy(np.nanmedian(padded, axis=0), label=f"{method} (median of {len(runs)})")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("best position error (m) + orientation error (rad)")
-    ax.set_title("Convergence on Table 3 poses (cf. paper Figs. 2-3)")
-    ax.legend()
-    ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return f"![convergence]({path.name})"
+KERNEL_SAMPLES = 2000
 
 
 def protocol(robot: Robot, targets: list[Target], starts: np.ndarray) -> tuple[str, dict]:
@@ -185,8 +49,7 @@ def protocol(robot: Robot, targets: list[Target], starts: np.ndarray) -> tuple[s
     from app.baselines import available_baselines
 
     rows, figures = [], {}
-    for tol_name, tol in (("5 mm / 0.008 rad", LOOSE), ("1e-4 m / 1e-3 rad", STRICT),
-                          ("1e-6 m / 1e-6 rad", TIGHT)):
+    for tol_name, tol in TOLERANCES.items():
         baselines = [run_baseline(robot, b, targets, starts, tol)
                      for b in available_baselines(robot, *tol)]
         rtb = next((b for b in baselines if "ik_LM" in b.label), None)
@@ -194,9 +57,69 @@ def protocol(robot: Robot, targets: list[Target], starts: np.ndarray) -> tuple[s
         for run in [run_method(robot, m, targets, starts, tol) for m in sorted(ik.METHODS)] + baselines:
             rows.append([tol_name, *run.row(rtb, tracik)])
             figures[f"{run.label}@{tol_name}"] = run.figures()
-    header = ["tolerance", "method", "success %", "median ms", "p95 ms", "p99 ms",
-              "median evaluations", "time / rtb ik_LM", "time / TRAC-IK"]
-    return _table(header, rows), figures
+    header = ["tolerance", *RUN_HEADER, "time / rtb ik_LM", "time / TRAC-IK"]
+    return table(header, rows), figures
+
+
+def arithmetic_floor(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
+    """How far dpso at 1e-6 is from the arithmetic it does: each solve's FK evaluations and LM
+    steps priced at the compiled kernels' own cost per unit, measured here in the same run."""
+    fk_us, lm_us = _kernel_costs(robot, targets[0])
+    spent, floor = [], []
+    for i, target in enumerate(targets):
+        res = ik.solve(robot, target, "dpso", options(TIGHT, i))
+        steps = res.iterations.get("polish", 0) + res.iterations.get("local", 0)
+        spent.append(res.solve_time_ms * 1000.0)
+        floor.append((res.evaluations - steps) * fk_us + steps * lm_us)
+    f = {"fk_us": fk_us, "lm_step_us": lm_us, "median_floor_us": float(np.median(floor)),
+         "median_solve_us": float(np.median(spent)),
+         "median_ratio_to_floor": float(np.median(np.array(spent) / np.array(floor)))}
+    text = (f"Compiled costs here: {fk_us:.3f} us per FK evaluation, {lm_us:.3f} us per LM step. "
+            f"dpso at 1e-6: median solve {f['median_solve_us']:.1f} us against a median "
+            f"{f['median_floor_us']:.1f} us of that arithmetic (its evaluations and steps at those "
+            f"prices): {f['median_ratio_to_floor']:.2f}x the floor, the rest being Python "
+            "around the kernels, their calls and allocations.")
+    return text, f
+
+
+def _kernel_costs(robot: Robot, target: Target) -> tuple[float, float]:
+    """Median us per FK evaluation (48-particle batches) and per LM step (20-step runs)."""
+    rng = np.random.default_rng(11)
+    X = robot.random_joints(rng, 48)
+    pos, ori = np.empty(48), np.empty(48)
+    goal, model = target.goal, robot.model
+    fk, lm = [], []
+    for q in robot.random_joints(rng, KERNEL_SAMPLES // 48 + 5):
+        t0 = time.perf_counter()
+        dh_kernels.evaluate(X, model, goal, True, pos, ori)
+        fk.append((time.perf_counter() - t0) / 48)
+        t0 = time.perf_counter()
+        damped_least_squares(q, model, goal, True, 0.0, 0.0, 20, 0.1, 1.0, ROTATION_VECTOR, -1,
+                             math.inf)
+        lm.append((time.perf_counter() - t0) / 20)
+    return 1e6 * float(np.median(fk)), 1e6 * float(np.median(lm))
+
+
+def batch_throughput(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
+    """ik.solve_many over every core against a plain loop of ik.solve (medians of 3 runs)."""
+    opts = [options(TIGHT, i) for i in range(len(targets))]
+    loop, many = [], []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for target, o in zip(targets, opts, strict=True):
+            ik.solve(robot, target, "dpso", o)
+        loop.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        ik.solve_many(robot, targets, "dpso", opts)
+        many.append(time.perf_counter() - t0)
+    n, cores = len(targets), os.cpu_count() or 1
+    f = {"loop_targets_per_s": n / float(np.median(loop)),
+         "solve_many_targets_per_s": n / float(np.median(many)), "threads": cores}
+    f["speedup"] = f["solve_many_targets_per_s"] / f["loop_targets_per_s"]
+    text = (f"{n} targets at 1e-6: plain loop {f['loop_targets_per_s']:.0f} targets/s, "
+            f"`ik.solve_many` on {cores} threads {f['solve_many_targets_per_s']:.0f} targets/s "
+            f"({f['speedup']:.2f}x; the machine is shared, so the cores are not all ours)")
+    return text, f
 
 
 def ablation(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
@@ -205,7 +128,11 @@ def ablation(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
         "paper steps only: swarms, no polish": DpsoSettings(polish_iterations=0,
                                                             pso1_schedule=(100,),
                                                             pso2_schedule=(50,)),
-        "one polish of PSO-1's best, no restarts": DpsoSettings(candidates=1),
+        "one polish of PSO-1's best, no restarts": DpsoSettings(candidates=1, polish_check_at=-1),
+        "before: 3 candidates, no give-up, swarm every round": DpsoSettings(
+            candidates=3, polish_check_at=-1, pso1_schedule=(0, 2, 4, 8),
+            pso2_schedule=(0, 1, 2, 4)),
+        "default without the give-up": DpsoSettings(polish_check_at=-1),
         "polish, no swarm iterations": DpsoSettings(pso1_schedule=(0,), pso2_schedule=(0,)),
         "dpso default": DEFAULT_SETTINGS,
     }
@@ -217,8 +144,8 @@ def ablation(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
                                 label)
             rows.append([f"{tol[0]:g} m / {tol[1]:g} rad", *run.row()[:5]])
             figures[f"{label}@{tol[0]:g}"] = run.figures()
-    return _table(["tolerance", "variant", "success %", "median ms", "p95 ms", "p99 ms"],
-                  rows), figures
+    return table(["tolerance", "variant", "success %", "median ms", "p95 ms", "p99 ms"],
+                 rows), figures
 
 
 def _run_settings(robot: Robot, targets: list[Target], tol: tuple[float, float],
@@ -226,36 +153,13 @@ def _run_settings(robot: Robot, targets: list[Target], tol: tuple[float, float],
     """dpso with other settings; budget 0 means exactly one round (no restarts)."""
     ok, ms = [], []
     for i, target in enumerate(targets):
-        opts = SolveOptions(tolerance_position=tol[0], tolerance_orientation=tol[1], random_seed=i)
+        opts = options(tol, i)
         problem = Problem(robot, target, opts)
         t0 = time.perf_counter()
-        attempt = solve_dpso(problem, opts.rng(), t0 + budget, settings)
+        attempt = solve_dpso(problem, opts.random_state(), t0 + budget, settings)
         ms.append(1000 * (time.perf_counter() - t0))
-        ok.append(_within(robot, attempt.joints, target, tol))
+        ok.append(within(robot, attempt.joints, target, tol))
     return Run(label, np.array(ok), np.array(ms))
-
-
-def warm_start(robot: Robot, n: int) -> tuple[str, dict]:
-    """Teleop's case: a target 5 mm from the seed's pose, same orientation."""
-    rng = np.random.default_rng(7)
-    ms, dev, ok = [], [], []
-    for seed in robot.random_joints(rng, n):
-        T = robot.fk(seed)
-        step = rng.normal(size=3)
-        target = Target(T[:3, 3] + 0.005 * step / np.linalg.norm(step), T[:3, :3].copy())
-        res = ik.solve(robot, target, "dpso", SolveOptions(seed_joints=seed, random_seed=1))
-        ms.append(res.solve_time_ms)
-        dev.append(float(np.max(np.abs(res.joints - seed))))
-        ok.append(_within(robot, res.joints, target, LOOSE))
-    figures = {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)),
-               "median_joint_change_rad": float(np.median(dev)),
-               "p99_joint_change_rad": float(np.percentile(dev, 99)),
-               "success_pct": 100 * float(np.mean(ok))}
-    text = (f"{n} warm starts: reached {figures['success_pct']:.1f} %, median "
-            f"{figures['median_ms']:.3f} ms, p99 {figures['p99_ms']:.3f} ms; largest joint change "
-            f"median {figures['median_joint_change_rad']:.4f} rad, "
-            f"p99 {figures['p99_joint_change_rad']:.4f} rad")
-    return text, figures
 
 
 def batched_fk(robot: Robot) -> tuple[str, dict]:
@@ -292,27 +196,35 @@ def run_ik_bench(args: argparse.Namespace, robot: Robot) -> int:
     targets, starts = random_targets(robot, n)
     print(f"# DPSO IK benchmark ({robot.name}, {n} random targets, one core)\n", flush=True)
     t5, f5 = _timed("table 5", table5, robot, runs)
-    comp, fcomp, histories = _timed("comparisons", paper_comparisons, robot, runs, targets, starts)
+    comp, fcomp, histories = _timed("comparisons", paper_comparisons, robot, runs,
+                                    targets[: min(n, 300)], starts)
     plot = convergence_plot(histories, out / "convergence.png")
     prot, fprot = _timed("protocol", protocol, robot, targets, starts)
+    floor, ffloor = _timed("floor", arithmetic_floor, robot, targets)
     abl, fabl = _timed("ablation", ablation, robot, targets[: min(n, 300)])
     warm, fwarm = _timed("warm start", warm_start, robot, min(n, 500))
+    batch, fbatch = _timed("batch", batch_throughput, robot, targets)
+    arms, farms = _timed("other arms", other_arms, 10 if args.quick else 100, out)
     fk, ffk = batched_fk(robot)
     report = "\n\n".join([
         f"# DPSO IK benchmark: {robot.name}, {n} random reachable targets",
         "## Table 5 on Table 3's poses (medians over "
         f"{runs} seeds; paper: MATLAB, one run)", t5,
-        "## The paper's comparisons", comp, plot,
+        "## The paper's comparisons", comp, plot, verdict(f5, fcomp),
         "## TRAC-IK protocol (random reachable targets, random seeds, errors checked by FK; "
-        "times include failures)", prot,
+        "times are whole calls and include failures)", prot,
+        "## Distance from the arithmetic floor", floor,
         "## dpso ablation (why each addition to the paper)", abl,
-        "## Warm start (target 5 mm from the seed's pose)", warm,
+        "## Warm start (target 5 mm / 0.005 rad from the seed's pose)", warm,
+        "## Batch throughput (all cores)", batch,
+        "## Other arms (roboticstoolbox's DH models, loaded from JSON)", arms,
         "## Batched forward kinematics", fk])
     print(report)
     (out / "report.md").write_text(report + "\n")
     (out / "figures.json").write_text(json.dumps(
-        {"table5": f5, "comparisons": fcomp, "protocol": fprot, "ablation": fabl,
-         "warm_start": fwarm, "fk": ffk}, indent=2))
+        {"table5": f5, "comparisons": fcomp, "protocol": fprot, "floor": ffloor,
+         "ablation": fabl, "warm_start": fwarm, "batch": fbatch, "other_arms": farms, "fk": ffk},
+        indent=2))
     print(f"\n(report and plot written to {out}/)")
     return 0
 

@@ -277,3 +277,14 @@ def finish(q, seed, model, goal, orient):
                 x = turned
         q[j] = x
     return errors(q, model, goal, orient)
+
+
+@njit(**JIT)
+def first_bad_joint(q, model, slack):
+    """Index of the first joint that is not finite or is outside its limits by more than slack
+    (slack = inf: finiteness only), or -1: the check every request's joints go through."""
+    for j in range(q.shape[0]):
+        x = q[j]
+        if not math.isfinite(x) or x < model[LOWER, j] - slack or x > model[UPPER, j] + slack:
+            return j
+    return -1

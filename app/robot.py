@@ -18,6 +18,7 @@ import numpy as np
 from app import dh_kernels
 
 JOINT_KINDS = ("prismatic", "revolute")
+LIMIT_SLACK = 1e-9  # joints this far outside a limit still pass (rounding in a caller's arithmetic)
 
 
 class RobotError(ValueError):
@@ -120,22 +121,24 @@ class Robot:
 
     def check_joints(self, q: object, field_name: str = "joints", within_limits: bool = True
                      ) -> np.ndarray:
-        """Return q as a float vector, or raise naming the field (length, finiteness, limits)."""
+        """Return q as a new float vector, or raise naming the field (length, finiteness, limits).
+
+        One compiled pass (~1 us): it runs on every warm-started solve and teleop sample.
+        """
         try:
-            arr = np.asarray(q, dtype=float)
+            arr = np.array(q, dtype=float)
         except (TypeError, ValueError) as exc:
             raise RobotError(f"{field_name} must be {self.dof} numbers") from exc
         if arr.shape != (self.dof,):
             raise RobotError(f"{field_name} must have {self.dof} numbers, got shape {arr.shape}")
+        bad = dh_kernels.first_bad_joint(arr, self.model, LIMIT_SLACK if within_limits else math.inf)
+        if bad < 0:
+            return arr
         if not np.all(np.isfinite(arr)):
             raise RobotError(f"{field_name} must be finite (no NaN or inf)")
-        if within_limits:
-            bad = np.flatnonzero((arr < self.lower - 1e-9) | (arr > self.upper + 1e-9))
-            if bad.size:
-                j = self.joints[bad[0]]
-                raise RobotError(f"{field_name}[{bad[0]}] = {arr[bad[0]]:.6g} is outside "
-                                 f"{j.name}'s limits [{j.lower:.6g}, {j.upper:.6g}]")
-        return arr
+        j = self.joints[bad]
+        raise RobotError(f"{field_name}[{bad}] = {arr[bad]:.6g} is outside "
+                         f"{j.name}'s limits [{j.lower:.6g}, {j.upper:.6g}]")
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         """Homogeneous end-effector pose (4, 4) of one joint vector."""

@@ -13,12 +13,14 @@ from app.robot import Joint, Robot, paper_robot
 
 TOL_P, TOL_O = 1e-4, 1e-3
 N_TARGETS = 50
+TRACIK_TIMEOUT = 0.05  # s: ten times the benchmark's, so a loaded machine does not fail a test
 BASELINES = [("roboticstoolbox", "rtb-ik_LM"), ("pytracik", "trac-ik")]
 
 
 def _baseline(robot: Robot, module: str, name: str):
     pytest.importorskip(module)
-    return next(b for b in available_baselines(robot, TOL_P, TOL_O) if b.name == name)
+    return next(b for b in available_baselines(robot, TOL_P, TOL_O, TRACIK_TIMEOUT)
+                if b.name == name)
 
 
 def _within_limits(robot: Robot, q: np.ndarray) -> bool:

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import itertools
 import os
-import threading
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from functools import cache
 
@@ -53,8 +53,7 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
     seed = None
     if options.seed_joints is not None:
         try:
-            # A private, writable copy: the kernels are compiled for writable arrays.
-            seed = np.array(robot.check_joints(options.seed_joints, "seed_joints"))
+            seed = robot.check_joints(options.seed_joints, "seed_joints")  # a private copy
         except RobotError as exc:
             raise SolveError(str(exc)) from exc
     return _run(Problem(robot, target, options, seed), method, run, start)
@@ -94,28 +93,26 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
             o = opts[i] if i == 0 else replace(opts[i], seed_joints=results[i - 1].joints)
             results[i] = solve(robot, targets[i], methods[i], o)
         return results  # type: ignore[return-value]
-    indices = itertools.count()  # shared: each thread takes the next target (balances the load)
-    errors: list[BaseException] = []
+    indices = itertools.count()  # shared: each worker takes the next target (balances the load)
 
     def work() -> None:
-        try:
-            for i in iter(lambda: next(indices), None):
-                if i >= n or errors:
-                    return
-                results[i] = solve(robot, targets[i], methods[i], opts[i])
-        except Exception as exc:  # re-raised on the calling thread
-            errors.append(exc)
+        for i in iter(lambda: next(indices), None):
+            if i >= n:
+                return
+            results[i] = solve(robot, targets[i], methods[i], opts[i])
 
-    threads = [threading.Thread(target=work, name=f"solve-many-{k}")
-               for k in range(max(1, min(workers or os.cpu_count() or 1, n)) - 1)]
-    for t in threads:
-        t.start()
+    helpers = max(1, min(workers or os.cpu_count() or 1, n)) - 1
+    futures = [_pool(helpers).submit(work) for _ in range(helpers)]
     work()
-    for t in threads:
-        t.join()
-    if errors:
-        raise errors[0]
+    for future in futures:
+        future.result()  # re-raises a worker's exception here
     return results  # type: ignore[return-value]
+
+
+@cache
+def _pool(size: int) -> ThreadPoolExecutor:
+    """Threads kept for solve_many (starting threads per batch cost more than small batches)."""
+    return ThreadPoolExecutor(max_workers=max(size, 1), thread_name_prefix="solve-many")
 
 
 @cache

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -160,6 +161,12 @@ class Problem:
 
     def tolerances(self, margin: float) -> np.ndarray:
         """[tolerance p, o, then margin * each (never below MIN_TOLERANCE)]: what the kernels
-        count as reached, and the tighter figure a polish aims at."""
-        p, o = self.options.tolerance_position, self.tolerance_orientation
-        return np.array([p, o, max(p * margin, MIN_TOLERANCE), max(o * margin, MIN_TOLERANCE)])
+        count as reached, and the tighter figure a polish aims at (shared: do not modify)."""
+        return _tolerances(self.options.tolerance_position, self.tolerance_orientation, margin)
+
+
+@lru_cache(maxsize=64)
+def _tolerances(position: float, orientation: float, margin: float) -> np.ndarray:
+    """Cached: a handful of tolerances serve every solve, and building the array costs ~2 us."""
+    return np.array([position, orientation, max(position * margin, MIN_TOLERANCE),
+                     max(orientation * margin, MIN_TOLERANCE)])

@@ -20,16 +20,19 @@ full figures on 1000 targets in the same report):
    100 %); they are kept because they are the paper's idea and they cost nothing at the median.
 4. Each round is one compiled call (app/ik/dpso_kernels.py): Python runs once per round, and
    most solves take one round.
-5. Warm start (seed_joints): the answer is the local one. A downhill-only, step-limited LM from
-   the seed (`lm.local_least_squares`, up to `local_iterations` steps) first; if it ends outside
-   the tolerance, a continuation that walks the pose from the seed's to the target's in
-   `continuation_steps` and tracks it with the same local solve. Only when neither is within
-   tolerance does the search widen: swarms around the seed with a spread that grows each round
-   (`warm_spreads`), then the whole joint space; the result's branch says "global" then.
-   Before, a 20-iteration Chan polish that was not yet within tolerance near a singular Jacobian
-   sent the solve to the widening rounds, which returned the first exact answer anywhere (up
-   to a 2 pi turn of a joint away): the bench's warm-start figure compares the largest joint
-   change with an exact local least-squares reference (scipy).
+5. Warm start (seed_joints): the answer is the local one, from a downhill-only, step-limited LM
+   from the seed (`lm.local_least_squares`, up to `local_iterations` steps; it stops at the local
+   least-squares minimum, which near a singularity may sit a few mm off yet within tolerance).
+   Only when that is not within tolerance does the search widen: swarms around the seed with a
+   spread that grows each round (`warm_spreads`), then the whole joint space; the result's
+   branch says "global" then. Before, a 20-iteration Chan polish that was not yet within
+   tolerance near a singular Jacobian sent the solve to the widening rounds, which returned the
+   first exact answer anywhere (up to a 2 pi turn of a joint away); the bench's warm-start
+   figure compares the largest joint change with an exact local least-squares reference
+   (scipy). A continuation (the pose walked from the seed's to the target's in 4 steps, each
+   tracked by the same local solve) was tried and dropped: on 3200 warm starts 5 mm to 0.5 m
+   away it reached 1 target the direct local solve missed and never a nearer answer, and the
+   failures are local minima (the solve stalls after ~30 steps), not a lack of iterations.
 6. Once an answer is within tolerance but not within the margin (a joint pinned at a limit a few
    mm off, Table 3's pose 1), up to `extra_rounds` more rounds look for an exact one.
 """
@@ -39,7 +42,7 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, cached_property
 
 import numpy as np
 
@@ -47,7 +50,6 @@ from app.ik import dpso_kernels as dk
 from app.ik.base import PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION, Attempt, Problem
 from app.ik.dpso_paper import PSO1, PSO2, VMAX_FRACTION, particle_count
 from app.ik.lm import local_least_squares
-from app.pose import Target
 
 
 @dataclass(frozen=True)
@@ -68,9 +70,21 @@ class DpsoSettings:
     polish_give_up: float = 0.1  # steps is dropped for the next one (-1: never)
     local_iterations: int = 100  # warm start: the local solve's steps
     local_max_step: float = 0.2  # rad or m per joint per step of the local solve
-    continuation_steps: int = 4
     warm_spreads: tuple[float, ...] = (0.02, 0.1, 0.3)  # fraction of each joint range per round
     pso2_spread: float = 0.05
+
+    @cached_property
+    def params(self) -> np.ndarray:
+        """The round kernel's settings array (dpso_kernels' params layout), built once."""
+        values = {dk.CANDIDATES: self.candidates, dk.POLISH_ITERATIONS: self.polish_iterations,
+                  dk.POSITION_SWITCH: self.position_switch, dk.PSO2_SPREAD: self.pso2_spread,
+                  dk.VMAX_FRACTION: VMAX_FRACTION, dk.DAMPING: self.polish_damping,
+                  dk.MAX_STEP: self.polish_max_step, dk.CHECK_AT: self.polish_check_at,
+                  dk.GIVE_UP_ABOVE: self.polish_give_up}
+        params = np.empty(len(values))
+        for index, value in values.items():
+            params[index] = value
+        return params
 
 
 DEFAULT_SETTINGS = DpsoSettings()
@@ -79,21 +93,14 @@ DEFAULT_SETTINGS = DpsoSettings()
 POLISH_MARGIN = 1e-3
 COEFFICIENTS = {name: np.array([c["w"], c["w_damp"], c["c1"], c["c2"], c["rho"], c["sigma"]])
                 for name, c in (("pso1", PSO1), ("pso2", PSO2))}
+NO_CENTERS = np.zeros((1, 1))  # a cold solve draws uniformly: the centers are not read
 
 
 @cache
-def _params(settings: DpsoSettings, n: int) -> np.ndarray:
-    """The round kernel's settings array (dpso_kernels' params layout)."""
-    values = {dk.N_PARTICLES: n, dk.CANDIDATES: settings.candidates,
-              dk.POLISH_ITERATIONS: settings.polish_iterations,
-              dk.POSITION_SWITCH: settings.position_switch, dk.PSO2_SPREAD: settings.pso2_spread,
-              dk.VMAX_FRACTION: VMAX_FRACTION, dk.DAMPING: settings.polish_damping,
-              dk.MAX_STEP: settings.polish_max_step, dk.CHECK_AT: settings.polish_check_at,
-              dk.GIVE_UP_ABOVE: settings.polish_give_up}
-    params = np.empty(len(values))
-    for index, value in values.items():
-        params[index] = value
-    return params
+def _particles(dof: int) -> int:
+    """Eq. 13 at the paper's E_p and t_allow (48 here), whatever the caller's tolerance: the
+    polish, not the swarm size, is what reaches a tight tolerance."""
+    return particle_count(dof, PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION)
 
 
 class _Work:
@@ -125,27 +132,23 @@ def solve_dpso(problem: Problem, rng: np.ndarray, deadline: float,
                settings: DpsoSettings = DEFAULT_SETTINGS) -> Attempt:
     work = _Work(problem.robot.dof)
     seed = problem.seed
-    if seed is not None and _local(problem, settings, work):
-        attempt = work.attempt("local")
-        attempt.iterations["rounds"] = 0
-        return attempt
-    # Eq. 13 at the paper's E_p and t_allow (48 here), whatever the caller's tolerance: the
-    # polish, not the swarm size, is what reaches a tight tolerance.
-    n = particle_count(problem.robot.dof, PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION)
-    centers = (np.zeros(problem.robot.dof) if seed is None else seed).reshape(1, -1)
+    if seed is not None:
+        local = _local(problem, settings, work)
+        if local is not None:
+            return local
+    centers = NO_CENTERS if seed is None else seed.reshape(1, -1)
     spreads = settings.warm_spreads if seed is not None else ()
     # A warm start that had to widen takes the first answer found near the seed rather than
     # hunt for an exact one on another IK branch.
     extra_rounds = 0 if seed is not None else settings.extra_rounds
     args = (problem.robot.model, problem.goal, problem.orient, problem.tolerances(POLISH_MARGIN),
-            rng, centers)
-    params = _params(settings, n)
+            rng, centers, _particles(problem.robot.dof))
     first_reached: int | None = None
     for index in itertools.count():
         exact = dk.dpso_round(*args, spreads[index] if index < len(spreads) else -1.0,
                               _scheduled(settings.pso1_schedule, index),
                               _scheduled(settings.pso2_schedule, index), COEFFICIENTS["pso1"],
-                              COEFFICIENTS["pso2"], params, work.joints, work.info)
+                              COEFFICIENTS["pso2"], settings.params, work.joints, work.info)
         if first_reached is None and not work.info[dk.NOT_REACHED]:
             first_reached = index
         if exact or (first_reached is not None and index - first_reached >= extra_rounds) \
@@ -160,33 +163,20 @@ def _scheduled(schedule: tuple[int, ...], index: int) -> int:
     return schedule[min(index, len(schedule) - 1)]
 
 
-def _local(problem: Problem, settings: DpsoSettings, work: _Work) -> bool:
-    """The warm start's local solve, then the continuation; True when one is within tolerance.
-
-    Its best answer stays in `work` either way, so an unreachable target gets the nearest
-    best effort on the seed's own branch unless the wider search does better.
-    """
+def _local(problem: Problem, settings: DpsoSettings, work: _Work) -> Attempt | None:
+    """The warm start's local solve from the seed: its answer when within tolerance, else None
+    with the answer left in `work` (an unreachable target then gets the nearest best effort on
+    the seed's own branch unless the wider search does better)."""
     assert problem.seed is not None
-    aim = problem.tolerances(POLISH_MARGIN)[dk.AIM_P:]
-    robot = problem.robot
+    aim = problem.tolerances(POLISH_MARGIN)
     q = problem.seed.copy()
-    if _track(problem, settings, work, q, problem.target, aim):
-        return True
-    start = Target.of_pose(robot.fk(problem.seed))
-    q = problem.seed.copy()
-    steps = settings.continuation_steps
-    for k in range(1, steps):
-        _track(problem, settings, work, q, start.toward(problem.target, k / steps), aim,
-               offer=False)
-    return _track(problem, settings, work, q, problem.target, aim)
-
-
-def _track(problem: Problem, settings: DpsoSettings, work: _Work, q: np.ndarray, target: Target,
-           aim: np.ndarray, offer: bool = True) -> bool:
-    """Local solve of q toward target, in place; offers the answer to `work` when asked."""
     it, evaluations, pos, ori = local_least_squares(
-        q, problem.robot.model, target.goal, problem.orient, aim[0], aim[1],
+        q, problem.robot.model, problem.goal, problem.orient, aim[dk.AIM_P], aim[dk.AIM_O],
         settings.local_iterations, settings.local_max_step)
-    work.local += it
-    work.info[dk.EVALUATIONS] += evaluations
-    return offer and work.offer(problem, q, pos, ori)
+    if problem.within(pos, ori):
+        return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
+                       evaluations, branch="local")
+    work.local = it
+    work.info[dk.EVALUATIONS] = evaluations
+    work.offer(problem, q, pos, ori)
+    return None

@@ -18,8 +18,8 @@ INFO_SIZE = 7
 # tol: the tolerance that counts as reached, and the tighter one the polish aims at.
 TOL_P, TOL_O, AIM_P, AIM_O = range(4)
 # params: the round's settings (DpsoSettings); coefficients: W, W_DAMP, C1, C2, RHO, SIGMA.
-N_PARTICLES, CANDIDATES, POLISH_ITERATIONS, POSITION_SWITCH, PSO2_SPREAD, VMAX_FRACTION, \
-    DAMPING, MAX_STEP, CHECK_AT, GIVE_UP_ABOVE = range(10)
+CANDIDATES, POLISH_ITERATIONS, POSITION_SWITCH, PSO2_SPREAD, VMAX_FRACTION, DAMPING, MAX_STEP, \
+    CHECK_AT, GIVE_UP_ABOVE = range(9)
 W, W_DAMP, C1, C2, RHO, SIGMA = range(6)
 
 
@@ -60,16 +60,16 @@ def _polish(q, model, goal, orient, tol, params, best_q, info):
 
 
 @njit(**JIT)
-def dpso_round(model, goal, orient, tol, state, centers, spread, k1, k2, pso1, pso2, params,
+def dpso_round(model, goal, orient, tol, state, centers, n, spread, k1, k2, pso1, pso2, params,
                best_q, info):
     """One PSO-1 -> PSO-2 -> polish round; returns True once an answer reached the aim.
 
-    The swarm is uniform inside the limits (spread < 0) or drawn within +-spread of each joint's
+    The swarm has n particles, uniform inside the limits (spread < 0) or drawn within +-spread of each joint's
     range around centers[0] (the warm start's seed). PSO-2 (orientation targets, k2 > 0) starts
     around PSO-1's best half, within +-PSO2_SPREAD. Candidates are the best personal bests,
     taken in turn from each swarm, PSO-2's first.
     """
-    n, dof = int(params[N_PARTICLES]), model.shape[1]
+    dof = model.shape[1]
     X = np.empty((n, dof))
     if spread < 0.0:
         random_joints(X, model, state)

@@ -90,6 +90,14 @@ class SolveResponse(BaseModel):
     evaluations: int = Field(description="Forward-kinematics evaluations spent.")
     solve_time_ms: float
     method: str
+    branch: Literal["local", "global"] = Field(
+        description="local: a warm start's local solve from seed_joints answered (the joints "
+                    "stay on the seed's branch); global: the answer came from a search not tied "
+                    "to the seed (every cold solve, and a warm start with no local answer).")
+    manipulability: float = Field(description="sqrt(det(J J^T)) of the geometric Jacobian at "
+                                              "`joints`: 0 at a singularity.")
+    min_singular_value: float = Field(description="The Jacobian's smallest singular value at "
+                                                  "`joints`: 0 at a singularity.")
     pose: PoseOut = Field(description="Forward kinematics of `joints`.")
 
 
