@@ -21,18 +21,23 @@ full figures on 1000 targets in the same report):
 4. Each round is one compiled call (app/ik/dpso_kernels.py): Python runs once per round, and
    most solves take one round.
 5. Warm start (seed_joints): the answer is the local one, from a downhill-only, step-limited LM
-   from the seed (`lm.local_least_squares`, up to `local_iterations` steps; it stops at the local
-   least-squares minimum, which near a singularity may sit a few mm off yet within tolerance).
-   Only when that is not within tolerance does the search widen: swarms around the seed with a
-   spread that grows each round (`warm_spreads`), then the whole joint space; the result's
-   branch says "global" then. Before, a 20-iteration Chan polish that was not yet within
-   tolerance near a singular Jacobian sent the solve to the widening rounds, which returned the
-   first exact answer anywhere (up to a 2 pi turn of a joint away); the bench's warm-start
-   figure compares the largest joint change with an exact local least-squares reference
-   (scipy). A continuation (the pose walked from the seed's to the target's in 4 steps, each
-   tracked by the same local solve) was tried and dropped: on 3200 warm starts 5 mm to 0.5 m
-   away it reached 1 target the direct local solve missed and never a nearer answer, and the
-   failures are local minima (the solve stalls after ~30 steps), not a lack of iterations.
+   from the seed (`lm.local_least_squares`, up to `local_iterations` steps). It aims at the
+   polish margin, but once inside the tolerance it does not chase the last millimetres further
+   than `near_factor` / `near_slack` allow: near a singular Jacobian those cost radians, and the
+   answer inside the tolerance nearest the seed is what teleoperation needs. Only when the
+   local solve ends outside the tolerance (a local minimum: no answer on the seed's branch)
+   does the search widen: swarms around the seed with a spread that grows each round
+   (`warm_spreads`), then the whole joint space; the result's branch says "global" then.
+   Before, a 20-iteration Chan polish that was not yet within tolerance near a singular
+   Jacobian sent the solve to the widening rounds, which returned the first exact answer
+   anywhere (up to a 2 pi turn of a joint away). Measured (500 warm starts 5 mm / 0.005 rad
+   from the seed's pose, paper tolerance): all answered locally, p99 largest joint change
+   0.11 rad against 0.27 rad for an exact local least-squares reference (scipy) from the same
+   seeds; on 200 seeds next to the singular surface, none over 1 rad (2 before the near
+   bound, 3 of 60 on main). A continuation (the pose walked from the seed's to the target's
+   in 4 steps, each tracked by the same local solve) was tried and dropped: on 3200 warm
+   starts 5 mm to 0.5 m away it reached 1 target the direct local solve missed and never a
+   nearer answer; the failures are local minima (the solve stalls after ~30 steps).
 6. Once an answer is within tolerance but not within the margin (a joint pinned at a limit a few
    mm off, Table 3's pose 1), up to `extra_rounds` more rounds look for an exact one.
 """
@@ -70,6 +75,10 @@ class DpsoSettings:
     polish_give_up: float = 0.1  # steps is dropped for the next one (-1: never)
     local_iterations: int = 100  # warm start: the local solve's steps
     local_max_step: float = 0.2  # rad or m per joint per step of the local solve
+    # Once inside the tolerance at a joint change c, the local solve stops rather than go past
+    # max(near_factor * c, c + near_slack) (rad or m) on its way to the polish margin.
+    near_factor: float = 1.2
+    near_slack: float = 0.05
     warm_spreads: tuple[float, ...] = (0.02, 0.1, 0.3)  # fraction of each joint range per round
     pso2_spread: float = 0.05
 
@@ -168,11 +177,11 @@ def _local(problem: Problem, settings: DpsoSettings, work: _Work) -> Attempt | N
     with the answer left in `work` (an unreachable target then gets the nearest best effort on
     the seed's own branch unless the wider search does better)."""
     assert problem.seed is not None
-    aim = problem.tolerances(POLISH_MARGIN)
     q = problem.seed.copy()
     it, evaluations, pos, ori = local_least_squares(
-        q, problem.robot.model, problem.goal, problem.orient, aim[dk.AIM_P], aim[dk.AIM_O],
-        settings.local_iterations, settings.local_max_step)
+        q, problem.robot.model, problem.goal, problem.orient, problem.tolerances(POLISH_MARGIN),
+        settings.local_iterations, settings.local_max_step, settings.near_factor,
+        settings.near_slack)
     if problem.within(pos, ori):
         return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
                        evaluations, branch="local")

@@ -9,14 +9,12 @@ import numpy as np
 from numba import njit
 
 from app.dh_kernels import JIT
-from app.ik.lm import ROTATION_VECTOR, damped_least_squares
+from app.ik.lm import AIM_O, AIM_P, ROTATION_VECTOR, TOL_O, TOL_P, damped_least_squares
 from app.ik.swarm_kernels import around, random_joints, swarm_init, swarm_step
 
 # info: the best answer so far and the work spent, carried from round to round.
 NOT_REACHED, ERROR, EXACT, PSO1_IT, PSO2_IT, POLISH_IT, EVALUATIONS = range(7)
 INFO_SIZE = 7
-# tol: the tolerance that counts as reached, and the tighter one the polish aims at.
-TOL_P, TOL_O, AIM_P, AIM_O = range(4)
 # params: the round's settings (DpsoSettings); coefficients: W, W_DAMP, C1, C2, RHO, SIGMA.
 CANDIDATES, POLISH_ITERATIONS, POSITION_SWITCH, PSO2_SPREAD, VMAX_FRACTION, DAMPING, MAX_STEP, \
     CHECK_AT, GIVE_UP_ABOVE = range(9)

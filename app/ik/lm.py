@@ -23,6 +23,8 @@ from numba import njit
 from app.dh_kernels import JIT, LOWER, UPPER, chain_with_frames, rotation_error, rpy_error
 
 ROTATION_VECTOR, RPY_RAW, RPY_WRAPPED = 0, 1, 2
+# tol arrays (Problem.tolerances): what counts as reached, and the tighter aim of a refinement.
+TOL_P, TOL_O, AIM_P, AIM_O = range(4)
 NIELSEN_TAU = 1e-6  # initial damping relative to the largest diagonal of J^T J: a warm start is close
 STALL_STEP = 1e-13  # rad or m: a refused step this small means the local minimum is reached
 MAX_DAMPING = 1e14
@@ -131,13 +133,30 @@ def damped_least_squares(q, model, goal, orient, tol_p, tol_o, max_iter, damping
 
 
 @njit(**JIT)
-def local_least_squares(q, model, goal, orient, tol_p, tol_o, max_iter, max_step):
+def _change(q, seed):
+    """Largest joint change from the seed."""
+    biggest = 0.0
+    for i in range(q.shape[0]):
+        biggest = max(biggest, abs(q[i] - seed[i]))
+    return biggest
+
+
+@njit(**JIT)
+def local_least_squares(q, model, goal, orient, tol, max_iter, max_step, near_factor,
+                        near_slack):
     """Downhill-only LM from q, in place; returns (iterations, evaluations, pos err, ori err).
 
-    Stops within (tol_p, tol_o), at a local minimum (the gradient vanishes or only a refused
-    step of STALL_STEP remains) or after max_iter steps. Steps are capped at max_step per joint.
+    Aims at tol[AIM_P], tol[AIM_O]; stops there, at a local minimum (the gradient vanishes or
+    only a refused step of STALL_STEP remains) or after max_iter steps. Steps are capped at
+    max_step per joint. Once inside the tolerance (tol[TOL_P], tol[TOL_O]) with a largest joint
+    change c from the start, it stops rather than move the joints further than
+    max(near_factor * c, c + near_slack): near a singular Jacobian the last millimetres of error
+    can cost radians of motion, and an answer inside the tolerance near the seed is the one
+    teleoperation wants. It ends on the last iterate inside the tolerance if there was one
+    (a step can lower the summed error while raising one of the two).
     """
     n = q.shape[0]
+    seed, inside = q.copy(), q.copy()
     fz, fo = np.empty((n, 3)), np.empty((n, 3))
     J, J_try = np.empty((6, n)), np.empty((6, n))
     e, e_try = np.zeros(6), np.zeros(6)
@@ -146,15 +165,19 @@ def local_least_squares(q, model, goal, orient, tol_p, tol_o, max_iter, max_step
     rows = 6 if orient else 3
     c = chain_with_frames(q, model, fz, fo, J)
     energy, pos_err, ori_err = _residual(c, goal, orient, ROTATION_VECTOR, e)
-    evaluations = 1
-    if pos_err <= tol_p and ori_err <= tol_o:
-        return 0, evaluations, pos_err, ori_err
+    evaluations, it = 1, 0
+    if pos_err <= tol[AIM_P] and ori_err <= tol[AIM_O]:
+        return it, evaluations, pos_err, ori_err
+    bound, inside_errors = np.inf, (np.inf, np.inf)
+    if pos_err <= tol[TOL_P] and ori_err <= tol[TOL_O]:
+        bound, inside_errors = near_slack, (pos_err, ori_err)
     _normal_equations(J, e, rows, A, g)
     biggest = 0.0
     for i in range(n):
         biggest = max(biggest, A[i, i])
     mu, nu = NIELSEN_TAU * max(biggest, 1e-12), 2.0
-    for it in range(1, max_iter + 1):
+    while it < max_iter:
+        it += 1
         _solve_damped(A, mu, g, L, dq)
         _capped_step(q, dq, max_step, model, q_try)
         predicted = step = 0.0
@@ -169,18 +192,29 @@ def local_least_squares(q, model, goal, orient, tol_p, tol_o, max_iter, max_step
         evaluations += 1
         energy_try, pos_try, ori_try = _residual(c, goal, orient, ROTATION_VECTOR, e_try)
         if energy_try < energy and predicted > 0.0:
+            change = _change(q_try, seed)
+            if change > bound:
+                break
             rho = (energy - energy_try) / predicted
             q[:] = q_try
             J, J_try, e, e_try = J_try, J, e_try, e
             energy, pos_err, ori_err = energy_try, pos_try, ori_try
-            if pos_err <= tol_p and ori_err <= tol_o:
+            if pos_err <= tol[AIM_P] and ori_err <= tol[AIM_O]:
                 return it, evaluations, pos_err, ori_err
+            if pos_err <= tol[TOL_P] and ori_err <= tol[TOL_O]:
+                inside[:] = q
+                inside_errors = (pos_err, ori_err)
+                if bound == np.inf:
+                    bound = max(near_factor * change, change + near_slack)
             _normal_equations(J, e, rows, A, g)
             mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
             nu = 2.0
         else:
             if step <= STALL_STEP or mu > MAX_DAMPING:
-                return it, evaluations, pos_err, ori_err
+                break
             mu *= nu
             nu *= 2.0
-    return max_iter, evaluations, pos_err, ori_err
+    if not (pos_err <= tol[TOL_P] and ori_err <= tol[TOL_O]) and inside_errors[0] < np.inf:
+        q[:] = inside
+        pos_err, ori_err = inside_errors
+    return it, evaluations, pos_err, ori_err
