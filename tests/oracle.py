@@ -47,3 +47,19 @@ def oracle_errors(robot, q, position, rotation=None):
         return pos, 0.0
     ori = Rotation.from_matrix(np.asarray(rotation).T @ T[:3, :3]).magnitude()
     return pos, float(ori)
+
+
+def oracle_singular_values(robot, q, eps=1e-7):
+    """Singular values of the geometric Jacobian, by central differences of the oracle FK
+    (linear rows: position; angular rows: rotation vector of dR R^T) and numpy's SVD."""
+    from scipy.spatial.transform import Rotation
+
+    q = np.asarray(q, dtype=float)
+    J = np.empty((6, len(q)))
+    for j in range(len(q)):
+        dq = np.zeros(len(q))
+        dq[j] = eps
+        Tp, Tm = oracle_fk(robot, q + dq), oracle_fk(robot, q - dq)
+        J[:3, j] = (Tp[:3, 3] - Tm[:3, 3]) / (2 * eps)
+        J[3:, j] = Rotation.from_matrix(Tp[:3, :3] @ Tm[:3, :3].T).as_rotvec() / (2 * eps)
+    return np.linalg.svd(J, compute_uv=False)

@@ -22,8 +22,8 @@ full figures on 1000 targets in the same report):
    most solves take one round.
 5. Warm start (seed_joints): the answer is the local one, from a downhill-only, step-limited LM
    from the seed (`lm.local_least_squares`, up to `local_iterations` steps). It aims at the
-   polish margin, but once inside the tolerance it does not chase the last millimetres further
-   than `near_factor` / `near_slack` allow: near a singular Jacobian those cost radians, and the
+   polish margin, but once well inside the tolerance it does not chase the last millimetres
+   further than `near_factor` / `near_slack` allow: near a singular Jacobian those cost radians, and the
    answer inside the tolerance nearest the seed is what teleoperation needs. Only when the
    local solve ends outside the tolerance (a local minimum: no answer on the seed's branch)
    does the search widen: swarms around the seed with a spread that grows each round
@@ -52,9 +52,9 @@ from functools import cache, cached_property
 import numpy as np
 
 from app.ik import dpso_kernels as dk
+from app.ik import lm
 from app.ik.base import PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION, Attempt, Problem
 from app.ik.dpso_paper import PSO1, PSO2, VMAX_FRACTION, particle_count
-from app.ik.lm import local_least_squares
 
 
 @dataclass(frozen=True)
@@ -75,10 +75,11 @@ class DpsoSettings:
     polish_give_up: float = 0.1  # steps is dropped for the next one (-1: never)
     local_iterations: int = 100  # warm start: the local solve's steps
     local_max_step: float = 0.2  # rad or m per joint per step of the local solve
-    # Once inside the tolerance at a joint change c, the local solve stops rather than go past
-    # max(near_factor * c, c + near_slack) (rad or m) on its way to the polish margin.
+    # Once inside near_inside * tolerance at a joint change c, the local solve stops rather than
+    # go past max(near_factor * c, c + near_slack) (rad or m) on its way to the polish margin.
     near_factor: float = 1.2
     near_slack: float = 0.05
+    near_inside: float = 0.9
     warm_spreads: tuple[float, ...] = (0.02, 0.1, 0.3)  # fraction of each joint range per round
     pso2_spread: float = 0.05
 
@@ -90,10 +91,21 @@ class DpsoSettings:
                   dk.VMAX_FRACTION: VMAX_FRACTION, dk.DAMPING: self.polish_damping,
                   dk.MAX_STEP: self.polish_max_step, dk.CHECK_AT: self.polish_check_at,
                   dk.GIVE_UP_ABOVE: self.polish_give_up}
-        params = np.empty(len(values))
-        for index, value in values.items():
-            params[index] = value
-        return params
+        return _array(values)
+
+    @cached_property
+    def local_params(self) -> np.ndarray:
+        """The local solve's settings array (lm.local_least_squares' layout), built once."""
+        return _array({lm.MAX_ITERATIONS: self.local_iterations, lm.MAX_STEP: self.local_max_step,
+                       lm.NEAR_FACTOR: self.near_factor, lm.NEAR_SLACK: self.near_slack,
+                       lm.INSIDE: self.near_inside})
+
+
+def _array(values: dict[int, float]) -> np.ndarray:
+    out = np.empty(len(values))
+    for index, value in values.items():
+        out[index] = value
+    return out
 
 
 DEFAULT_SETTINGS = DpsoSettings()
@@ -178,10 +190,9 @@ def _local(problem: Problem, settings: DpsoSettings, work: _Work) -> Attempt | N
     the seed's own branch unless the wider search does better)."""
     assert problem.seed is not None
     q = problem.seed.copy()
-    it, evaluations, pos, ori = local_least_squares(
+    it, evaluations, pos, ori = lm.local_least_squares(
         q, problem.robot.model, problem.goal, problem.orient, problem.tolerances(POLISH_MARGIN),
-        settings.local_iterations, settings.local_max_step, settings.near_factor,
-        settings.near_slack)
+        settings.local_params)
     if problem.within(pos, ori):
         return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
                        evaluations, branch="local")

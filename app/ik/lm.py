@@ -25,6 +25,8 @@ from app.dh_kernels import JIT, LOWER, UPPER, chain_with_frames, rotation_error,
 ROTATION_VECTOR, RPY_RAW, RPY_WRAPPED = 0, 1, 2
 # tol arrays (Problem.tolerances): what counts as reached, and the tighter aim of a refinement.
 TOL_P, TOL_O, AIM_P, AIM_O = range(4)
+# local_least_squares' settings array.
+MAX_ITERATIONS, MAX_STEP, NEAR_FACTOR, NEAR_SLACK, INSIDE = range(5)
 NIELSEN_TAU = 1e-6  # initial damping relative to the largest diagonal of J^T J: a warm start is close
 STALL_STEP = 1e-13  # rad or m: a refused step this small means the local minimum is reached
 MAX_DAMPING = 1e14
@@ -142,19 +144,22 @@ def _change(q, seed):
 
 
 @njit(**JIT)
-def local_least_squares(q, model, goal, orient, tol, max_iter, max_step, near_factor,
-                        near_slack):
+def local_least_squares(q, model, goal, orient, tol, settings):
     """Downhill-only LM from q, in place; returns (iterations, evaluations, pos err, ori err).
 
     Aims at tol[AIM_P], tol[AIM_O]; stops there, at a local minimum (the gradient vanishes or
-    only a refused step of STALL_STEP remains) or after max_iter steps. Steps are capped at
-    max_step per joint. Once inside the tolerance (tol[TOL_P], tol[TOL_O]) with a largest joint
-    change c from the start, it stops rather than move the joints further than
-    max(near_factor * c, c + near_slack): near a singular Jacobian the last millimetres of error
-    can cost radians of motion, and an answer inside the tolerance near the seed is the one
-    teleoperation wants. It ends on the last iterate inside the tolerance if there was one
-    (a step can lower the summed error while raising one of the two).
+    only a refused step of STALL_STEP remains) or after settings[MAX_ITERATIONS] steps, each
+    capped at settings[MAX_STEP] per joint. Once well inside the tolerance (settings[INSIDE]
+    times tol[TOL_P], tol[TOL_O]: an answer on the boundary would be at the mercy of rounding)
+    at a largest joint change c from the start, it stops rather than move the joints further
+    than max(settings[NEAR_FACTOR] * c, c + settings[NEAR_SLACK]): near a singular Jacobian the
+    last millimetres of error can cost radians of motion, and an answer inside the tolerance
+    near the seed is what teleoperation wants. It ends on the last iterate well inside the
+    tolerance if there was one (a step can lower the summed error while raising one of the two).
     """
+    max_iter, max_step = int(settings[MAX_ITERATIONS]), settings[MAX_STEP]
+    near_factor, near_slack = settings[NEAR_FACTOR], settings[NEAR_SLACK]
+    inside_p, inside_o = settings[INSIDE] * tol[TOL_P], settings[INSIDE] * tol[TOL_O]
     n = q.shape[0]
     seed, inside = q.copy(), q.copy()
     fz, fo = np.empty((n, 3)), np.empty((n, 3))
@@ -169,7 +174,7 @@ def local_least_squares(q, model, goal, orient, tol, max_iter, max_step, near_fa
     if pos_err <= tol[AIM_P] and ori_err <= tol[AIM_O]:
         return it, evaluations, pos_err, ori_err
     bound, inside_errors = np.inf, (np.inf, np.inf)
-    if pos_err <= tol[TOL_P] and ori_err <= tol[TOL_O]:
+    if pos_err <= inside_p and ori_err <= inside_o:
         bound, inside_errors = near_slack, (pos_err, ori_err)
     _normal_equations(J, e, rows, A, g)
     biggest = 0.0
@@ -201,7 +206,7 @@ def local_least_squares(q, model, goal, orient, tol, max_iter, max_step, near_fa
             energy, pos_err, ori_err = energy_try, pos_try, ori_try
             if pos_err <= tol[AIM_P] and ori_err <= tol[AIM_O]:
                 return it, evaluations, pos_err, ori_err
-            if pos_err <= tol[TOL_P] and ori_err <= tol[TOL_O]:
+            if pos_err <= inside_p and ori_err <= inside_o:
                 inside[:] = q
                 inside_errors = (pos_err, ori_err)
                 if bound == np.inf:
@@ -214,7 +219,7 @@ def local_least_squares(q, model, goal, orient, tol, max_iter, max_step, near_fa
                 break
             mu *= nu
             nu *= 2.0
-    if not (pos_err <= tol[TOL_P] and ori_err <= tol[TOL_O]) and inside_errors[0] < np.inf:
+    if not (pos_err <= inside_p and ori_err <= inside_o) and inside_errors[0] < np.inf:
         q[:] = inside
         pos_err, ori_err = inside_errors
     return it, evaluations, pos_err, ori_err
