@@ -82,22 +82,11 @@ def fk_batch(Q, model, out):
 @njit(**JIT)
 def pose_error(c, goal, orient):
     """(position error, geodesic orientation error) of chain output c against the goal."""
-    x0, x1, x2, y0, y1, y2, z0, z1, z2, px, py, pz = c
-    pos = math.sqrt((px - goal[0, 3]) ** 2 + (py - goal[1, 3]) ** 2 + (pz - goal[2, 3]) ** 2)
+    pos = math.sqrt((c[9] - goal[0, 3]) ** 2 + (c[10] - goal[1, 3]) ** 2
+                    + (c[11] - goal[2, 3]) ** 2)
     if not orient:
         return pos, 0.0
-    # D = goal_R^T R; its trace and the vee of D - D^T give cos and sin of the angle.
-    d00 = goal[0, 0] * x0 + goal[1, 0] * y0 + goal[2, 0] * z0
-    d11 = goal[0, 1] * x1 + goal[1, 1] * y1 + goal[2, 1] * z1
-    d22 = goal[0, 2] * x2 + goal[1, 2] * y2 + goal[2, 2] * z2
-    d01 = goal[0, 0] * x1 + goal[1, 0] * y1 + goal[2, 0] * z1
-    d10 = goal[0, 1] * x0 + goal[1, 1] * y0 + goal[2, 1] * z0
-    d02 = goal[0, 0] * x2 + goal[1, 0] * y2 + goal[2, 0] * z2
-    d20 = goal[0, 2] * x0 + goal[1, 2] * y0 + goal[2, 2] * z0
-    d12 = goal[0, 1] * x2 + goal[1, 1] * y2 + goal[2, 1] * z2
-    d21 = goal[0, 2] * x1 + goal[1, 2] * y1 + goal[2, 2] * z1
-    s = 0.5 * math.sqrt((d21 - d12) ** 2 + (d02 - d20) ** 2 + (d10 - d01) ** 2)
-    return pos, math.atan2(s, 0.5 * (d00 + d11 + d22 - 1.0))
+    return pos, rotation_error(c, goal)[3]
 
 
 @njit(**JIT)

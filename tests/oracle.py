@@ -63,3 +63,18 @@ def oracle_singular_values(robot, q, eps=1e-7):
         J[:3, j] = (Tp[:3, 3] - Tm[:3, 3]) / (2 * eps)
         J[3:, j] = Rotation.from_matrix(Tp[:3, :3] @ Tm[:3, :3].T).as_rotvec() / (2 * eps)
     return np.linalg.svd(J, compute_uv=False)
+
+
+def oracle_local_solve(robot, seed, position, rotation):
+    """Exact local least squares from the seed: scipy's bounded trust region on the oracle FK
+    (position and rotation-vector residuals), run to convergence."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    def residual(q):
+        T = oracle_fk(robot, q)
+        rotvec = Rotation.from_matrix(np.asarray(rotation) @ T[:3, :3].T).as_rotvec()
+        return np.r_[T[:3, 3] - np.asarray(position), rotvec]
+
+    return least_squares(residual, np.asarray(seed, dtype=float), bounds=(robot.lower, robot.upper),
+                         xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000).x

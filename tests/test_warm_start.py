@@ -3,8 +3,7 @@ solve from the same seed (scipy, on the independent FK) is the reference."""
 
 import numpy as np
 import pytest
-from oracle import oracle_errors, oracle_fk
-from scipy.optimize import least_squares
+from oracle import oracle_errors, oracle_fk, oracle_local_solve
 from scipy.spatial.transform import Rotation
 
 from app import ik
@@ -31,16 +30,6 @@ def _pairs(robot, rng, singular):
     return out
 
 
-def _reference(robot, seed, target):
-    def residual(q):
-        T = oracle_fk(robot, q)
-        rotvec = Rotation.from_matrix(target.rotation @ T[:3, :3].T).as_rotvec()
-        return np.r_[T[:3, 3] - target.position, rotvec]
-
-    return least_squares(residual, seed, bounds=(robot.lower, robot.upper), xtol=1e-15,
-                         ftol=1e-15, gtol=1e-15, max_nfev=2000).x
-
-
 @pytest.mark.parametrize("singular", [False, True], ids=["random", "near-singular"])
 def test_warm_answer_is_local_and_no_farther_than_least_squares(robot, singular):
     rng = np.random.default_rng(8 + singular)
@@ -52,7 +41,8 @@ def test_warm_answer_is_local_and_no_farther_than_least_squares(robot, singular)
         assert np.all(result.joints >= robot.lower) and np.all(result.joints <= robot.upper)
         assert result.branch == "local"
         ours.append(np.max(np.abs(result.joints - seed)))
-        reference.append(np.max(np.abs(_reference(robot, seed, target) - seed)))
+        exact = oracle_local_solve(robot, seed, target.position, target.rotation)
+        reference.append(np.max(np.abs(exact - seed)))
     ours, reference = np.array(ours), np.array(reference)
     assert np.all(ours < 1.0)
     assert np.all(ours <= reference + 0.2)
