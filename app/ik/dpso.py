@@ -11,20 +11,26 @@ full figures on 1000 targets in the same report):
    centimetres away. The polish converges quadratically inside a solution's basin, which also
    makes tolerances down to 1e-9 reachable, and it aims at POLISH_MARGIN * tolerance.
 2. Several candidates per round and restarts with a fresh, re-seeded swarm until the time budget
-   is spent: one polish of PSO-1's best reached 46-47 %, three candidates per round with restarts
-   100.0 % (1000 targets, at 5 mm and at 1e-6).
-3. Swarm iterations on a schedule (DpsoSettings.pso1_schedule / pso2_schedule): the first round
-   only ranks its 48 particles by eq. 15 and polishes the best; PSO-1 then PSO-2 iterate in the
-   later rounds, for the targets the first polish missed. Measured honestly: on this arm the
-   iterations do not raise the success rate (polish without any swarm iterations also reached
-   100 %); they are kept because they are the paper's idea and they cost nothing at the median.
+   is spent: one polish of PSO-1's best reaches under half of the random targets, several
+   candidates per round with restarts 100.0 % (1000 targets, at 5 mm and at 1e-6). Up to 8
+   candidates, and a candidate whose polish is still above `polish_give_up` after
+   `polish_check_at` steps is dropped for the next one (95 % of the candidates that never
+   converge are still above 0.1 after 6 steps, against 21 % of those that would): against the
+   previous 3 candidates without give-up, on 1000 targets at 1e-6 that cut the median work by
+   a quarter and the p99 work by three quarters (the ablation section shows the times).
+3. Swarm iterations on a schedule (DpsoSettings.pso1_schedule / pso2_schedule): the first two
+   rounds only rank their 48 particles by eq. 15 and polish the best; PSO-1 then PSO-2 iterate
+   from the third round on, for the few targets the restarts missed. Measured honestly: on this
+   arm the iterations do not raise the success rate (polish without any swarm iterations also
+   reaches 100 %) and iterating from the second round made the tail longer; they are kept, from
+   the third round, because they are the paper's idea and cost nothing at the median.
 4. Each round is one compiled call (app/ik/dpso_kernels.py): Python runs once per round, and
    most solves take one round.
 5. Warm start (seed_joints): the answer is the local one, from a downhill-only, step-limited LM
    from the seed (`lm.local_least_squares`, up to `local_iterations` steps). It aims at the
    polish margin, but once well inside the tolerance it does not chase the last millimetres
-   further than `near_factor` / `near_slack` allow: near a singular Jacobian those cost radians, and the
-   answer inside the tolerance nearest the seed is what teleoperation needs. Only when the
+   further than `near_factor` / `near_slack` allow: near a singular Jacobian those cost
+   radians, and the answer inside the tolerance nearest the seed is what teleoperation needs. Only when the
    local solve ends outside the tolerance (a local minimum: no answer on the seed's branch)
    does the search widen: swarms around the seed with a spread that grows each round
    (`warm_spreads`), then the whole joint space; the result's branch says "global" then.
@@ -61,7 +67,7 @@ from app.ik.dpso_paper import PSO1, PSO2, VMAX_FRACTION, particle_count
 class DpsoSettings:
     """Tuning of the dependable DPSO; the defaults are the measured choice."""
 
-    # Swarm iterations per round (the last entry repeats): the first round only ranks its
+    # Swarm iterations per round (the last entry repeats): the first two rounds only rank their
     # particles, since polishing those reaches most targets; later rounds search longer.
     pso1_schedule: tuple[int, ...] = (0, 0, 2, 4)
     pso2_schedule: tuple[int, ...] = (0, 0, 1, 2)
