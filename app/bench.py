@@ -83,7 +83,8 @@ def arithmetic_floor(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
 
 
 def _kernel_costs(robot: Robot, target: Target) -> tuple[float, float]:
-    """Median us per FK evaluation (48-particle batches) and per LM step (20-step runs)."""
+    """Median us per FK evaluation (48-particle batches, position error only, as PSO-1 ranks)
+    and per LM step (20-step runs)."""
     rng = np.random.default_rng(11)
     X = robot.random_joints(rng, 48)
     pos, ori = np.empty(48), np.empty(48)
@@ -91,7 +92,7 @@ def _kernel_costs(robot: Robot, target: Target) -> tuple[float, float]:
     fk, lm = [], []
     for q in robot.random_joints(rng, KERNEL_SAMPLES // 48 + 5):
         t0 = time.perf_counter()
-        dh_kernels.evaluate(X, model, goal, True, pos, ori)
+        dh_kernels.evaluate(X, model, goal, False, pos, ori)
         fk.append((time.perf_counter() - t0) / 48)
         t0 = time.perf_counter()
         damped_least_squares(q, model, goal, True, 0.0, 0.0, 20, 0.1, 1.0, ROTATION_VECTOR, -1,
