@@ -22,6 +22,7 @@ def _assert_answer(robot, target, result, tol_p, tol_o):
     assert pos <= tol_p and ori <= tol_o
     assert result.reached
     assert result.position_error == pytest.approx(pos, abs=1e-9)
+    assert np.allclose(result.pose, oracle_fk(robot, q), atol=1e-12)
 
 
 @pytest.mark.parametrize("index", range(4))

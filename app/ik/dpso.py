@@ -148,11 +148,12 @@ class _Work:
             self.info[dk.NOT_REACHED], self.info[dk.ERROR] = missed, error
         return not missed
 
-    def attempt(self, branch: str) -> Attempt:
+    def attempt(self, rounds: int) -> Attempt:
+        """The search's answer (branch "global") after `rounds` rounds."""
         info = self.info
         iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
-                      "polish": int(info[dk.POLISH_IT]), "local": self.local}
-        return Attempt(self.joints, iterations, int(info[dk.EVALUATIONS]), branch=branch)
+                      "polish": int(info[dk.POLISH_IT]), "local": self.local, "rounds": rounds}
+        return Attempt(self.joints, iterations, int(info[dk.EVALUATIONS]))
 
 
 def solve_dpso(problem: Problem, rng: np.ndarray, deadline: float,
@@ -181,9 +182,7 @@ def solve_dpso(problem: Problem, rng: np.ndarray, deadline: float,
         if exact or (first_reached is not None and index - first_reached >= extra_rounds) \
                 or time.perf_counter() >= deadline:
             break
-    attempt = work.attempt("global")
-    attempt.iterations["rounds"] = index + 1
-    return attempt
+    return work.attempt(index + 1)
 
 
 def _scheduled(schedule: tuple[int, ...], index: int) -> int:
