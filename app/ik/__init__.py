@@ -22,6 +22,8 @@ from app.ik.pso import solve_pso
 from app.pose import Target
 from app.robot import Joint, Robot, RobotError
 
+# A method takes the problem, the solve's generator state (SolveOptions.random_state: drawn from
+# inside the kernels) and the deadline (a perf_counter time), and returns its attempt.
 Method = Callable[[Problem, np.ndarray, float], Attempt]
 
 METHODS: dict[str, Method] = {

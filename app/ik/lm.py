@@ -7,8 +7,9 @@ Two damping rules, because they serve two different purposes:
   cold polish of swarm particles needs (and, undamped, the paper's eq. 8 iteration).
 - `local_least_squares`, Nielsen's adaptive damping with a step cap: a step that does not lower
   the error is refused and the damping raised, so the iterate only ever goes downhill from the
-  seed and converges to the local least-squares answer of the seed's branch, however singular
-  the Jacobian is there. That is the warm start's local solve.
+  seed and stays on the seed's branch, however singular the Jacobian is there; it stops at the
+  answer inside the tolerance nearest the seed when going on would cost much more motion. That
+  is the warm start's local solve.
 The error vector is the position difference and the rotation vector of R_target R^T (angular
 mode 0) or, for the paper's reading of eq. 8, the raw (1) or wrapped (2) roll-pitch-yaw difference.
 """
