@@ -102,24 +102,30 @@ def _kernel_costs(robot: Robot, target: Target) -> tuple[float, float]:
 
 
 def batch_throughput(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
-    """ik.solve_many over every core against a plain loop of ik.solve (medians of 3 runs)."""
+    """ik.solve_many over every core against a plain loop of ik.solve (medians of 3 runs), with
+    the CPU time the process got per wall second: on a shared machine it says how many cores
+    were really free for the threads."""
     opts = [options(TIGHT, i) for i in range(len(targets))]
-    loop, many = [], []
+    loop, many, cpu = [], [], []
     for _ in range(3):
         t0 = time.perf_counter()
         for target, o in zip(targets, opts, strict=True):
             ik.solve(robot, target, "dpso", o)
         loop.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         ik.solve_many(robot, targets, "dpso", opts)
         many.append(time.perf_counter() - t0)
+        cpu.append((time.process_time() - c0) / many[-1])
     n, cores = len(targets), os.cpu_count() or 1
     f = {"loop_targets_per_s": n / float(np.median(loop)),
-         "solve_many_targets_per_s": n / float(np.median(many)), "threads": cores}
+         "solve_many_targets_per_s": n / float(np.median(many)), "threads": cores,
+         "solve_many_cpu_per_wall": float(np.median(cpu))}
     f["speedup"] = f["solve_many_targets_per_s"] / f["loop_targets_per_s"]
     text = (f"{n} targets at 1e-6: plain loop {f['loop_targets_per_s']:.0f} targets/s, "
             f"`ik.solve_many` on {cores} threads {f['solve_many_targets_per_s']:.0f} targets/s "
-            f"({f['speedup']:.2f}x; the machine is shared, so the cores are not all ours)")
+            f"({f['speedup']:.2f}x), using {f['solve_many_cpu_per_wall']:.2f} cores' worth of CPU "
+            f"per wall second ({cores} would mean every core was free for it; the machine is "
+            "shared)")
     return text, f
 
 
