@@ -5,9 +5,11 @@ shuts down."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import time
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request
@@ -21,6 +23,7 @@ from app.server.pool import SHUTDOWN, PoolFull
 from app.server.schemas import MAX_BATCH, BatchRequest, BatchResponse, FKRequest, SolveRequest, SolveResponse
 from app.server.station import Station
 
+BATCH_CHUNK = 64  # targets solved between two looks at the batch's cancel flag
 BATCH_TIME_CAP = 30.0  # s a /solve/batch request may take in all, its wait for a thread included
 POLL_INTERVAL = 0.1  # s between checks that the client is still connected
 
@@ -35,10 +38,12 @@ def station(request: Request) -> Station:
     return request.app.state.station
 
 
-def _solve(st: Station, req: SolveRequest, cancel: ik.Cancel,
-           seed_joints: list[float] | None = None) -> dict:
-    result = ik.solve(st.robot, req.target(), req.method, req.options(seed_joints, cancel))
-    st.metrics.solve_seconds.labels(method=req.method, source="rest").observe(
+def _solve(st: Station, req: SolveRequest, cancel: ik.Cancel) -> dict:
+    return _answer(st, ik.solve(st.robot, req.target(), req.method, req.options(None, cancel)))
+
+
+def _answer(st: Station, result: ik.IKResult) -> dict:
+    st.metrics.solve_seconds.labels(method=result.method, source="rest").observe(
         result.solve_time_ms / 1000)
     # ik.solve promises finite joints; checked again here because JSON cannot carry NaN or inf.
     if not (np.all(np.isfinite(result.joints)) and np.all(np.isfinite(result.pose))
@@ -48,21 +53,39 @@ def _solve(st: Station, req: SolveRequest, cancel: ik.Cancel,
 
 
 def _solve_batch(st: Station, batch: BatchRequest, cancel: ik.Cancel) -> dict:
+    """Every core solves (ik.solve_many), BATCH_CHUNK targets at a time so that a cancel stops
+    the batch between chunks; a chained batch runs in order, each chunk seeded by the last."""
     start = time.perf_counter()
-    results: list[dict] = []
+    targets, methods, options = [], [], []
     for i, req in enumerate(batch.targets):
-        if cancel.is_set():
-            break
-        seed = results[-1]["joints"] if batch.chain and results else None
         try:
-            results.append(_solve(st, req, cancel, seed))
+            targets.append(req.target())
+            options.append(req.options(None, cancel))
+            if req.seed_joints is not None:
+                st.robot.check_joints(req.seed_joints, "seed_joints")
         except ValueError as exc:
             raise ValueError(f"targets[{i}]: {exc}") from exc
+        methods.append(req.method)
+    results: list[dict] = []
+    last: ik.IKResult | None = None
+    for lo in range(0, len(targets), BATCH_CHUNK):
+        if cancel.is_set():
+            break
+        hi = min(lo + BATCH_CHUNK, len(targets))
+        chunk_options = options[lo:hi]
+        if batch.chain and last is not None:
+            chunk_options[0] = replace(chunk_options[0], seed_joints=last.joints)
+        chunk = ik.solve_many(st.robot, targets[lo:hi], methods[lo:hi], chunk_options,
+                              chain=batch.chain)
+        if cancel.is_set():  # answers after the first unreached one may be cut short: a prefix
+            chunk = list(itertools.takewhile(lambda r: r.reached, chunk))
+        results += [_answer(st, r) for r in chunk]
+        last = chunk[-1] if chunk else last
     answer = {"results": results, "reached": sum(r["reached"] for r in results),
               "solve_time_ms": 1000 * (time.perf_counter() - start), "complete": not cancel.is_set()}
     if cancel.is_set():
         answer["detail"] = (f"stopped with {len(results)} of {len(batch.targets)} targets "
-                            f"answered (the last one possibly cut short): {cancel.reason}")
+                            f"answered: {cancel.reason}")
     return answer
 
 
