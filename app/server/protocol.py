@@ -183,6 +183,9 @@ class StateMessage(_Out):
     sample_rate: float = Field(description="Position-pad samples/s over the last second.")
     client_time: float | None = Field(description="`t` of the newest sample, echoed back.")
     server_ms: float | None = Field(description="Receipt of the newest sample -> this state.")
+    manipulability: float = Field(description="sqrt(det(J J^T)) at `joints`: 0 at a singularity.")
+    min_singular_value: float = Field(description="The Jacobian's smallest singular value at "
+                                                  "`joints` (rate mode slows down below 0.08).")
 
     @classmethod
     def of(cls, state: TeleopState, server_ms: float | None) -> StateMessage:
@@ -196,7 +199,8 @@ class StateMessage(_Out):
             mode=state.mode, speed=state.speed, deadman=state.deadman, estop=state.estop,
             estop_reason=state.estop_reason, needs_rearm=state.needs_rearm,
             operator=state.operator, sample_rate=state.sample_rate,
-            client_time=state.client_time, server_ms=server_ms)
+            client_time=state.client_time, server_ms=server_ms,
+            manipulability=state.manipulability, min_singular_value=state.min_singular_value)
 
 
 class StatusInfo(_Out):

@@ -49,6 +49,14 @@ class TeleopConfig:
     max_branch_jump: float = 0.25
     tolerance_position: float = 1e-4
     tolerance_orientation: float = 1e-3
+    # Singularity slow-down (rate mode, MoveIt Servo's idea): while a step would bring the
+    # Jacobian's smallest singular value further down, below `singularity_slow` the commanded
+    # speed is scaled linearly down to `singularity_floor` of itself at `singularity_stop`, and
+    # held there, so the arm creeps through the singular surface instead of lunging (the joint
+    # speed limits then slow it more). A step away from the singularity is never scaled.
+    singularity_slow: float = 0.08
+    singularity_stop: float = 0.02
+    singularity_floor: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -74,6 +82,8 @@ class TeleopState:
     operator: str | None
     sample_rate: float
     client_time: float | None
+    manipulability: float  # at `joints`: 0 at a singularity
+    min_singular_value: float
 
     @property
     def moving(self) -> bool:
@@ -175,6 +185,7 @@ class TeleopSession:
         T = self.robot.fk(joints)
         pos_err, ori_err = self.target.errors(T)
         status, message = s.status() or self._status
+        singularity = self.robot.singularity(joints)
         return TeleopState(
             seq=s.seq, joints=joints, target=self.target, pose=T,
             reached=pos_err <= self.config.tolerance_position
@@ -183,7 +194,8 @@ class TeleopSession:
             status=status, message=message, mode=s.mode, speed=s.speed, deadman=s.deadman,
             estop=s.latched, estop_reason=s.estop_reason, needs_rearm=s.needs_rearm,
             operator=s.operator, sample_rate=round(self._sample_rate(), 1),
-            client_time=self._client_time)
+            client_time=self._client_time, manipulability=singularity.manipulability,
+            min_singular_value=singularity.min_singular_value)
 
     def snapshot(self) -> SavedState:
         """What must survive a restart (persistence.SavedState)."""
@@ -246,10 +258,16 @@ class TeleopSession:
                 status = "workspace_limit" if clamped else "moving"
                 message = "target held at the workspace boundary" if clamped else ""
                 if rate:
+                    proposed, result, scale = self._near_singularity(proposed, result, joints, dt)
+                    if scale < 1.0:
+                        status = "singularity"
+                        message = (f"near a singularity (smallest singular value "
+                                   f"{result.min_singular_value:.3f}): speed scaled to "
+                                   f"{100 * scale:.0f} %")
                     proposed, result, slowed = self._slow_down(proposed, result, joints, dt)
-                    if slowed:
+                    if slowed and scale == 1.0:
                         status = "joint_speed_limit"
-                        message = "slowed down to the joint speed limits (near a singularity?)"
+                        message = "slowed down to the joint speed limits"
                 self.goal, self.target = result.joints, proposed
             elif result.reached:
                 status = "unreachable"
@@ -271,6 +289,22 @@ class TeleopSession:
             seed_joints=joints))
         self._solve_time_ms += result.solve_time_ms
         return result
+
+    def _near_singularity(self, proposed: Target, result: ik.IKResult, joints: np.ndarray,
+                          dt: float) -> tuple[Target, ik.IKResult, float]:
+        """Rate mode: a step towards a singularity inside the slow-down band is shortened (see
+        TeleopConfig); returns the step taken and the speed scale applied."""
+        c = self.config
+        now = self.robot.singularity(joints).min_singular_value
+        if now >= c.singularity_slow or result.min_singular_value >= now:
+            return proposed, result, 1.0
+        band = (now - c.singularity_stop) / (c.singularity_slow - c.singularity_stop)
+        scale = c.singularity_floor + (1.0 - c.singularity_floor) * min(max(band, 0.0), 1.0)
+        partial = self.target.toward(proposed, scale)
+        slowed = self._solve(partial, joints, dt)
+        if not slowed.reached:
+            return proposed, result, 1.0
+        return partial, slowed, scale
 
     def _slow_down(self, proposed: Target, result: ik.IKResult, joints: np.ndarray, dt: float
                    ) -> tuple[Target, ik.IKResult, bool]:
