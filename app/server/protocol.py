@@ -189,18 +189,22 @@ class StateMessage(_Out):
 
     @classmethod
     def of(cls, state: TeleopState, server_ms: float | None) -> StateMessage:
-        """From the session's typed record (trusted: built without re-validation)."""
-        return cls.model_construct(
-            seq=state.seq, joints=state.joints.tolist(),
-            target=PoseOut.model_construct(**state.target.as_dict()),
-            pose=PoseOut.model_construct(**pose_dict(state.pose)), reached=state.reached,
-            position_error=state.position_error, orientation_error=state.orientation_error,
-            solve_time_ms=state.solve_time_ms, status=state.status, message=state.message,
-            mode=state.mode, speed=state.speed, deadman=state.deadman, estop=state.estop,
-            estop_reason=state.estop_reason, needs_rearm=state.needs_rearm,
-            operator=state.operator, sample_rate=state.sample_rate,
-            client_time=state.client_time, server_ms=server_ms,
-            manipulability=state.manipulability, min_singular_value=state.min_singular_value)
+        """From the session's typed record (validating a dict is faster than constructing)."""
+        return cls.model_validate(state_fields(state, server_ms))
+
+
+def state_fields(state: TeleopState, server_ms: float | None) -> dict:
+    """A state's fields as plain JSON values (what `StateMessage` validates; the scene reads it)."""
+    return {
+        "seq": state.seq, "joints": state.joints.tolist(), "target": state.target.as_dict(),
+        "pose": pose_dict(state.pose), "reached": state.reached,
+        "position_error": state.position_error, "orientation_error": state.orientation_error,
+        "solve_time_ms": state.solve_time_ms, "status": state.status, "message": state.message,
+        "mode": state.mode, "speed": state.speed, "deadman": state.deadman, "estop": state.estop,
+        "estop_reason": state.estop_reason, "needs_rearm": state.needs_rearm,
+        "operator": state.operator, "sample_rate": state.sample_rate,
+        "client_time": state.client_time, "server_ms": server_ms,
+        "manipulability": state.manipulability, "min_singular_value": state.min_singular_value}
 
 
 class StatusInfo(_Out):

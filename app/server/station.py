@@ -62,9 +62,10 @@ class Station:
     def publish(self, state: TeleopState, received: float | None) -> None:
         """On the control thread: serialise once, fan out on the event loop, draw the scene."""
         server_ms = None if received is None else 1000 * (time.perf_counter() - received)
-        message = protocol.StateMessage.of(state, server_ms)
-        self.loop.call_soon_threadsafe(self.hub.publish_state, message.model_dump_json())
-        self.scene_feed.offer(message.model_dump(), state.moving)
+        fields = protocol.state_fields(state, server_ms)
+        text = protocol.StateMessage.model_validate(fields).model_dump_json()
+        self.loop.call_soon_threadsafe(self.hub.publish_state, text)
+        self.scene_feed.offer(fields, state.moving)
         if state.moving:
             self.metrics.solve_seconds.labels(method="dpso", source="teleop").observe(
                 state.solve_time_ms / 1000)

@@ -29,16 +29,17 @@ class SimulatedArm:
     """An ideal arm: each step moves every joint at most max_velocity * dt, inside its limits."""
 
     def __init__(self, robot: Robot, joints: np.ndarray) -> None:
-        self.robot = robot
+        self._lower, self._upper = robot.lower, robot.upper
+        self._max_velocity = robot.max_velocity
         self._joints = robot.check_joints(joints, "joints")
 
     def measured(self) -> np.ndarray:
         return self._joints.copy()
 
     def step(self, goal: np.ndarray, dt: float) -> bool:
-        limit = self.robot.max_velocity * max(dt, 1e-3)
-        delta = np.asarray(goal, dtype=float) - self._joints
-        limited = bool(np.any(np.abs(delta) > limit + 1e-12))
-        self._joints = np.clip(self._joints + np.clip(delta, -limit, limit), self.robot.lower,
-                               self.robot.upper)
+        limit = self._max_velocity * max(dt, 1e-3)
+        delta = goal - self._joints
+        limited = bool((np.abs(delta) > limit + 1e-12).any())
+        moved = self._joints + np.minimum(np.maximum(delta, -limit), limit)
+        self._joints = np.minimum(np.maximum(moved, self._lower), self._upper)
         return limited

@@ -98,6 +98,7 @@ class TeleopSession:
         self.robot = robot
         self.config = c = config or TeleopConfig()
         self.workspace = Workspace.of(robot)
+        self._max_velocity = robot.max_velocity
         saved = saved or SavedState("no saved safety state; started latched", robot.home)
         self.arm = arm or SimulatedArm(robot, np.array(saved.joints))
         self.safety = Safety(c.mapping, SafetyConfig(c.stale_after, c.takeover_after),
@@ -246,13 +247,13 @@ class TeleopSession:
 
     def _move(self, cmd: Command, dt: float) -> None:
         proposed, clamped = self._propose(cmd, dt)
-        moved_target = not (np.allclose(proposed.position, self.target.position, atol=1e-12)
-                            and np.allclose(proposed.rotation, self.target.rotation, atol=1e-12))
+        moved_target = not (np.array_equal(proposed.position, self.target.position)
+                            and np.array_equal(proposed.rotation, self.target.rotation))
         status, message = "holding", ""
         if moved_target:
             joints = self.arm.measured()
             result = self._solve(proposed, joints, dt)
-            jump = float(np.max(np.abs(result.joints - joints) / self.robot.max_velocity))
+            jump = float(np.max(np.abs(result.joints - joints) / self._max_velocity))
             rate = self.safety.mode == "rate"
             if result.reached and (not rate or jump <= self.config.max_branch_jump):
                 status = "workspace_limit" if clamped else "moving"
@@ -311,7 +312,7 @@ class TeleopSession:
         """Rate mode: when this step would need joints faster than their limits, take only the
         fraction of the Cartesian step they allow, so the target stays on the commanded path
         and never runs ahead of the arm."""
-        limit = self.robot.max_velocity * max(dt, 1e-3)
+        limit = self._max_velocity * max(dt, 1e-3)
         ratio = float(np.max(np.abs(result.joints - joints) / limit))
         if ratio <= 1.0:
             return proposed, result, False
