@@ -210,7 +210,38 @@ async def _stream(url: str, rate: float, seconds: float) -> dict:
                                              if s["status"] == "moving"), default=0))}
 
 
+def _hot_path(robot: Robot, samples: int, pause: float) -> float:
+    """Median ms of one control step (session step, state, its validated JSON), in this process,
+    with `pause` s between steps (0: back to back)."""
+    from app.server import protocol
+    from app.teleop.mapping import Sample
+    from app.teleop.persistence import SavedState
+    from app.teleop.session import TeleopSession
+
+    session = TeleopSession(robot, saved=SavedState(None, robot.home))
+    session.claim("bench", 0.0)
+    pressed = tuple(i == DEADMAN for i in range(17))
+    session.samples("bench", [Sample(1, (0.0,) * 4, (False,) * 17)], 0.0)
+    times = []
+    for k in range(2, samples + 2):
+        phase = 2 * math.pi * k / 360
+        axes = (0.6 * math.sin(phase), 0.6 * math.sin(2 * phase), 0.2 * math.cos(phase), 0.0)
+        t0 = time.perf_counter()
+        session.samples("bench", [Sample(k, axes, pressed)], k / 60)
+        fields = protocol.state_fields(session.state(), None)
+        protocol.StateMessage.model_validate(fields).model_dump_json()
+        times.append(1000 * (time.perf_counter() - t0))
+        if pause:
+            time.sleep(pause)
+    return float(np.median(times))
+
+
 def _teleop(url: str, quick: bool) -> tuple[str, dict]:
+    from app.robot import paper_robot
+
+    robot = paper_robot()
+    hot = {"back_to_back_ms": _hot_path(robot, 300 if quick else 3000, 0.0),
+           "at_60hz_ms": _hot_path(robot, 60 if quick else 600, 1 / 60)}
     main = asyncio.run(_stream(url, 60, 5 if quick else 30))
     ramp = []
     for rate in RATES:
@@ -234,8 +265,12 @@ def _teleop(url: str, quick: bool) -> tuple[str, dict]:
         " round trip ms p99 | largest joint step |",
         "|---|---|---|---|---|---|---|---|", *rows, "",
         f"Highest sample rate sustained with round-trip p99 <= {P99_BUDGET_MS:.0f} ms: "
-        f"**{sustained} samples/s**"])
-    return text, {"stream_60hz": main, "ramp": ramp, "sustained_rate": sustained}
+        f"**{sustained} samples/s**", "",
+        f"One control step in-process (session step, state, validated JSON; median): "
+        f"{hot['back_to_back_ms']:.3f} ms back to back, {hot['at_60hz_ms']:.3f} ms with a 60 Hz "
+        "pause between steps (an idle core's cold caches and clock: the server ms above at 60 Hz "
+        "include that, and the hand-over from the websocket reader to the control thread)."])
+    return text, {"stream_60hz": main, "ramp": ramp, "sustained_rate": sustained, "hot_path": hot}
 
 
 async def _load_level(url: str, targets: list[dict], clients: int, seconds: float) -> dict:

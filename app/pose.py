@@ -98,13 +98,18 @@ def geodesic_angle(R_target: np.ndarray, R_actual: np.ndarray) -> float:
 
 
 def rotation_exp(rotvec: np.ndarray) -> np.ndarray:
-    """Rodrigues: the rotation matrix of a rotation vector (axis * angle)."""
-    angle = float(np.linalg.norm(rotvec))
+    """Rodrigues: the rotation matrix of a rotation vector (axis * angle). In plain floats: the
+    teleop loop calls it every step, and numpy's per-call overhead on 3x3 is most of its cost."""
+    x, y, z = (float(v) for v in rotvec)
+    angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-12:
         return np.eye(3)
-    k = np.asarray(rotvec) / angle
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+    x, y, z = x / angle, y / angle, z / angle
+    s, c = math.sin(angle), math.cos(angle)
+    t = 1.0 - c
+    return np.array([[c + t * x * x, t * x * y - s * z, t * x * z + s * y],
+                     [t * x * y + s * z, c + t * y * y, t * y * z - s * x],
+                     [t * x * z - s * y, t * y * z + s * x, c + t * z * z]])
 
 
 def rotation_log(R: np.ndarray) -> np.ndarray:
@@ -172,7 +177,7 @@ class Target:
 
     def errors(self, T: np.ndarray) -> tuple[float, float]:
         """(position error m, orientation error rad) of the homogeneous pose T to this target."""
-        pos_err = float(np.linalg.norm(T[:3, 3] - self.position))
+        pos_err = math.dist(T[:3, 3], self.position)
         ori_err = 0.0 if self.rotation is None else geodesic_angle(self.rotation, T[:3, :3])
         return pos_err, ori_err
 

@@ -296,8 +296,11 @@ class TeleopSession:
         """Rate mode: a step towards a singularity inside the slow-down band is shortened (see
         TeleopConfig); returns the step taken and the speed scale applied."""
         c = self.config
+        after = result.min_singular_value
+        if after >= c.singularity_slow:
+            return proposed, result, 1.0
         now = self.robot.singularity(joints).min_singular_value
-        if now >= c.singularity_slow or result.min_singular_value >= now:
+        if now >= c.singularity_slow or after >= now:
             return proposed, result, 1.0
         band = (now - c.singularity_stop) / (c.singularity_slow - c.singularity_stop)
         scale = c.singularity_floor + (1.0 - c.singularity_floor) * min(max(band, 0.0), 1.0)
