@@ -14,10 +14,20 @@ from functools import cache
 import numpy as np
 
 from app import dh_kernels
-from app.ik.base import MAX_POSITION, Attempt, Cancel, IKResult, Problem, SolveError, SolveOptions
+from app.ik.base import (
+    MAX_POSITION,
+    PRIORITIES,
+    Attempt,
+    Cancel,
+    IKResult,
+    Problem,
+    SolveError,
+    SolveOptions,
+)
 from app.ik.dpso import solve_dpso
 from app.ik.dpso_paper import solve_dpso_paper
 from app.ik.jacobian import solve_jacobian
+from app.ik.priority import solve_position_priority
 from app.ik.pso import solve_pso
 from app.pose import Target
 from app.robot import Joint, Robot, RobotError
@@ -33,18 +43,23 @@ METHODS: dict[str, Method] = {
     "jacobian": solve_jacobian,
 }
 DEFAULT_METHOD = "dpso"
+# priority="position" (app/ik/priority.py) is the dual swarm's own structure made exact: the
+# methods that solve it. The others are the paper's baselines and weigh the pose as one error.
+POSITION_PRIORITY: dict[str, Method] = {"dpso": solve_position_priority}
 DEFAULT_OPTIONS = SolveOptions()
 NO_SEED = np.empty(0)
 
-__all__ = ["DEFAULT_METHOD", "METHODS", "Cancel", "IKResult", "SolveError", "SolveOptions", "solve",
-           "solve_many", "warm_up"]
+__all__ = ["DEFAULT_METHOD", "METHODS", "POSITION_PRIORITY", "PRIORITIES", "Cancel", "IKResult",
+           "SolveError", "SolveOptions", "solve", "solve_many", "warm_up"]
 
 
 def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
           options: SolveOptions | None = None) -> IKResult:
     """Solve IK with `method`; the result's errors are recomputed from FK of its joints.
 
-    solve_time_ms covers the whole call (what a caller pays), not only the method.
+    solve_time_ms covers the whole call (what a caller pays), not only the method. With
+    options.priority "position" a target with an orientation goes to the method's position
+    priority solve (POSITION_PRIORITY); a position-only target is the position solve either way.
     """
     warm_up()
     start = time.perf_counter()
@@ -52,6 +67,8 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
     run = METHODS.get(method)
     if run is None:
         raise SolveError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
+    if options.priority == "position":
+        run = _position_priority(method, target, run)
     if not np.all(np.abs(target.position) <= MAX_POSITION):
         raise SolveError(f"position must be within +-{MAX_POSITION:g} m per coordinate")
     seed = None
@@ -63,15 +80,26 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
     return _run(Problem(robot, target, options, seed), method, run, start)
 
 
+def _position_priority(method: str, target: Target, run: Method) -> Method:
+    if method not in POSITION_PRIORITY:
+        raise SolveError(f"priority 'position' is solved by method {sorted(POSITION_PRIORITY)} "
+                         f"only (the dual swarm's position-then-orientation), got method "
+                         f"{method!r}")
+    return run if target.rotation is None else POSITION_PRIORITY[method]
+
+
 def _run(problem: Problem, method: str, run: Method, start: float) -> IKResult:
     options = problem.options
     attempt = run(problem, options.random_state(), start + options.time_budget)
     joints = _finite_joints(attempt.joints, problem)
     pos, ori = dh_kernels.finish(joints, NO_SEED if problem.seed is None else problem.seed,
                                  problem.robot.model, problem.goal, problem.orient)
-    return IKResult(problem.robot, joints, problem.within(pos, ori), pos, ori, attempt.iterations,
-                    attempt.evaluations, (time.perf_counter() - start) * 1000.0, method,
-                    attempt.branch, attempt.history)
+    position_reached = pos <= options.tolerance_position
+    return IKResult(problem.robot, joints, position_reached and ori <= problem.tolerance_orientation,
+                    pos, ori, attempt.iterations, attempt.evaluations,
+                    (time.perf_counter() - start) * 1000.0, method, attempt.branch,
+                    attempt.history, position_reached=position_reached,
+                    priority=options.priority)
 
 
 def _finite_joints(joints: np.ndarray | None, problem: Problem) -> np.ndarray:
@@ -141,7 +169,7 @@ def warm_up() -> None:
     T = arm.fk(q)
     options = SolveOptions(time_budget=0.01, random_seed=0)
     for target in (Target.of_pose(T), Target(T[:3, 3].copy())):
-        for method, run in METHODS.items():
+        for method, run in [*METHODS.items(), *POSITION_PRIORITY.items()]:
             for seed in (None, q.copy()):
                 _run(Problem(arm, target, options, seed), method, run, time.perf_counter())
     arm.singularity(q)

@@ -26,6 +26,10 @@ MIN_TIME_BUDGET = 1e-4  # s
 MAX_TIME_BUDGET = 10.0  # s
 MAX_POSITION = 1000.0  # m from the base, per coordinate
 MASK64 = (1 << 64) - 1
+# What a solve puts first: "pose", both errors alike; "position", the position within its
+# tolerance whenever it is reachable, then the smallest orientation error there.
+PRIORITIES = ("pose", "position")
+DEFAULT_PRIORITY = "pose"
 
 
 class SolveError(ValueError):
@@ -55,7 +59,8 @@ class Cancel:
 
 @dataclass(frozen=True)
 class SolveOptions:
-    """Tolerances (m, rad), time budget (s), random seed and optional warm-start joints."""
+    """Tolerances (m, rad), time budget (s), random seed, optional warm-start joints, and the
+    priority: "pose" (default) or "position" (app/ik/priority.py)."""
 
     tolerance_position: float = PAPER_TOLERANCE_POSITION
     tolerance_orientation: float = PAPER_TOLERANCE_ORIENTATION
@@ -64,8 +69,11 @@ class SolveOptions:
     seed_joints: np.ndarray | None = None
     record_history: bool = False
     cancel: Cancel | None = None
+    priority: str = DEFAULT_PRIORITY
 
     def __post_init__(self) -> None:
+        if not isinstance(self.priority, str) or self.priority not in PRIORITIES:
+            raise SolveError(f"priority must be one of {list(PRIORITIES)}, got {self.priority!r}")
         for name, upper in (("tolerance_position", MAX_TOLERANCE_POSITION),
                             ("tolerance_orientation", MAX_TOLERANCE_ORIENTATION)):
             value = getattr(self, name)
@@ -98,17 +106,22 @@ class IKResult:
     `branch` is "local" when a warm start's local solve from seed_joints answered, "global" when
     the answer came from a search not tied to the seed (every cold solve, and a warm start whose
     local solve found nothing within tolerance).
+    `reached` means both errors within tolerance; `position_reached` the position error alone
+    (for a position-only target the two are the same). `priority` is the solve's.
     """
 
     __slots__ = ("_pose", "_singularity", "branch", "evaluations", "history", "iterations",
-                 "joints", "method", "orientation_error", "position_error", "reached", "robot",
-                 "solve_time_ms")
+                 "joints", "method", "orientation_error", "position_error", "position_reached",
+                 "priority", "reached", "robot", "solve_time_ms")
 
     def __init__(self, robot: Robot, joints: np.ndarray, reached: bool, position_error: float,
                  orientation_error: float, iterations: dict[str, int], evaluations: int,
                  solve_time_ms: float, method: str, branch: str,
-                 history: list[float] | None = None) -> None:
+                 history: list[float] | None = None, *, position_reached: bool | None = None,
+                 priority: str = DEFAULT_PRIORITY) -> None:
         self.robot, self.joints, self.reached = robot, joints, reached
+        self.position_reached = reached if position_reached is None else position_reached
+        self.priority = priority
         self.position_error, self.orientation_error = position_error, orientation_error
         self.iterations, self.evaluations = iterations, evaluations
         self.solve_time_ms, self.method, self.branch = solve_time_ms, method, branch
@@ -117,8 +130,9 @@ class IKResult:
         self._singularity: Singularity | None = None
 
     def __repr__(self) -> str:
-        return (f"IKResult(method={self.method!r}, reached={self.reached}, branch={self.branch!r}, "
-                f"position_error={self.position_error:.3g}, "
+        return (f"IKResult(method={self.method!r}, priority={self.priority!r}, "
+                f"reached={self.reached}, position_reached={self.position_reached}, "
+                f"branch={self.branch!r}, position_error={self.position_error:.3g}, "
                 f"orientation_error={self.orientation_error:.3g}, joints={self.joints.tolist()})")
 
     @property
@@ -146,6 +160,7 @@ class IKResult:
 
     def as_dict(self) -> dict:
         return {"joints": self.joints.tolist(), "reached": self.reached,
+                "position_reached": self.position_reached, "priority": self.priority,
                 "position_error": self.position_error, "orientation_error": self.orientation_error,
                 "iterations": dict(self.iterations), "evaluations": self.evaluations,
                 "solve_time_ms": self.solve_time_ms, "method": self.method,

@@ -1,0 +1,196 @@
+"""Position priority (`SolveOptions(priority="position")`): the position within its tolerance
+whenever it is reachable, and there the smallest orientation error the solver can find.
+
+This is the paper's dual swarm taken at its word. Section 3.2 gives PSO-1 the position and lets
+PSO-2 "adjust the joint variables in such a way that the end effector position remains the same
+but the desired orientation is obtained" (Step 8). On this 6-DOF arm a position leaves a 3-D
+family of joint vectors whose orientations cover only part of SO(3), and a full pose target is
+often outside it (a third of the absolute-mode square, `python -m app bench`, section "Position
+priority"). The pose solve then answers `reached: false` with a compromise on both errors. Here
+the compromise is explicit: PSO-1 ranks the swarm on the position, PSO-2 on eq. 18 around its
+best, and each of the best candidates of both is solved by a constrained least-squares polish
+(`priority_kernels.constrained_least_squares`: the position held to first order at every step,
+the orientation minimised in what it leaves free, joint limits as an active set). The best answer
+is the one with the position within tolerance and the smallest geodesic orientation error.
+
+- Cold: rounds of that search until the full pose is reached, or the best minimum has been found
+  by `agreement` candidates (the same constrained minimum from independent starts: the search
+  has most likely seen the best basin), after at least `min_rounds` and at most `max_rounds`
+  rounds. A position that is not reached keeps the search going to the time budget, as the
+  position solve does.
+- Warm (seed_joints): the local path first, the same constrained solve from the seed with
+  steps capped at `local_max_step` (the answer stays on the seed's branch, downhill from it;
+  branch "local"). Only if it does not reach the position does the search widen: swarms around
+  the seed with growing spreads, then the whole joint space, stopping at the first round that
+  reaches the position; among minima within `agree` of each other the one nearest the seed wins.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from app.ik import dpso_kernels as dk
+from app.ik import priority_kernels as pk
+from app.ik.base import Attempt, Problem
+from app.ik.dpso import (
+    COEFFICIENTS,
+    DEFAULT_SETTINGS as DPSO_SETTINGS,
+    NO_CENTERS,
+    POLISH_MARGIN,
+    _particles,
+    _scheduled,
+)
+from app.ik.dpso_paper import VMAX_FRACTION
+
+NO_SEED = np.empty(0)
+
+
+@dataclass(frozen=True)
+class PrioritySettings:
+    """Tuning of position priority; the defaults are the measured choice (bench, section
+    "Position priority")."""
+
+    pso1_schedule: tuple[int, ...] = (0, 0, 2, 4)
+    pso2_schedule: tuple[int, ...] = (0, 0, 1, 2)
+    position_switch: float = 0.05  # m: PSO-1 hands over once its best is this close
+    pso2_spread: float = 0.05
+    candidates: int = 8  # constrained solves per round
+    iterations: int = 60  # steps of one constrained solve from a swarm candidate
+    max_step: float = 1.0  # rad or m per joint per step (the trust radius' ceiling)
+    band: float = 0.5  # the orientation descends once the position is within band * tolerance
+    damping: float = 1e-3  # initial Levenberg damping
+    stall: float = 1e-6  # a step lowering the orientation error by less than this of it: done
+    agree: float = 1e-4  # rad: two minima this close are the same one
+    agreement: int = 3  # candidates that found the best minimum before a cold search stops
+    min_rounds: int = 1
+    max_rounds: int = 4
+    local_iterations: int = 100  # warm start: the local constrained solve's steps
+    local_max_step: float = 0.2  # rad or m per joint per step of the local solve
+    near_factor: float = 1.2  # as DpsoSettings: the reached local answer nearest the seed
+    near_slack: float = 0.05
+    near_inside: float = 0.9
+    warm_spreads: tuple[float, ...] = (0.02, 0.1, 0.3)
+    pose_first: bool = True  # cold: the pose solve's first round first
+    position_check: int = 1000  # steps to bring the position inside its band, or give up
+    orientation_check: int = 1000  # then steps to come within give_up_margin of the best
+    give_up_margin: float = 0.3  # rad
+    pose_polish: int = 0  # LM steps on the whole pose before a candidate's constrained solve
+
+    @cached_property
+    def params(self) -> np.ndarray:
+        return _array({pk.POSITION_SWITCH: self.position_switch, pk.PSO2_SPREAD: self.pso2_spread,
+                       pk.VMAX_FRACTION: VMAX_FRACTION})
+
+    @cached_property
+    def search(self) -> np.ndarray:
+        """constrained_least_squares' settings for the swarm's candidates."""
+        return self._settings(self.iterations, self.max_step, math.inf)
+
+    @cached_property
+    def local(self) -> np.ndarray:
+        """constrained_least_squares' settings for the warm start's local solve."""
+        return self._settings(self.local_iterations, self.local_max_step, self.near_factor)
+
+    def _settings(self, iterations: int, max_step: float, near_factor: float) -> np.ndarray:
+        return _array({pk.MAX_ITERATIONS: iterations, pk.MAX_STEP: max_step, pk.BAND: self.band,
+                       pk.DAMPING: self.damping, pk.STALL: self.stall,
+                       pk.NEAR_FACTOR: near_factor, pk.NEAR_SLACK: self.near_slack,
+                       pk.INSIDE: self.near_inside, pk.CANDIDATES: self.candidates,
+                       pk.AGREE: self.agree, pk.POSITION_CHECK: self.position_check,
+                       pk.ORIENTATION_CHECK: self.orientation_check,
+                       pk.GIVE_UP_MARGIN: self.give_up_margin, pk.POSE_POLISH: self.pose_polish})
+
+
+def _array(values: dict[int, float]) -> np.ndarray:
+    out = np.empty(len(values))
+    for index, value in values.items():
+        out[index] = value
+    return out
+
+
+DEFAULT_SETTINGS = PrioritySettings()
+
+
+class _Best:
+    """The best answer so far in priority_round's info layout, and the work spent."""
+
+    def __init__(self, dof: int) -> None:
+        self.joints = np.empty(dof)
+        self.info = np.zeros(pk.INFO_SIZE)
+        self.info[pk.MISSED] = 1.0
+        self.info[pk.ERROR] = self.info[pk.CHANGE] = np.inf
+        self.local = 0
+
+    @property
+    def position_reached(self) -> bool:
+        return not self.info[pk.MISSED]
+
+    def attempt(self, rounds: int) -> Attempt:
+        info = self.info
+        iterations = {"pso1": int(info[pk.PSO1_IT]), "pso2": int(info[pk.PSO2_IT]),
+                      "polish": int(info[pk.STEPS]), "local": self.local, "rounds": rounds}
+        return Attempt(self.joints, iterations, int(info[pk.EVALUATIONS]))
+
+
+def solve_position_priority(problem: Problem, rng: np.ndarray, deadline: float,
+                            settings: PrioritySettings = DEFAULT_SETTINGS) -> Attempt:
+    """Position priority for a target with an orientation (a position-only target is the
+    position solve itself: `ik.solve` sends it to the method)."""
+    robot, seed = problem.robot, problem.seed
+    model, goal, tol = robot.model, problem.goal, problem.tolerances(POLISH_MARGIN)
+    best = _Best(robot.dof)
+    if seed is not None:
+        q = seed.copy()
+        it, evaluations, pos, ori = pk.constrained_least_squares(q, model, goal, tol,
+                                                                 settings.local, math.inf)
+        if pos <= problem.options.tolerance_position:
+            return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
+                           evaluations, branch="local")
+        best.local = it
+        best.info[pk.EVALUATIONS] = evaluations
+        pk.offer(q, pos, ori, tol, seed, settings.agree, best.joints, best.info)
+    elif settings.pose_first:
+        pose = _pose_round(problem, rng)
+        if pose is not None:
+            return pose
+    centers = NO_CENTERS if seed is None else seed.reshape(1, -1)
+    spreads = settings.warm_spreads if seed is not None else ()
+    args = (model, goal, tol, rng, centers, _particles(robot.dof))
+    for index in itertools.count():
+        exact = pk.priority_round(*args, spreads[index] if index < len(spreads) else -1.0,
+                                  _scheduled(settings.pso1_schedule, index),
+                                  _scheduled(settings.pso2_schedule, index),
+                                  COEFFICIENTS["pso1"], COEFFICIENTS["pso2"], settings.params,
+                                  settings.search, NO_SEED if seed is None else seed,
+                                  best.joints, best.info)
+        rounds = index + 1
+        if exact or problem.out_of_time(deadline):
+            break
+        if best.position_reached and (
+                seed is not None or rounds >= settings.max_rounds
+                or (rounds >= settings.min_rounds and best.info[pk.AGREED] >= settings.agreement)):
+            break
+    return best.attempt(rounds)
+
+
+def _pose_round(problem: Problem, rng: np.ndarray) -> Attempt | None:
+    """The pose solve's first round (dpso's): most reachable poses are answered here, exactly
+    as priority "pose" answers them; None when it did not reach the pose."""
+    robot = problem.robot
+    joints, info = np.empty(robot.dof), np.zeros(dk.INFO_SIZE)
+    info[dk.NOT_REACHED], info[dk.ERROR] = 1.0, np.inf
+    settings = DPSO_SETTINGS
+    dk.dpso_round(robot.model, problem.goal, True, problem.tolerances(POLISH_MARGIN), rng,
+                  NO_CENTERS, _particles(robot.dof), -1.0, settings.pso1_schedule[0],
+                  settings.pso2_schedule[0], COEFFICIENTS["pso1"], COEFFICIENTS["pso2"],
+                  settings.params, joints, info)
+    if info[dk.NOT_REACHED]:
+        return None
+    iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
+                  "polish": int(info[dk.POLISH_IT]), "local": 0, "rounds": 1}
+    return Attempt(joints, iterations, int(info[dk.EVALUATIONS]))

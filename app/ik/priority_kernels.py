@@ -1,0 +1,544 @@
+"""Compiled kernels of position priority: the position first, then the orientation as close as
+the arm allows there (Section 3.2's PSO-1 -> PSO-2, Step 8: "the end effector position remains
+the same but the desired orientation is obtained", made exact).
+
+`constrained_least_squares` is a sequential equality-constrained Levenberg-Marquardt: each step
+solves
+
+    min  |J_o dq - e_o|^2 + mu |dq|^2   subject to   J_p dq = e_p   (softened by eps = POSITION_SOFT * mu)
+
+(e_p the position error, e_o the rotation vector of R_target R^T, J_p / J_o the geometric
+Jacobian's rows) through the Schur complement of the position rows: dq = H^-1 (g + J_p^T lam),
+(J_p H^-1 J_p^T + eps I) lam = e_p - J_p H^-1 g with H = J_o^T J_o + mu I, g = J_o^T e_o. The
+position rows are met to first order at every step (so the position converges quadratically and
+stays put), the orientation descends in what they leave free. The gradient of half the squared
+geodesic angle is exactly -J_o^T e_o (the rotation vector is an eigenvector of the log map's
+Jacobian), so the fixed points are the true constrained minima of the geodesic angle; only the
+Hessian is Gauss-Newton's. Joints at a limit whose step points outward are frozen and the step
+solved again (an active set), which is where the minimum usually lies when the full pose is out
+of reach: on this arm the reachable orientations at a point end at joint limits.
+
+A step is taken only if it is better in the lexicographic sense: while the position is outside
+its band (BAND * tolerance) it must lower the position error; inside, it must stay inside and
+lower the orientation error. So the iterate only goes downhill from where it starts, which is
+what keeps a warm start on the seed's branch.
+
+`priority_round` is one compiled round of the cold (or widened) search: a swarm, PSO-1 on the
+position (eq. 15) and PSO-2 around its best (eq. 18), then the constrained solve from the best
+personal bests of both, keeping the best answer: position within tolerance first, then the
+smallest orientation error, then (given a seed) the smallest joint change.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from app.dh_kernels import JIT, LOWER, UPPER, chain_with_frames, rotation_error
+from app.ik.dpso_kernels import _swarm
+from app.ik.lm import AIM_O, AIM_P, ROTATION_VECTOR, TOL_O, TOL_P, damped_least_squares
+from app.ik.swarm_kernels import around, random_joints
+
+# settings of constrained_least_squares.
+MAX_ITERATIONS, MAX_STEP, BAND, DAMPING, STALL, NEAR_FACTOR, NEAR_SLACK, INSIDE, \
+    CANDIDATES, AGREE, POSITION_CHECK, ORIENTATION_CHECK, GIVE_UP_MARGIN, POSE_POLISH = range(14)
+SETTINGS_SIZE = 14
+# info of priority_round: the best answer so far and the work spent (carried across rounds).
+MISSED, ERROR, CHANGE, EXACT, AGREED, PSO1_IT, PSO2_IT, STEPS, EVALUATIONS = range(9)
+INFO_SIZE = 9
+# params of priority_round (the swarm half; the solve's own settings are apart).
+POSITION_SWITCH, PSO2_SPREAD, VMAX_FRACTION = range(3)
+
+POSITION_SOFT = 1e-6  # eps / mu: how soft the position rows are (a position singularity's guard)
+MIN_DAMPING, MAX_DAMPING = 1e-12, 1e12
+STALL_STEP = 1e-12  # rad or m: a trust radius this small means the minimum is reached
+AT_LIMIT = 1e-12  # rad or m: a joint this close to a limit is at it
+POSITION_FINISH = 4  # corrections of the position alone at the end, when above its aim
+CORRECTIONS = 3  # corrections back onto the position after a step along it
+RHO = 10.0  # weight of J_p^T J_p added to the Newton matrix (convexity along the position rows)
+POSITION, CORRECT, NEWTON = range(3)  # _bounded_step's modes
+POLISH_DAMPING = 0.1  # Chan-Lawrence k of the optional pose polish (dpso's)
+KAPPA = 10.0  # per metre: the least weight of the position in the merit t^2 / 2 + kappa |e_p|
+
+
+@njit(**JIT)
+def _errors(c, goal, e):
+    """Fill e (position difference, rotation vector of goal_R R^T); returns (pos, ori)."""
+    e[0], e[1], e[2] = goal[0, 3] - c[9], goal[1, 3] - c[10], goal[2, 3] - c[11]
+    e[3], e[4], e[5], ori = rotation_error(c, goal)
+    return math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]), ori
+
+
+@njit(**JIT)
+def _log_jacobian(e, J, Jo):
+    """Jo = J_r^-1(e) J[3:6]: the exact first-order change of the rotation vector e of
+    goal_R R^T per joint (e' = e - J_r^-1(e) omega for an angular velocity omega = J[3:6] dq).
+
+    J_r^-1(e) = I + [e]/2 + (1/t^2 - (1 + cos t) / (2 t sin t)) [e]^2, t = |e|: bounded up to
+    t = pi. The geometric Jacobian alone is its small-angle limit, and a Gauss-Newton model
+    built on it crawls when the orientation error is large (radians), as it is when a swarm
+    candidate first reaches the position."""
+    ex, ey, ez = e[3], e[4], e[5]
+    t2 = ex * ex + ey * ey + ez * ez
+    t = math.sqrt(t2)
+    if t < 1e-6:
+        k = 1.0 / 12.0
+    else:
+        k = 1.0 / t2 - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t)) if t < math.pi - 1e-9 \
+            else 1.0 / t2
+    # M = I + [e]/2 + k [e]^2, with [e]^2 = e e^T - t^2 I
+    m00, m11, m22 = 1.0 + k * (ex * ex - t2), 1.0 + k * (ey * ey - t2), 1.0 + k * (ez * ez - t2)
+    m01, m10 = -0.5 * ez + k * ex * ey, 0.5 * ez + k * ex * ey
+    m02, m20 = 0.5 * ey + k * ex * ez, -0.5 * ey + k * ex * ez
+    m12, m21 = -0.5 * ex + k * ey * ez, 0.5 * ex + k * ey * ez
+    for i in range(J.shape[1]):
+        a, b, c = J[3, i], J[4, i], J[5, i]
+        Jo[0, i] = m00 * a + m01 * b + m02 * c
+        Jo[1, i] = m10 * a + m11 * b + m12 * c
+        Jo[2, i] = m20 * a + m21 * b + m22 * c
+
+
+@njit(**JIT)
+def _cholesky(A, L):
+    """A = L L^T; False when A is not (numerically) positive definite."""
+    n = A.shape[0]
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        s = math.sqrt(s)
+        L[j, j] = s
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / s
+    return True
+
+
+@njit(**JIT)
+def _cholesky_solve(L, b, out):
+    n = L.shape[0]
+    for i in range(n):
+        t = b[i]
+        for k in range(i):
+            t -= L[i, k] * out[k]
+        out[i] = t / L[i, i]
+    for i in range(n - 1, -1, -1):
+        t = out[i]
+        for k in range(i + 1, n):
+            t -= L[k, i] * out[k]
+        out[i] = t / L[i, i]
+
+
+@njit(**JIT)
+def _orientation_matrix(J, Jo, free, mu, H):
+    """H = Jo^T Jo + mu I over the free joints (frozen ones: identity rows): Gauss-Newton's
+    model of the orientation, used to correct the position with the least orientation change."""
+    n = J.shape[1]
+    for i in range(n):
+        for k in range(i + 1):
+            s = 0.0
+            if free[i] and free[k]:
+                for row in range(3):
+                    s += Jo[row, i] * Jo[row, k]
+            H[i, k] = s
+            H[k, i] = s
+        H[i, i] += mu if free[i] else 1.0
+
+
+@njit(**JIT)
+def _newton_matrix(J, c, goal, e, nu, rho, free, mu, H):
+    """H = the Hessian of the Lagrangian t^2 / 2 + nu . (p - p*), t the geodesic orientation
+    error, plus rho J_p^T J_p (convexity along the position rows, which the constraint fixes
+    anyway) and mu I, over the free joints.
+
+    With u_i the signed axis of revolute joint i (J's angular column, 0 for a prismatic joint),
+    x_k the tool's axes, a_k the target's and M = R_target R^T, f = 1 - cos t =
+    (3 - sum_k a_k . x_k) / 2 has, since d x_k / d q_i = u_i x x_k and, for j <= i,
+    d^2 x_k / d q_i d q_j = u_j x (u_i x x_k), the Hessian ((u_i . u_j) tr M - u_i^T M u_j) / 2.
+    Then t^2 / 2 = F(f) gives (t / sin t) H_f + ((1 - t cot t) / t^2) g g^T with
+    g = J_o^T e (e the rotation vector, t = |e|): convex along t where f is not (t > pi / 2).
+    The position's second derivative for j <= i is u_j x J_p[:, i] (joint j turns everything
+    after it)."""
+    n = J.shape[1]
+    m = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            m[a, b] = goal[a, 0] * c[3 * b] + goal[a, 1] * c[3 * b + 1] + goal[a, 2] * c[3 * b + 2]
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    t = math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
+    if t < 1e-4:
+        s1, k2 = 1.0 + t * t / 6.0, 1.0 / 3.0 + t * t / 45.0
+    else:
+        sine = max(math.sin(t), 1e-3)
+        s1, k2 = t / sine, (1.0 - t * math.cos(t) / sine) / (t * t)
+    g = np.empty(n)
+    for i in range(n):
+        g[i] = J[3, i] * e[3] + J[4, i] * e[4] + J[5, i] * e[5]
+    for i in range(n):
+        ux, uy, uz = J[3, i], J[4, i], J[5, i]
+        mux = m[0, 0] * ux + m[1, 0] * uy + m[2, 0] * uz  # (u_i^T M) as a row
+        muy = m[0, 1] * ux + m[1, 1] * uy + m[2, 1] * uz
+        muz = m[0, 2] * ux + m[1, 2] * uy + m[2, 2] * uz
+        for k in range(i + 1):
+            if not (free[i] and free[k]):
+                H[i, k] = H[k, i] = 0.0
+                continue
+            vx, vy, vz = J[3, k], J[4, k], J[5, k]
+            h = 0.5 * s1 * ((ux * vx + uy * vy + uz * vz) * trace
+                            - (mux * vx + muy * vy + muz * vz)) + k2 * g[i] * g[k]
+            # nu . (u_k x Jp_i) = Jp_i . (nu x u_k)
+            cx, cy, cz = nu[1] * vz - nu[2] * vy, nu[2] * vx - nu[0] * vz, nu[0] * vy - nu[1] * vx
+            h += J[0, i] * cx + J[1, i] * cy + J[2, i] * cz
+            h += rho * (J[0, i] * J[0, k] + J[1, i] * J[1, k] + J[2, i] * J[2, k])
+            H[i, k] = h
+            H[k, i] = h
+        H[i, i] += mu if free[i] else 1.0
+
+
+@njit(**JIT)
+def _kkt(J, H, b, ep, free, mu, work, dq, lam):
+    """Solve H dq = b + J_p^T lam, J_p dq = ep (softened by POSITION_SOFT * mu) over the free
+    joints by the Schur complement of the position rows; False when H is not positive definite."""
+    n = J.shape[1]
+    L, B, X, S, L3, r = work[1], work[2], work[3], work[4], work[5], work[6]
+    for i in range(n):
+        for col in range(3):
+            B[col, i] = J[col, i] if free[i] else 0.0
+        B[3, i] = b[i] if free[i] else 0.0
+    if not _cholesky(H, L):
+        return False
+    for col in range(4):
+        _cholesky_solve(L, B[col], X[col])
+    eps = POSITION_SOFT * mu
+    for a in range(3):
+        t = ep[a]
+        for i in range(n):
+            t -= J[a, i] * X[3, i]
+        r[a] = t
+        for k in range(a + 1):
+            s = 0.0
+            for i in range(n):
+                s += 0.5 * (J[a, i] * X[k, i] + J[k, i] * X[a, i])
+            S[a, k] = s
+            S[k, a] = s
+        S[a, a] += eps
+    if not _cholesky(S, L3):
+        return False
+    _cholesky_solve(L3, r, lam)
+    for i in range(n):
+        dq[i] = X[3, i] + X[0, i] * lam[0] + X[1, i] * lam[1] + X[2, i] * lam[2]
+    return True
+
+
+@njit(**JIT)
+def _bounded_step(q, J, c, e, goal, mode, mu, nu, rho, model, work, free, dq):
+    """One step with an active set (joints at a limit whose step points outward are frozen and
+    the step solved again, until none does); returns the damping it took (raised until the
+    matrix is positive definite).
+
+    mode POSITION: the position alone, minimum-norm. CORRECT: the position with the least
+    change of orientation (Gauss-Newton's orientation model, no pull towards the target).
+    NEWTON: the SQP step on half the squared orientation error under the position, nu the
+    position's multipliers (updated in place)."""
+    n = q.shape[0]
+    H, Jo, b = work[0], work[8], work[9]
+    lam = work[7]
+    if mode == CORRECT:
+        _log_jacobian(e, J, Jo)
+    for i in range(n):
+        free[i] = True
+    for _ in range(n + 1):
+        while True:
+            if mode == NEWTON:
+                _newton_matrix(J, c, goal, e, nu, rho, free, mu, H)
+                for i in range(n):
+                    # -grad t^2 / 2 = J_o^T e (the rotation vector is an eigenvector of the
+                    # log map's Jacobian), plus rho J_p^T e_p (the convexity term's share)
+                    b[i] = J[3, i] * e[3] + J[4, i] * e[4] + J[5, i] * e[5] \
+                        + rho * (J[0, i] * e[0] + J[1, i] * e[1] + J[2, i] * e[2])
+            else:
+                if mode == CORRECT:
+                    _orientation_matrix(J, Jo, free, mu, H)
+                else:
+                    for i in range(n):
+                        for k in range(n):
+                            H[i, k] = 0.0
+                        H[i, i] = mu if free[i] else 1.0
+                for i in range(n):
+                    b[i] = 0.0
+            if _kkt(J, H, b, e, free, mu, work, dq, lam) or mu >= MAX_DAMPING:
+                break
+            mu = min(max(10.0 * mu, 1e-6), MAX_DAMPING)
+        changed = False
+        for i in range(n):
+            if free[i] and ((dq[i] < 0.0 and q[i] <= model[LOWER, i] + AT_LIMIT)
+                            or (dq[i] > 0.0 and q[i] >= model[UPPER, i] - AT_LIMIT)):
+                free[i] = False
+                changed = True
+        if not changed:
+            break
+    if mode == NEWTON:
+        for a in range(3):  # H dq = b + J_p^T lam: the Lagrangian's nu is -lam
+            nu[a] = -lam[a]
+    return mu
+
+
+@njit(**JIT)
+def _move(q, dq, radius, model, q_new):
+    """q_new = q + dq scaled to at most radius per joint, clipped to the limits; returns the
+    largest joint change."""
+    biggest = 0.0
+    for i in range(q.shape[0]):
+        biggest = max(biggest, abs(dq[i]))
+    scale = radius / biggest if biggest > radius else 1.0
+    step = 0.0
+    for i in range(q.shape[0]):
+        q_new[i] = min(max(q[i] + scale * dq[i], model[LOWER, i]), model[UPPER, i])
+        step = max(step, abs(q_new[i] - q[i]))
+    return step
+
+
+@njit(**JIT)
+def _change(q, seed):
+    biggest = 0.0
+    for i in range(q.shape[0]):
+        biggest = max(biggest, abs(q[i] - seed[i]))
+    return biggest
+
+
+@njit(**JIT)
+def _workspace(n):
+    """Scratch arrays: H, L (n, n), B, X (4, n), S, L3 (3, 3), r, lam (3), Jo (3, n), b (n)."""
+    return (np.empty((n, n)), np.empty((n, n)), np.empty((4, n)), np.empty((4, n)),
+            np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3), np.empty((3, n)),
+            np.empty(n))
+
+
+@njit(**JIT)
+def _evaluate(q, model, goal, fz, fo, J, c, e):
+    """FK and Jacobian of q into J, the pose into c (12), the errors into e: position
+    difference (0-2), rotation vector of goal_R R^T (3-5), w = sum_k x_k x a_k (6-8);
+    returns (pos, ori)."""
+    out = chain_with_frames(q, model, fz, fo, J)
+    for k in range(12):
+        c[k] = out[k]
+    pos, ori = _errors(out, goal, e)
+    # w = sum_k x_k x a_k over the columns k of R (x) and of the target (a)
+    wx = wy = wz = 0.0
+    for k in range(3):
+        x0, x1, x2 = c[k], c[3 + k], c[6 + k]
+        a0, a1, a2 = goal[0, k], goal[1, k], goal[2, k]
+        wx += x1 * a2 - x2 * a1
+        wy += x2 * a0 - x0 * a2
+        wz += x0 * a1 - x1 * a0
+    e[6], e[7], e[8] = wx, wy, wz
+    return pos, ori
+
+
+@njit(**JIT)
+def constrained_least_squares(q, model, goal, tol, settings, give_up):
+    """Position first, then the smallest orientation error the position leaves, from q, in
+    place; returns (iterations, evaluations, pos err, ori err).
+
+    While the position is outside settings[BAND] times its tolerance, minimum-norm steps on the
+    position alone, each taken only if it lowers the position error. Inside, SQP (Newton) steps
+    on f = 1 - cos(orientation error) under the position (same minimiser as the geodesic
+    angle, and smooth): each followed by up to CORRECTIONS corrections back onto the position
+    and taken only if the position stays inside the band and the orientation error falls.
+    Stops when both errors are within their aims (tol[AIM_P], tol[AIM_O]: the full pose is
+    reached), when the orientation error stops falling (an accepted step lowering it by less
+    than settings[STALL] of itself, or the trust radius collapsing), or after
+    settings[MAX_ITERATIONS] steps; the trust radius starts at settings[MAX_STEP] rad or m per
+    joint and halves on a refused step. Once both are well inside their tolerances
+    (settings[INSIDE] of them) at a largest joint change c from the start, it stops rather
+    than move further than max(settings[NEAR_FACTOR] * c, c + settings[NEAR_SLACK]) on its way
+    to the aims, as the warm start's local solve does (app/ik/lm.py). If the position then is
+    still above its aim, up to POSITION_FINISH corrections settle it.
+
+    A start that has not brought the position inside its band after settings[POSITION_CHECK]
+    steps, or whose orientation error is still above `give_up` settings[ORIENTATION_CHECK]
+    steps after that (inf: never), is given up: the search has better uses for the time.
+    """
+    n = q.shape[0]
+    max_iter, max_step = int(settings[MAX_ITERATIONS]), settings[MAX_STEP]
+    band = settings[BAND] * tol[TOL_P]
+    stall = settings[STALL]
+    near_factor, near_slack = settings[NEAR_FACTOR], settings[NEAR_SLACK]
+    inside_p, inside_o = settings[INSIDE] * tol[TOL_P], settings[INSIDE] * tol[TOL_O]
+    start = q.copy()
+    fz, fo = np.empty((n, 3)), np.empty((n, 3))
+    J, J_try = np.empty((6, n)), np.empty((6, n))
+    c, c_try = np.empty(12), np.empty(12)
+    e, e_try = np.zeros(9), np.zeros(9)
+    nu = np.zeros(3)
+    work = _workspace(n)
+    free = np.empty(n, dtype=np.bool_)
+    dq, q_try = np.empty(n), np.empty(n)
+    pos, ori = _evaluate(q, model, goal, fz, fo, J, c, e)
+    evaluations, it = 1, 0
+    merit = merit_try = 0.0
+    mu, radius, rho = settings[DAMPING], max_step, RHO
+    bound = np.inf
+    if pos <= inside_p and ori <= inside_o:
+        bound = near_slack
+    inside_at = -1
+    position_check, orientation_check = settings[POSITION_CHECK], settings[ORIENTATION_CHECK]
+    while it < max_iter:
+        if pos <= tol[AIM_P] and ori <= tol[AIM_O]:
+            return it, evaluations, pos, ori
+        along = pos <= band
+        if along and inside_at < 0:
+            inside_at = it
+        if (not along and it >= position_check) or (
+                along and it - inside_at >= orientation_check and ori > give_up):
+            return it, evaluations, pos, ori
+        it += 1
+        mu = _bounded_step(q, J, c, e, goal, NEWTON if along else POSITION, mu, nu, rho, model,
+                           work, free, dq)
+        step = _move(q, dq, radius, model, q_try)
+        pos_try, ori_try = _evaluate(q_try, model, goal, fz, fo, J_try, c_try, e_try)
+        evaluations += 1
+        if along:
+            # A step along the position's constraint leaves it at third order and by the trust
+            # radius' cut: corrections back onto it, each changing the orientation the least,
+            # before the step is judged (SQP's second-order correction).
+            for _ in range(CORRECTIONS):
+                if pos_try <= max(pos, tol[AIM_P]):
+                    break
+                _bounded_step(q_try, J_try, c_try, e_try, goal, CORRECT, MIN_DAMPING, nu, rho,
+                              model, work, free, dq)
+                _move(q_try, dq, max_step, model, q_try)
+                pos_try, ori_try = _evaluate(q_try, model, goal, fz, fo, J_try, c_try, e_try)
+                evaluations += 1
+            # An exact penalty merit: without it the iterate trades the position's band for
+            # orientation and then sticks to the band's edge.
+            kappa = max(KAPPA, 2.0 * math.sqrt(nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2]))
+            merit = 0.5 * ori * ori + kappa * pos
+            merit_try = 0.5 * ori_try * ori_try + kappa * pos_try
+            better = pos_try <= band and merit_try < merit
+        else:
+            better = pos_try < pos
+        if better and bound < np.inf and _change(q_try, start) > bound:
+            break
+        if better:
+            converged = along and merit - merit_try <= stall * merit
+            q[:] = q_try
+            J, J_try, c, c_try, e, e_try = J_try, J, c_try, c, e_try, e
+            pos, ori = pos_try, ori_try
+            mu = max(mu / 3.0, MIN_DAMPING)
+            radius = min(2.0 * radius, max_step)
+            if bound == np.inf and pos <= inside_p and ori <= inside_o:
+                change = _change(q, start)
+                bound = max(near_factor * change, change + near_slack)
+            if converged:
+                break
+        else:
+            if step <= STALL_STEP or mu >= MAX_DAMPING:
+                break
+            mu = min(4.0 * mu, MAX_DAMPING)
+            radius = 0.5 * step
+    for _ in range(POSITION_FINISH):
+        if pos <= tol[AIM_P]:
+            break
+        _bounded_step(q, J, c, e, goal, CORRECT, MIN_DAMPING, nu, rho, model, work, free, dq)
+        _move(q, dq, max_step, model, q_try)
+        pos_try, ori_try = _evaluate(q_try, model, goal, fz, fo, J_try, c_try, e_try)
+        evaluations += 1
+        if pos_try >= pos:
+            break
+        q[:] = q_try
+        J, J_try, c, c_try, e, e_try = J_try, J, c_try, c, e_try, e
+        pos, ori = pos_try, ori_try
+    return it, evaluations, pos, ori
+
+
+@njit(**JIT)
+def offer(q, pos, ori, tol, seed, agree, best_q, info):
+    """Keep q if it beats the best answer so far: position within tolerance first, then the
+    smallest orientation error, and among orientation errors within `agree` of each other (the
+    same minimum found again) the smallest joint change from the seed (when it has joints).
+    Counts in info[AGREED] how many answers found the best minimum."""
+    missed = 0.0 if pos <= tol[TOL_P] else 1.0
+    error = ori if missed == 0.0 else pos
+    change = _change(q, seed) if seed.shape[0] > 0 else 0.0
+    if missed < info[MISSED]:
+        take, same = True, False
+    elif missed > info[MISSED]:
+        take, same = False, False
+    elif missed == 0.0 and abs(error - info[ERROR]) <= agree:
+        take = change < info[CHANGE] if seed.shape[0] > 0 else error < info[ERROR]
+        same = True
+    else:
+        take, same = error < info[ERROR], False
+    if same:
+        info[AGREED] += 1.0
+    elif take:
+        info[AGREED] = 1.0
+    if take:
+        best_q[:] = q
+        info[MISSED], info[ERROR], info[CHANGE] = missed, error, change
+        if missed == 0.0 and ori <= tol[AIM_O] and pos <= tol[AIM_P]:
+            info[EXACT] = 1.0
+
+
+@njit(**JIT)
+def priority_round(model, goal, tol, state, centers, n, spread, k1, k2, pso1, pso2, params,
+                   settings, seed, best_q, info):
+    """One PSO-1 -> PSO-2 -> constrained-solve round; returns True once the full pose is
+    reached (both within their aims).
+
+    The swarm has n particles, uniform inside the limits (spread < 0) or within +-spread of each
+    joint's range around centers[0]. PSO-1 ranks (k1 iterations of eq. 15) on the position,
+    PSO-2 (k2 iterations of eq. 18 around PSO-1's best half) on position and orientation; up to
+    settings[CANDIDATES] of their best personal bests, taken in turn (PSO-2's first), are solved
+    by constrained_least_squares and offered to the best answer (`offer`).
+    """
+    dof = model.shape[1]
+    X = np.empty((n, dof))
+    if spread < 0.0:
+        random_joints(X, model, state)
+    else:
+        around(X, centers, spread, model, state)
+    ranked1, it, evaluations = _swarm(X, k1, pso1, params[POSITION_SWITCH],
+                                      params[VMAX_FRACTION], model, goal, True, state)
+    info[PSO1_IT] += it
+    info[EVALUATIONS] += evaluations
+    X2 = np.empty((max(2, n // 2), dof))
+    around(X2, ranked1, params[PSO2_SPREAD], model, state)
+    ranked2, it, evaluations = _swarm(X2, k2, pso2, -1.0, params[VMAX_FRACTION], model, goal,
+                                      True, state)
+    info[PSO2_IT] += it
+    info[EVALUATIONS] += evaluations
+    count, i = 0, 0
+    wanted = int(settings[CANDIDATES])
+    while count < wanted and (i < ranked1.shape[0] or i < ranked2.shape[0]):
+        for ranked in (ranked2, ranked1):
+            if count < wanted and i < ranked.shape[0]:
+                count += 1
+                q = ranked[i].copy()
+                if settings[POSE_POLISH] > 0:
+                    steps, pos, ori, converged = damped_least_squares(
+                        q, model, goal, True, tol[AIM_P], tol[AIM_O], int(settings[POSE_POLISH]),
+                        POLISH_DAMPING, settings[MAX_STEP], ROTATION_VECTOR, -1, np.inf)
+                    info[STEPS] += steps
+                    info[EVALUATIONS] += steps + 1
+                    if converged:
+                        offer(q, pos, ori, tol, seed, settings[AGREE], best_q, info)
+                        return True
+                give_up = info[ERROR] + settings[GIVE_UP_MARGIN] if info[MISSED] == 0.0 \
+                    else np.inf
+                steps, spent, pos, ori = constrained_least_squares(q, model, goal, tol, settings,
+                                                                   give_up)
+                info[STEPS] += steps
+                info[EVALUATIONS] += spent
+                offer(q, pos, ori, tol, seed, settings[AGREE], best_q, info)
+                if info[EXACT] > 0.0:
+                    return True
+        i += 1
+    return False
