@@ -34,17 +34,18 @@ from functools import cached_property
 
 import numpy as np
 
+from app import dh_kernels
 from app.ik import dpso_kernels as dk
 from app.ik import priority_kernels as pk
 from app.ik.base import Attempt, Problem
 from app.ik.dpso import (
     COEFFICIENTS,
-    DEFAULT_SETTINGS as DPSO_SETTINGS,
     NO_CENTERS,
     POLISH_MARGIN,
     _particles,
     _scheduled,
 )
+from app.ik.dpso import DEFAULT_SETTINGS as DPSO_SETTINGS
 from app.ik.dpso_paper import VMAX_FRACTION
 
 NO_SEED = np.empty(0)
@@ -60,11 +61,11 @@ class PrioritySettings:
     position_switch: float = 0.05  # m: PSO-1 hands over once its best is this close
     pso2_spread: float = 0.05
     candidates: int = 8  # constrained solves per round
-    iterations: int = 60  # steps of one constrained solve from a swarm candidate
+    iterations: int = 40  # steps of one constrained solve from a swarm candidate
     max_step: float = 1.0  # rad or m per joint per step (the trust radius' ceiling)
     band: float = 0.5  # the orientation descends once the position is within band * tolerance
     damping: float = 1e-3  # initial Levenberg damping
-    stall: float = 1e-6  # a step lowering the orientation error by less than this of it: done
+    stall: float = 1e-5  # a step lowering the merit by less than this of it: done
     agree: float = 1e-4  # rad: two minima this close are the same one
     agreement: int = 3  # candidates that found the best minimum before a cold search stops
     min_rounds: int = 1
@@ -76,8 +77,11 @@ class PrioritySettings:
     near_inside: float = 0.9
     warm_spreads: tuple[float, ...] = (0.02, 0.1, 0.3)
     pose_first: bool = True  # cold: the pose solve's first round first
-    position_check: int = 1000  # steps to bring the position inside its band, or give up
-    orientation_check: int = 1000  # then steps to come within give_up_margin of the best
+    extra_rounds: int = 3  # rounds looking for an exact answer once one is within tolerance
+    near_miss: float = 2.0  # best orientation error within this many tolerances:
+    near_miss_rounds: int = 12  # search up to this many rounds for the full pose
+    position_check: int = 12  # steps to bring the position inside its band, or give up
+    orientation_check: int = 8  # then steps to come within give_up_margin of the best
     give_up_margin: float = 0.3  # rad
     pose_polish: int = 0  # LM steps on the whole pose before a candidate's constrained solve
 
@@ -154,14 +158,22 @@ def solve_position_priority(problem: Problem, rng: np.ndarray, deadline: float,
         best.local = it
         best.info[pk.EVALUATIONS] = evaluations
         pk.offer(q, pos, ori, tol, seed, settings.agree, best.joints, best.info)
-    elif settings.pose_first:
-        pose = _pose_round(problem, rng)
-        if pose is not None:
-            return pose
     centers = NO_CENTERS if seed is None else seed.reshape(1, -1)
     spreads = settings.warm_spreads if seed is not None else ()
     args = (model, goal, tol, rng, centers, _particles(robot.dof))
+    pose_work, reached_at = None, None
     for index in itertools.count():
+        if seed is None and settings.pose_first:
+            pose, pose_work = _pose_round(problem, rng, index, pose_work)
+            if pose is not None:
+                pose.iterations["polish"] += int(best.info[pk.STEPS])
+                pose.evaluations += int(best.info[pk.EVALUATIONS])
+                return pose
+            pose_q = pose_work[:robot.dof]
+            if not pose_work[robot.dof + dk.NOT_REACHED]:  # within tolerance, not exact
+                pos, ori = dh_kernels.errors(pose_q, model, goal, True)
+                pk.offer(pose_q.copy(), pos, ori, tol, NO_SEED, settings.agree, best.joints,
+                         best.info)
         exact = pk.priority_round(*args, spreads[index] if index < len(spreads) else -1.0,
                                   _scheduled(settings.pso1_schedule, index),
                                   _scheduled(settings.pso2_schedule, index),
@@ -171,26 +183,46 @@ def solve_position_priority(problem: Problem, rng: np.ndarray, deadline: float,
         rounds = index + 1
         if exact or problem.out_of_time(deadline):
             break
-        if best.position_reached and (
-                seed is not None or rounds >= settings.max_rounds
-                or (rounds >= settings.min_rounds and best.info[pk.AGREED] >= settings.agreement)):
+        if not best.position_reached:
+            continue
+        if seed is not None:
+            break
+        ori = best.info[pk.ERROR]
+        if ori <= problem.options.tolerance_orientation:
+            # Within tolerance but not exact (a joint at a limit, or the pose just inside the
+            # reachable set's edge): a few more rounds look for an exact answer, as dpso's do.
+            if reached_at is None:
+                reached_at = rounds
+            if rounds - reached_at >= settings.extra_rounds:
+                break
+        elif ori <= settings.near_miss * problem.options.tolerance_orientation:
+            # A near miss: a full-pose answer may still exist on another branch.
+            if rounds >= settings.near_miss_rounds:
+                break
+        elif rounds >= settings.max_rounds or (
+                rounds >= settings.min_rounds and best.info[pk.AGREED] >= settings.agreement):
             break
     return best.attempt(rounds)
 
 
-def _pose_round(problem: Problem, rng: np.ndarray) -> Attempt | None:
-    """The pose solve's first round (dpso's): most reachable poses are answered here, exactly
-    as priority "pose" answers them; None when it did not reach the pose."""
+def _pose_round(problem: Problem, rng: np.ndarray, index: int, work: np.ndarray | None
+                ) -> tuple[Attempt | None, np.ndarray]:
+    """Round `index` of the pose solve (dpso's, its swarm schedule): most reachable poses are
+    answered here exactly as priority "pose" answers them; None when it found no exact answer.
+    `work` carries its best joints and info (dpso_kernels' layout) from round to round."""
     robot = problem.robot
-    joints, info = np.empty(robot.dof), np.zeros(dk.INFO_SIZE)
-    info[dk.NOT_REACHED], info[dk.ERROR] = 1.0, np.inf
+    if work is None:
+        work = np.zeros(robot.dof + dk.INFO_SIZE)
+        work[robot.dof + dk.NOT_REACHED], work[robot.dof + dk.ERROR] = 1.0, np.inf
+    joints, info = work[:robot.dof], work[robot.dof:]
     settings = DPSO_SETTINGS
-    dk.dpso_round(robot.model, problem.goal, True, problem.tolerances(POLISH_MARGIN), rng,
-                  NO_CENTERS, _particles(robot.dof), -1.0, settings.pso1_schedule[0],
-                  settings.pso2_schedule[0], COEFFICIENTS["pso1"], COEFFICIENTS["pso2"],
-                  settings.params, joints, info)
-    if info[dk.NOT_REACHED]:
-        return None
+    exact = dk.dpso_round(robot.model, problem.goal, True, problem.tolerances(POLISH_MARGIN),
+                          rng, NO_CENTERS, _particles(robot.dof), -1.0,
+                          _scheduled(settings.pso1_schedule, index),
+                          _scheduled(settings.pso2_schedule, index), COEFFICIENTS["pso1"],
+                          COEFFICIENTS["pso2"], settings.params, joints, info)
+    if not exact:
+        return None, work
     iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
-                  "polish": int(info[dk.POLISH_IT]), "local": 0, "rounds": 1}
-    return Attempt(joints, iterations, int(info[dk.EVALUATIONS]))
+                  "polish": int(info[dk.POLISH_IT]), "local": 0, "rounds": index + 1}
+    return Attempt(joints.copy(), iterations, int(info[dk.EVALUATIONS])), work

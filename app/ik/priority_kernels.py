@@ -52,14 +52,14 @@ INFO_SIZE = 9
 POSITION_SWITCH, PSO2_SPREAD, VMAX_FRACTION = range(3)
 
 POSITION_SOFT = 1e-6  # eps / mu: how soft the position rows are (a position singularity's guard)
-MIN_DAMPING, MAX_DAMPING = 1e-12, 1e12
+MIN_DAMPING, MAX_DAMPING = 1e-9, 1e12
 STALL_STEP = 1e-12  # rad or m: a trust radius this small means the minimum is reached
 AT_LIMIT = 1e-12  # rad or m: a joint this close to a limit is at it
 POSITION_FINISH = 4  # corrections of the position alone at the end, when above its aim
 CORRECTIONS = 3  # corrections back onto the position after a step along it
 RHO = 10.0  # weight of J_p^T J_p added to the Newton matrix (convexity along the position rows)
-POSITION, CORRECT, NEWTON = range(3)  # _bounded_step's modes
 POLISH_DAMPING = 0.1  # Chan-Lawrence k of the optional pose polish (dpso's)
+PIVOT_FLOOR = 1e-10  # of the largest diagonal: the smallest pivot _cholesky keeps
 KAPPA = 10.0  # per metre: the least weight of the position in the merit t^2 / 2 + kappa |e_p|
 
 
@@ -72,44 +72,22 @@ def _errors(c, goal, e):
 
 
 @njit(**JIT)
-def _log_jacobian(e, J, Jo):
-    """Jo = J_r^-1(e) J[3:6]: the exact first-order change of the rotation vector e of
-    goal_R R^T per joint (e' = e - J_r^-1(e) omega for an angular velocity omega = J[3:6] dq).
-
-    J_r^-1(e) = I + [e]/2 + (1/t^2 - (1 + cos t) / (2 t sin t)) [e]^2, t = |e|: bounded up to
-    t = pi. The geometric Jacobian alone is its small-angle limit, and a Gauss-Newton model
-    built on it crawls when the orientation error is large (radians), as it is when a swarm
-    candidate first reaches the position."""
-    ex, ey, ez = e[3], e[4], e[5]
-    t2 = ex * ex + ey * ey + ez * ez
-    t = math.sqrt(t2)
-    if t < 1e-6:
-        k = 1.0 / 12.0
-    else:
-        k = 1.0 / t2 - (1.0 + math.cos(t)) / (2.0 * t * math.sin(t)) if t < math.pi - 1e-9 \
-            else 1.0 / t2
-    # M = I + [e]/2 + k [e]^2, with [e]^2 = e e^T - t^2 I
-    m00, m11, m22 = 1.0 + k * (ex * ex - t2), 1.0 + k * (ey * ey - t2), 1.0 + k * (ez * ez - t2)
-    m01, m10 = -0.5 * ez + k * ex * ey, 0.5 * ez + k * ex * ey
-    m02, m20 = 0.5 * ey + k * ex * ez, -0.5 * ey + k * ex * ez
-    m12, m21 = -0.5 * ex + k * ey * ez, 0.5 * ex + k * ey * ez
-    for i in range(J.shape[1]):
-        a, b, c = J[3, i], J[4, i], J[5, i]
-        Jo[0, i] = m00 * a + m01 * b + m02 * c
-        Jo[1, i] = m10 * a + m11 * b + m12 * c
-        Jo[2, i] = m20 * a + m21 * b + m22 * c
-
-
-@njit(**JIT)
 def _cholesky(A, L):
-    """A = L L^T; False when A is not (numerically) positive definite."""
+    """A + D = L L^T with D >= 0 diagonal, zero when A is positive definite: a pivot below
+    PIVOT_FLOOR times the largest diagonal (a direction of negative or no curvature) is raised
+    to its magnitude, or to the floor (Gill and Murray's modified Cholesky, simplified): one
+    pass, and the step it gives always goes downhill."""
     n = A.shape[0]
+    floor = 0.0
+    for j in range(n):
+        floor = max(floor, abs(A[j, j]))
+    floor = PIVOT_FLOOR * max(floor, 1e-300)
     for j in range(n):
         s = A[j, j]
         for k in range(j):
             s -= L[j, k] * L[j, k]
-        if not s > 0.0:
-            return False
+        if s < floor:
+            s = max(abs(s), floor)
         s = math.sqrt(s)
         L[j, j] = s
         for i in range(j + 1, n):
@@ -117,42 +95,10 @@ def _cholesky(A, L):
             for k in range(j):
                 t -= L[i, k] * L[j, k]
             L[i, j] = t / s
-    return True
 
 
 @njit(**JIT)
-def _cholesky_solve(L, b, out):
-    n = L.shape[0]
-    for i in range(n):
-        t = b[i]
-        for k in range(i):
-            t -= L[i, k] * out[k]
-        out[i] = t / L[i, i]
-    for i in range(n - 1, -1, -1):
-        t = out[i]
-        for k in range(i + 1, n):
-            t -= L[k, i] * out[k]
-        out[i] = t / L[i, i]
-
-
-@njit(**JIT)
-def _orientation_matrix(J, Jo, free, mu, H):
-    """H = Jo^T Jo + mu I over the free joints (frozen ones: identity rows): Gauss-Newton's
-    model of the orientation, used to correct the position with the least orientation change."""
-    n = J.shape[1]
-    for i in range(n):
-        for k in range(i + 1):
-            s = 0.0
-            if free[i] and free[k]:
-                for row in range(3):
-                    s += Jo[row, i] * Jo[row, k]
-            H[i, k] = s
-            H[k, i] = s
-        H[i, i] += mu if free[i] else 1.0
-
-
-@njit(**JIT)
-def _newton_matrix(J, c, goal, e, nu, rho, free, mu, H):
+def _newton_matrix(J, c, goal, e, nu, rho, m, g, H):
     """H = the Hessian of the Lagrangian t^2 / 2 + nu . (p - p*), t the geodesic orientation
     error, plus rho J_p^T J_p (convexity along the position rows, which the constraint fixes
     anyway) and mu I, over the free joints.
@@ -166,7 +112,6 @@ def _newton_matrix(J, c, goal, e, nu, rho, free, mu, H):
     The position's second derivative for j <= i is u_j x J_p[:, i] (joint j turns everything
     after it)."""
     n = J.shape[1]
-    m = np.empty((3, 3))
     for a in range(3):
         for b in range(3):
             m[a, b] = goal[a, 0] * c[3 * b] + goal[a, 1] * c[3 * b + 1] + goal[a, 2] * c[3 * b + 2]
@@ -177,7 +122,6 @@ def _newton_matrix(J, c, goal, e, nu, rho, free, mu, H):
     else:
         sine = max(math.sin(t), 1e-3)
         s1, k2 = t / sine, (1.0 - t * math.cos(t) / sine) / (t * t)
-    g = np.empty(n)
     for i in range(n):
         g[i] = J[3, i] * e[3] + J[4, i] * e[4] + J[5, i] * e[5]
     for i in range(n):
@@ -186,9 +130,6 @@ def _newton_matrix(J, c, goal, e, nu, rho, free, mu, H):
         muy = m[0, 1] * ux + m[1, 1] * uy + m[2, 1] * uz
         muz = m[0, 2] * ux + m[1, 2] * uy + m[2, 2] * uz
         for k in range(i + 1):
-            if not (free[i] and free[k]):
-                H[i, k] = H[k, i] = 0.0
-                continue
             vx, vy, vz = J[3, k], J[4, k], J[5, k]
             h = 0.5 * s1 * ((ux * vx + uy * vy + uz * vz) * trace
                             - (mux * vx + muy * vy + muz * vz)) + k2 * g[i] * g[k]
@@ -198,83 +139,124 @@ def _newton_matrix(J, c, goal, e, nu, rho, free, mu, H):
             h += rho * (J[0, i] * J[0, k] + J[1, i] * J[1, k] + J[2, i] * J[2, k])
             H[i, k] = h
             H[k, i] = h
-        H[i, i] += mu if free[i] else 1.0
 
 
 @njit(**JIT)
 def _kkt(J, H, b, ep, free, mu, work, dq, lam):
     """Solve H dq = b + J_p^T lam, J_p dq = ep (softened by POSITION_SOFT * mu) over the free
-    joints by the Schur complement of the position rows; False when H is not positive definite."""
+    joints: with H + D = L L^T (`_cholesky`), Y = L^-1 J_p^T, y = L^-1 b, the position rows'
+    Schur complement S = Y^T Y + eps I gives lam = S^-1 (ep - Y^T y), dq = L^-T (y + Y lam)."""
     n = J.shape[1]
-    L, B, X, S, L3, r = work[1], work[2], work[3], work[4], work[5], work[6]
-    for i in range(n):
-        for col in range(3):
-            B[col, i] = J[col, i] if free[i] else 0.0
-        B[3, i] = b[i] if free[i] else 0.0
-    if not _cholesky(H, L):
-        return False
-    for col in range(4):
-        _cholesky_solve(L, B[col], X[col])
+    L, Y, y, S, r = work[1], work[2], work[3], work[4], work[6]
+    _cholesky(H, L)
+    for i in range(n):  # forward substitution of J_p^T's three columns and of b at once
+        t0 = J[0, i] if free[i] else 0.0
+        t1 = J[1, i] if free[i] else 0.0
+        t2 = J[2, i] if free[i] else 0.0
+        t3 = b[i] if free[i] else 0.0
+        for k in range(i):
+            lik = L[i, k]
+            t0 -= lik * Y[0, k]
+            t1 -= lik * Y[1, k]
+            t2 -= lik * Y[2, k]
+            t3 -= lik * y[k]
+        d = 1.0 / L[i, i]
+        Y[0, i], Y[1, i], Y[2, i], y[i] = t0 * d, t1 * d, t2 * d, t3 * d
     eps = POSITION_SOFT * mu
     for a in range(3):
         t = ep[a]
         for i in range(n):
-            t -= J[a, i] * X[3, i]
+            t -= Y[a, i] * y[i]
         r[a] = t
         for k in range(a + 1):
             s = 0.0
             for i in range(n):
-                s += 0.5 * (J[a, i] * X[k, i] + J[k, i] * X[a, i])
+                s += Y[a, i] * Y[k, i]
             S[a, k] = s
             S[k, a] = s
         S[a, a] += eps
-    if not _cholesky(S, L3):
-        return False
-    _cholesky_solve(L3, r, lam)
-    for i in range(n):
-        dq[i] = X[3, i] + X[0, i] * lam[0] + X[1, i] * lam[1] + X[2, i] * lam[2]
-    return True
+    _solve3(S, r, lam)
+    for i in range(n - 1, -1, -1):  # back substitution of y + Y lam
+        t = y[i] + Y[0, i] * lam[0] + Y[1, i] * lam[1] + Y[2, i] * lam[2]
+        for k in range(i + 1, n):
+            t -= L[k, i] * dq[k]
+        dq[i] = t / L[i, i]
 
 
 @njit(**JIT)
-def _bounded_step(q, J, c, e, goal, mode, mu, nu, rho, model, work, free, dq):
-    """One step with an active set (joints at a limit whose step points outward are frozen and
-    the step solved again, until none does); returns the damping it took (raised until the
-    matrix is positive definite).
+def _solve3(S, r, out):
+    """out = S^-1 r for a symmetric positive semi-definite 3x3 S (pivots floored as in
+    `_cholesky`: a position singularity leaves its direction unmoved rather than fly off)."""
+    floor = PIVOT_FLOOR * max(max(S[0, 0], S[1, 1], S[2, 2]), 1e-300)
+    l00 = math.sqrt(max(S[0, 0], floor))
+    l10, l20 = S[1, 0] / l00, S[2, 0] / l00
+    l11 = math.sqrt(max(S[1, 1] - l10 * l10, floor))
+    l21 = (S[2, 1] - l20 * l10) / l11
+    l22 = math.sqrt(max(S[2, 2] - l20 * l20 - l21 * l21, floor))
+    z0 = r[0] / l00
+    z1 = (r[1] - l10 * z0) / l11
+    z2 = (r[2] - l20 * z0 - l21 * z1) / l22
+    out[2] = z2 / l22
+    out[1] = (z1 - l21 * out[2]) / l11
+    out[0] = (z0 - l10 * out[1] - l20 * out[2]) / l00
 
-    mode POSITION: the position alone, minimum-norm. CORRECT: the position with the least
-    change of orientation (Gauss-Newton's orientation model, no pull towards the target).
-    NEWTON: the SQP step on half the squared orientation error under the position, nu the
-    position's multipliers (updated in place)."""
+
+@njit(**JIT)
+def _position_step(q, J, e, mu, model, work, free, dq):
+    """The position alone: dq = J_p^T (J_p J_p^T + mu I)^-1 e_p over the free joints, joints at
+    a limit whose step points outward frozen (once): the phase before the orientation, and the
+    corrections back onto the position after a step along it."""
     n = q.shape[0]
-    H, Jo, b = work[0], work[8], work[9]
-    lam = work[7]
-    if mode == CORRECT:
-        _log_jacobian(e, J, Jo)
+    S, lam = work[4], work[7]
+    for i in range(n):
+        free[i] = True
+    for _ in range(2):
+        for a in range(3):
+            for k in range(a + 1):
+                s = 0.0
+                for i in range(n):
+                    if free[i]:
+                        s += J[a, i] * J[k, i]
+                S[a, k] = s
+                S[k, a] = s
+            S[a, a] += mu
+        _solve3(S, e, lam)
+        changed = False
+        for i in range(n):
+            dq[i] = (J[0, i] * lam[0] + J[1, i] * lam[1] + J[2, i] * lam[2]) if free[i] else 0.0
+            if free[i] and ((dq[i] < 0.0 and q[i] <= model[LOWER, i] + AT_LIMIT)
+                            or (dq[i] > 0.0 and q[i] >= model[UPPER, i] - AT_LIMIT)):
+                free[i] = False
+                changed = True
+        if not changed:
+            break
+    for i in range(n):
+        if not free[i]:
+            dq[i] = 0.0
+
+
+@njit(**JIT)
+def _newton_step(q, J, c, e, goal, mu, nu, rho, model, work, free, dq):
+    """The SQP step on half the squared orientation error under the position, with an active
+    set (joints at a limit whose step points outward are frozen and the step solved again,
+    until none does); nu, the position's multipliers, is updated in place."""
+    n = q.shape[0]
+    H, m, lam, b, H0, b0 = work[0], work[5], work[7], work[8], work[9], work[10]
+    _newton_matrix(J, c, goal, e, nu, rho, m, b, H0)
+    for i in range(n):
+        # -grad t^2 / 2 = J_o^T e (the rotation vector is an eigenvector of the log map's
+        # Jacobian), plus rho J_p^T e_p (the convexity term's share of the right-hand side)
+        b0[i] = J[3, i] * e[3] + J[4, i] * e[4] + J[5, i] * e[5] \
+            + rho * (J[0, i] * e[0] + J[1, i] * e[1] + J[2, i] * e[2])
     for i in range(n):
         free[i] = True
     for _ in range(n + 1):
-        while True:
-            if mode == NEWTON:
-                _newton_matrix(J, c, goal, e, nu, rho, free, mu, H)
-                for i in range(n):
-                    # -grad t^2 / 2 = J_o^T e (the rotation vector is an eigenvector of the
-                    # log map's Jacobian), plus rho J_p^T e_p (the convexity term's share)
-                    b[i] = J[3, i] * e[3] + J[4, i] * e[4] + J[5, i] * e[5] \
-                        + rho * (J[0, i] * e[0] + J[1, i] * e[1] + J[2, i] * e[2])
-            else:
-                if mode == CORRECT:
-                    _orientation_matrix(J, Jo, free, mu, H)
-                else:
-                    for i in range(n):
-                        for k in range(n):
-                            H[i, k] = 0.0
-                        H[i, i] = mu if free[i] else 1.0
-                for i in range(n):
-                    b[i] = 0.0
-            if _kkt(J, H, b, e, free, mu, work, dq, lam) or mu >= MAX_DAMPING:
-                break
-            mu = min(max(10.0 * mu, 1e-6), MAX_DAMPING)
+        for i in range(n):
+            for k in range(n):
+                H[i, k] = H0[i, k] if free[i] and free[k] else 0.0
+            H[i, i] += mu if free[i] else 1.0
+            b[i] = b0[i] if free[i] else 0.0
+        _kkt(J, H, b, e, free, mu, work, dq, lam)
         changed = False
         for i in range(n):
             if free[i] and ((dq[i] < 0.0 and q[i] <= model[LOWER, i] + AT_LIMIT)
@@ -283,10 +265,8 @@ def _bounded_step(q, J, c, e, goal, mode, mu, nu, rho, model, work, free, dq):
                 changed = True
         if not changed:
             break
-    if mode == NEWTON:
-        for a in range(3):  # H dq = b + J_p^T lam: the Lagrangian's nu is -lam
-            nu[a] = -lam[a]
-    return mu
+    for a in range(3):  # H dq = b + J_p^T lam: the Lagrangian's nu is -lam
+        nu[a] = -lam[a]
 
 
 @njit(**JIT)
@@ -314,10 +294,11 @@ def _change(q, seed):
 
 @njit(**JIT)
 def _workspace(n):
-    """Scratch arrays: H, L (n, n), B, X (4, n), S, L3 (3, 3), r, lam (3), Jo (3, n), b (n)."""
-    return (np.empty((n, n)), np.empty((n, n)), np.empty((4, n)), np.empty((4, n)),
-            np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3), np.empty((3, n)),
-            np.empty(n))
+    """Scratch arrays: H, L (n, n), Y (3, n), y (n), S, m (3, 3), r, lam (3), b (n), H0 (n, n),
+    b0 (n)."""
+    return (np.empty((n, n)), np.empty((n, n)), np.empty((3, n)), np.empty(n),
+            np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3), np.empty(n),
+            np.empty((n, n)), np.empty(n))
 
 
 @njit(**JIT)
@@ -399,8 +380,10 @@ def constrained_least_squares(q, model, goal, tol, settings, give_up):
                 along and it - inside_at >= orientation_check and ori > give_up):
             return it, evaluations, pos, ori
         it += 1
-        mu = _bounded_step(q, J, c, e, goal, NEWTON if along else POSITION, mu, nu, rho, model,
-                           work, free, dq)
+        if along:
+            _newton_step(q, J, c, e, goal, mu, nu, rho, model, work, free, dq)
+        else:
+            _position_step(q, J, e, mu, model, work, free, dq)
         step = _move(q, dq, radius, model, q_try)
         pos_try, ori_try = _evaluate(q_try, model, goal, fz, fo, J_try, c_try, e_try)
         evaluations += 1
@@ -411,8 +394,7 @@ def constrained_least_squares(q, model, goal, tol, settings, give_up):
             for _ in range(CORRECTIONS):
                 if pos_try <= max(pos, tol[AIM_P]):
                     break
-                _bounded_step(q_try, J_try, c_try, e_try, goal, CORRECT, MIN_DAMPING, nu, rho,
-                              model, work, free, dq)
+                _position_step(q_try, J_try, e_try, MIN_DAMPING, model, work, free, dq)
                 _move(q_try, dq, max_step, model, q_try)
                 pos_try, ori_try = _evaluate(q_try, model, goal, fz, fo, J_try, c_try, e_try)
                 evaluations += 1
@@ -446,7 +428,7 @@ def constrained_least_squares(q, model, goal, tol, settings, give_up):
     for _ in range(POSITION_FINISH):
         if pos <= tol[AIM_P]:
             break
-        _bounded_step(q, J, c, e, goal, CORRECT, MIN_DAMPING, nu, rho, model, work, free, dq)
+        _position_step(q, J, e, MIN_DAMPING, model, work, free, dq)
         _move(q, dq, max_step, model, q_try)
         pos_try, ori_try = _evaluate(q_try, model, goal, fz, fo, J_try, c_try, e_try)
         evaluations += 1
