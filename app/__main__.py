@@ -50,6 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     orient.add_argument("--rpy", **_floats(3, "A"))
     orient.add_argument("--quaternion", **_floats(4, "Q"))
     solve.add_argument("--method", default="dpso")
+    solve.add_argument("--priority", choices=("pose", "position"),
+                       help="pose (default): both errors alike; position: the position within "
+                            "tolerance whenever reachable, then the orientation as close as the "
+                            "arm allows there (exit status 0 when the position is reached)")
     solve.add_argument("--seed-joints", nargs="+", type=float, metavar="Q",
                        help="warm start: one value per joint of the robot")
     solve.add_argument("--random-seed", type=int)
@@ -74,7 +78,7 @@ def _request_from_args(args: argparse.Namespace) -> dict:
     if args.position is None:
         raise CliError("--position X Y Z is required (or --batch FILE)")
     req: dict = {"position": args.position, "method": args.method}
-    for key in ("rpy", "quaternion", "seed_joints", "random_seed", "time_budget"):
+    for key in ("rpy", "quaternion", "seed_joints", "random_seed", "time_budget", "priority"):
         if getattr(args, key) is not None:
             req[key] = getattr(args, key)
     if args.tolerance is not None:
@@ -117,15 +121,18 @@ def run_solve(args: argparse.Namespace) -> int:
         result = _solve_one(robot, _request_from_args(args))
     except ValueError as exc:
         raise CliError(str(exc)) from exc
+    position = result["priority"] == "position"
     if args.json:
         print(json.dumps(result))
     else:
-        status = "reached" if result["reached"] else "NOT reached"
+        status = "reached" if result["reached"] else (
+            "position reached, orientation as close as the arm allows"
+            if position and result["position_reached"] else "NOT reached")
         print(f"{status} by {result['method']} in {result['solve_time_ms']:.3f} ms: "
               f"joints {[round(v, 6) for v in result['joints']]}, position error "
               f"{result['position_error']:.3g} m, orientation error "
               f"{result['orientation_error']:.3g} rad")
-    return 0 if result["reached"] else 1
+    return 0 if result["position_reached" if position else "reached"] else 1
 
 
 def _solve_batch(robot: Robot, lines: list[str], workers: int | None) -> list[dict]:

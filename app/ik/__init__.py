@@ -14,6 +14,7 @@ from functools import cache
 import numpy as np
 
 from app import dh_kernels
+from app.ik import priority
 from app.ik.base import (
     MAX_POSITION,
     PRIORITIES,
@@ -172,5 +173,6 @@ def warm_up() -> None:
         for method, run in [*METHODS.items(), *POSITION_PRIORITY.items()]:
             for seed in (None, q.copy()):
                 _run(Problem(arm, target, options, seed), method, run, time.perf_counter())
+    priority.warm_up(Problem(arm, Target.of_pose(T), options))
     arm.singularity(q)
     arm.jacobian(q)

@@ -29,7 +29,8 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -47,6 +48,7 @@ from app.ik.dpso import (
 )
 from app.ik.dpso import DEFAULT_SETTINGS as DPSO_SETTINGS
 from app.ik.dpso_paper import VMAX_FRACTION
+from app.pose import Target
 
 NO_SEED = np.empty(0)
 
@@ -226,3 +228,22 @@ def _pose_round(problem: Problem, rng: np.ndarray, index: int, work: np.ndarray 
     iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
                   "polish": int(info[dk.POLISH_IT]), "local": 0, "rounds": index + 1}
     return Attempt(joints.copy(), iterations, int(info[dk.EVALUATIONS])), work
+
+
+def warm_up(problem: Problem) -> None:
+    """Load every kernel this module calls with the argument types real solves use (numba loads
+    or compiles one version per type on first call): `ik.warm_up` calls it with a small arm.
+    Each path runs once: the priority rounds cold (without the pose round, which may answer
+    first), the local solve, the offer of a pose round's answer, and the widened search."""
+    robot = problem.robot
+    q = np.array(robot.home, dtype=float)
+    cold = replace(DEFAULT_SETTINGS, pose_first=False, max_rounds=1)
+    solve_position_priority(problem, problem.options.random_state(), time.perf_counter(), cold)
+    seeded = replace(problem, seed=q.copy())
+    solve_position_priority(seeded, problem.options.random_state(), time.perf_counter(), cold)
+    far = replace(seeded, target=Target(problem.target.position + 1e3, problem.target.rotation))
+    solve_position_priority(far, problem.options.random_state(), time.perf_counter(), cold)
+    info = np.zeros(pk.INFO_SIZE)
+    pos, ori = dh_kernels.errors(q, robot.model, problem.goal, True)
+    pk.offer(q.copy(), pos, ori, problem.tolerances(POLISH_MARGIN), NO_SEED,
+             DEFAULT_SETTINGS.agree, q.copy(), info)

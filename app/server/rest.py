@@ -177,7 +177,8 @@ async def robot(request: Request) -> dict:
                 "units": "metres and radians",
                 "orientation_error": "geodesic angle of R_target^T R_actual (rad)",
                 "position_error": "Euclidean distance (m)"},
-            "methods": sorted(ik.METHODS), "max_batch": MAX_BATCH,
+            "methods": sorted(ik.METHODS), "priorities": list(ik.PRIORITIES),
+            "max_batch": MAX_BATCH,
             "pad_mapping": st.session.config.mapping.as_dict()}
 
 

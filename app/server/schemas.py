@@ -5,9 +5,9 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-from app.ik import METHODS, Cancel, SolveOptions
+from app.ik import METHODS, POSITION_PRIORITY, Cancel, SolveOptions
 from app.ik.base import (
     MAX_POSITION,
     MAX_TIME_BUDGET,
@@ -83,6 +83,21 @@ class SolveRequest(Strict):
                                            f"{MAX_TIME_BUDGET:g}] (paper: 0.25).")
     random_seed: int | None = Field(None, ge=0, le=MAX_RANDOM_SEED,
                                     description="Makes the answer reproducible; 0 to 2^63 - 1.")
+    priority: Literal["pose", "position"] = Field(
+        "pose", description="pose: both errors alike (`reached` or the best compromise). "
+                            "position: the position within its tolerance whenever it is "
+                            "reachable, and there the smallest orientation error the arm allows "
+                            "(`position_reached`, `orientation_error`); method "
+                            f"{' or '.join(sorted(POSITION_PRIORITY))} only.")
+
+    @field_validator("priority")
+    @classmethod
+    def _priority_method(cls, value: str, info: ValidationInfo) -> str:
+        method = info.data.get("method")
+        if value == "position" and method is not None and method not in POSITION_PRIORITY:
+            raise ValueError(f"'position' is solved by method {sorted(POSITION_PRIORITY)} only, "
+                             f"got method {method!r}")
+        return value
 
     @field_validator("method")
     @classmethod
@@ -113,7 +128,8 @@ class SolveRequest(Strict):
         return SolveOptions(tolerance_position=self.tolerance.position,
                             tolerance_orientation=self.tolerance.orientation,
                             time_budget=self.time_budget, random_seed=self.random_seed,
-                            seed_joints=None if seed is None else list(seed), cancel=cancel)
+                            seed_joints=None if seed is None else list(seed), cancel=cancel,
+                            priority=self.priority)
 
 
 class PoseOut(BaseModel):
@@ -125,6 +141,9 @@ class PoseOut(BaseModel):
 class SolveResponse(BaseModel):
     joints: list[float] = Field(description="[d1 (m), th2..th6 (rad)], inside the limits.")
     reached: bool = Field(description="Both errors within tolerance.")
+    position_reached: bool = Field(description="The position error within tolerance (for a "
+                                               "position-only target the same as `reached`).")
+    priority: Literal["pose", "position"] = Field(description="The request's priority.")
     position_error: float = Field(description="Euclidean distance to the target, metres.")
     orientation_error: float = Field(description="Geodesic angle to the target, radians.")
     iterations: dict[str, int] = Field(description="Iterations per phase of the method.")
