@@ -34,6 +34,7 @@ from app.bench_common import (
     within,
 )
 from app.bench_paper import convergence_plot, paper_comparisons, table5, verdict
+from app.bench_priority import position_priority
 from app.bench_warm import warm_start
 from app.ik.base import Problem
 from app.ik.dpso import DEFAULT_SETTINGS, DpsoSettings, solve_dpso
@@ -210,6 +211,7 @@ def run_ik_bench(args: argparse.Namespace, robot: Robot) -> int:
     floor, ffloor = _timed("floor", arithmetic_floor, robot, targets)
     abl, fabl = _timed("ablation", ablation, robot, targets[: min(n, 300)])
     warm, fwarm = _timed("warm start", warm_start, robot, min(n, 500))
+    prio, fprio = _timed("position priority", position_priority, robot, args.quick)
     batch, fbatch = _timed("batch", batch_throughput, robot, targets)
     arms, farms = _timed("other arms", other_arms, 10 if args.quick else 100, out)
     fk, ffk = batched_fk(robot)
@@ -223,6 +225,8 @@ def run_ik_bench(args: argparse.Namespace, robot: Robot) -> int:
         "## Distance from the arithmetic floor", floor,
         "## dpso ablation (why each addition to the paper)", abl,
         "## Warm start (target 5 mm / 0.005 rad from the seed's pose)", warm,
+        "## Position priority (the operator's square: position first, orientation as close as "
+        "the arm allows)", prio,
         "## Batch throughput (all cores)", batch,
         "## Other arms (roboticstoolbox's DH models, loaded from JSON)", arms,
         "## Batched forward kinematics", fk])
@@ -230,7 +234,8 @@ def run_ik_bench(args: argparse.Namespace, robot: Robot) -> int:
     (out / "report.md").write_text(report + "\n")
     (out / "figures.json").write_text(json.dumps(
         {"table5": f5, "comparisons": fcomp, "protocol": fprot, "floor": ffloor,
-         "ablation": fabl, "warm_start": fwarm, "batch": fbatch, "other_arms": farms, "fk": ffk},
+         "ablation": fabl, "warm_start": fwarm, "position_priority": fprio, "batch": fbatch,
+         "other_arms": farms, "fk": ffk},
         indent=2))
     print(f"\n(report and plot written to {out}/)")
     return 0

@@ -86,6 +86,8 @@ class PrioritySettings:
     orientation_check: int = 8  # then steps to come within give_up_margin of the best
     give_up_margin: float = 0.3  # rad
     pose_polish: int = 0  # LM steps on the whole pose before a candidate's constrained solve
+    newton_switch: float = 0.05  # m: Newton steps once the position is this close (PSO-1 hands
+    # over to PSO-2 at the same distance) or within band * tolerance
 
     @cached_property
     def params(self) -> np.ndarray:
@@ -109,7 +111,8 @@ class PrioritySettings:
                        pk.INSIDE: self.near_inside, pk.CANDIDATES: self.candidates,
                        pk.AGREE: self.agree, pk.POSITION_CHECK: self.position_check,
                        pk.ORIENTATION_CHECK: self.orientation_check,
-                       pk.GIVE_UP_MARGIN: self.give_up_margin, pk.POSE_POLISH: self.pose_polish})
+                       pk.GIVE_UP_MARGIN: self.give_up_margin, pk.POSE_POLISH: self.pose_polish,
+                       pk.NEWTON_SWITCH: self.newton_switch})
 
 
 def _array(values: dict[int, float]) -> np.ndarray:

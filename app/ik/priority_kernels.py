@@ -43,8 +43,9 @@ from app.ik.swarm_kernels import around, random_joints
 
 # settings of constrained_least_squares.
 MAX_ITERATIONS, MAX_STEP, BAND, DAMPING, STALL, NEAR_FACTOR, NEAR_SLACK, INSIDE, \
-    CANDIDATES, AGREE, POSITION_CHECK, ORIENTATION_CHECK, GIVE_UP_MARGIN, POSE_POLISH = range(14)
-SETTINGS_SIZE = 14
+    CANDIDATES, AGREE, POSITION_CHECK, ORIENTATION_CHECK, GIVE_UP_MARGIN, POSE_POLISH, \
+    NEWTON_SWITCH = range(15)
+SETTINGS_SIZE = 15
 # info of priority_round: the best answer so far and the work spent (carried across rounds).
 MISSED, ERROR, CHANGE, EXACT, AGREED, PSO1_IT, PSO2_IT, STEPS, EVALUATIONS = range(9)
 INFO_SIZE = 9
@@ -348,7 +349,7 @@ def constrained_least_squares(q, model, goal, tol, settings, give_up):
     """
     n = q.shape[0]
     max_iter, max_step = int(settings[MAX_ITERATIONS]), settings[MAX_STEP]
-    band = settings[BAND] * tol[TOL_P]
+    band = max(settings[BAND] * tol[TOL_P], settings[NEWTON_SWITCH])
     stall = settings[STALL]
     near_factor, near_slack = settings[NEAR_FACTOR], settings[NEAR_SLACK]
     inside_p, inside_o = settings[INSIDE] * tol[TOL_P], settings[INSIDE] * tol[TOL_O]
