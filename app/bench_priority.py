@@ -199,35 +199,43 @@ def _ms(values) -> str:
     return f"{np.median(v):.3f}, {np.percentile(v, 99):.3f}"
 
 
-def warm(robot: Robot, n: int) -> tuple[str, dict]:
-    """A stick path solved warm, each step from the previous answer (what absolute mode does),
+def warm(robot: Robot, segments: int, steps: int) -> tuple[str, dict]:
+    """Stick paths solved warm, each step from the previous answer (what absolute mode does),
     at the teleop session's tolerance and budget, with both priorities; the pose solve keeps
-    its last reached answer as the seed (the session holds the arm on an unreached target)."""
-    targets = stick_path(robot, n + 1)
+    its last reached answer as the seed (the session holds the arm on an unreached target).
+    Each of the `segments` paths starts from a cold position-priority answer."""
+    paths = [stick_path(robot, steps + 1, seed=7 + k) for k in range(segments)]
     tol = STRICT
-    start = ik.solve(robot, targets[0], "dpso", SolveOptions(
-        tolerance_position=tol[0], tolerance_orientation=tol[1], random_seed=0,
-        priority="position")).joints
     lines, figures = [], {}
-    cold_ori = None
     for priority in ("position", "pose"):
-        q = start.copy()
-        ms, pos_ok, full_ok, local, change, ori = [], [], [], [], [], []
-        for k, target in enumerate(targets[1:]):
-            res = ik.solve(robot, target, "dpso", SolveOptions(
-                tolerance_position=tol[0], tolerance_orientation=tol[1], random_seed=k,
-                seed_joints=q, time_budget=WARM_BUDGET, priority=priority))
-            p, o = _errors(robot, res.joints, target)
-            ms.append(res.solve_time_ms)
-            pos_ok.append(p <= tol[0])
-            full_ok.append(p <= tol[0] and o <= tol[1])
-            local.append(res.branch == "local")
-            change.append(float(np.max(np.abs(res.joints - q))))
-            ori.append(o)
-            if priority == "position" or full_ok[-1]:
-                q = res.joints
+        ms, pos_ok, full_ok, local, change, ori, cold_ori = [], [], [], [], [], [], []
+        for path in paths:
+            q = ik.solve(robot, path[0], "dpso", SolveOptions(
+                tolerance_position=tol[0], tolerance_orientation=tol[1], random_seed=0,
+                priority="position")).joints
+            for k, target in enumerate(path[1:]):
+                res = ik.solve(robot, target, "dpso", SolveOptions(
+                    tolerance_position=tol[0], tolerance_orientation=tol[1], random_seed=k,
+                    seed_joints=q, time_budget=WARM_BUDGET, priority=priority))
+                p, o = _errors(robot, res.joints, target)
+                ms.append(res.solve_time_ms)
+                pos_ok.append(p <= tol[0])
+                full_ok.append(p <= tol[0] and o <= tol[1])
+                local.append(res.branch == "local")
+                change.append(float(np.max(np.abs(res.joints - q))))
+                ori.append(o)
+                if priority == "position" or full_ok[-1]:
+                    q = res.joints
+        if priority == "position":  # apart from the timed loop, which it would slow down
+            for path in paths:
+                for k, target in enumerate(path[1:]):
+                    cold = ik.solve(robot, target, "dpso", SolveOptions(
+                        tolerance_position=tol[0], tolerance_orientation=tol[1],
+                        random_seed=k, priority="position"))
+                    cold_ori.append(_errors(robot, cold.joints, target)[1])
         ms_a, full = np.array(ms), np.array(full_ok)
-        f = {"steps": n, "median_ms": float(np.median(ms_a)), "p99_ms": float(np.percentile(ms_a, 99)),
+        f = {"steps": len(ms), "median_ms": float(np.median(ms_a)),
+             "p99_ms": float(np.percentile(ms_a, 99)),
              "position_reached_pct": 100 * float(np.mean(pos_ok)),
              "reached_pct": 100 * float(np.mean(full)), "local_pct": 100 * float(np.mean(local)),
              "p99_joint_change_rad": float(np.percentile(change, 99)),
@@ -236,33 +244,34 @@ def warm(robot: Robot, n: int) -> tuple[str, dict]:
             f["median_ms_reached"] = float(np.median(ms_a[full]))
         if (~full).any():
             f["median_ms_not_reached"] = float(np.median(ms_a[~full]))
-        if priority == "position":
-            cold_ori = np.array([_errors(robot, ik.solve(robot, t, "dpso", SolveOptions(
-                tolerance_position=tol[0], tolerance_orientation=tol[1], random_seed=k,
-                priority="position")).joints, t)[1] for k, t in enumerate(targets[1:])])
-            near = np.array(ori) <= MARGIN_FACTOR * cold_ori + MARGIN_ABS
+        if cold_ori:
+            near = np.array(ori) <= MARGIN_FACTOR * np.array(cold_ori) + MARGIN_ABS
             f["within_cold_pct"] = 100 * float(np.mean(near))
-        text = (f"- priority {priority}: {n} steps, median {f['median_ms']:.4f} ms, p99 "
-                f"{f['p99_ms']:.3f} ms (reached {f.get('median_ms_reached', math.nan):.4f}, not "
-                f"reached {f.get('median_ms_not_reached', math.nan):.4f}); position reached "
+            f["within_cold_not_reached_pct"] = 100 * float(np.mean(near[~full])) if (~full).any() \
+                else 100.0
+        text = (f"- priority {priority}: {f['steps']} steps, median {f['median_ms']:.4f} ms, p99 "
+                f"{f['p99_ms']:.3f} ms (full pose reached: median "
+                f"{f.get('median_ms_reached', math.nan):.4f} ms; not reached: "
+                f"{f.get('median_ms_not_reached', math.nan):.4f} ms); position reached "
                 f"{f['position_reached_pct']:.1f} %, full pose {f['reached_pct']:.1f} %, local "
                 f"{f['local_pct']:.1f} %; largest joint change a step p99 "
                 f"{f['p99_joint_change_rad']:.3f} rad, max {f['max_joint_change_rad']:.3f} rad")
         if "within_cold_pct" in f:
             text += (f"; orientation within {MARGIN_FACTOR:g}x + {1000 * MARGIN_ABS:g} mrad of a "
-                     f"cold position-priority solve of the same target: {f['within_cold_pct']:.1f} "
-                     "% (the rest are local minima on the seed's branch, kept for continuity)")
+                     f"cold position-priority solve of the same target {f['within_cold_pct']:.1f}"
+                     f" % ({f['within_cold_not_reached_pct']:.1f} % of those not reached: the "
+                     "rest are minima of the seed's branch, kept for continuity)")
         lines.append(text)
         figures[priority] = f
-    header = (f"A stick path at {WARM_RATE:g} Hz (absolute mode), each target warm-started from "
-              f"the previous answer, {tol[0]:g} m / {tol[1]:g} rad, budget {1000 * WARM_BUDGET:g}"
-              " ms a step (the session's):")
+    header = (f"{segments} stick paths of {steps} steps at {WARM_RATE:g} Hz (absolute mode), each "
+              f"target warm-started from the previous answer, {tol[0]:g} m / {tol[1]:g} rad, "
+              f"budget {1000 * WARM_BUDGET:g} ms a step (the session's):")
     return "\n".join([header, *lines]), figures
 
 
 def position_priority(robot: Robot, quick: bool) -> tuple[str, dict]:
     """The bench section: cold figures against SLSQP, then the warm stick path."""
-    n, starts, steps = (12, 4, 60) if quick else (300, 20, 600)
+    n, starts, segments, steps = (12, 4, 2, 40) if quick else (300, 20, 6, 200)
     cold_text, cold_f = cold(robot, absolute_targets(robot, n), starts)
-    warm_text, warm_f = warm(robot, steps)
+    warm_text, warm_f = warm(robot, segments, steps)
     return cold_text + "\n\n" + warm_text, {"cold": cold_f, "warm": warm_f}

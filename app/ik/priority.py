@@ -37,6 +37,7 @@ import numpy as np
 
 from app import dh_kernels
 from app.ik import dpso_kernels as dk
+from app.ik import lm
 from app.ik import priority_kernels as pk
 from app.ik.base import Attempt, Problem
 from app.ik.dpso import (
@@ -70,8 +71,9 @@ class PrioritySettings:
     stall: float = 1e-5  # a step lowering the merit by less than this of it: done
     agree: float = 1e-4  # rad: two minima this close are the same one
     agreement: int = 3  # candidates that found the best minimum before a cold search stops
-    min_rounds: int = 1
+    min_rounds: int = 2
     max_rounds: int = 4
+    local_pose_iterations: int = 6  # warm start: steps of the pose's local solve tried first
     local_iterations: int = 100  # warm start: the local constrained solve's steps
     local_max_step: float = 0.2  # rad or m per joint per step of the local solve
     near_factor: float = 1.2  # as DpsoSettings: the reached local answer nearest the seed
@@ -93,6 +95,14 @@ class PrioritySettings:
     def params(self) -> np.ndarray:
         return _array({pk.POSITION_SWITCH: self.position_switch, pk.PSO2_SPREAD: self.pso2_spread,
                        pk.VMAX_FRACTION: VMAX_FRACTION})
+
+    @cached_property
+    def local_pose(self) -> np.ndarray:
+        """lm.local_least_squares' settings for the warm start's brief pose solve (dpso's,
+        capped at local_pose_iterations)."""
+        values = DPSO_SETTINGS.local_params.copy()
+        values[lm.MAX_ITERATIONS] = self.local_pose_iterations
+        return values
 
     @cached_property
     def search(self) -> np.ndarray:
@@ -155,8 +165,19 @@ def solve_position_priority(problem: Problem, rng: np.ndarray, deadline: float,
     best = _Best(robot.dof)
     if seed is not None:
         q = seed.copy()
-        it, evaluations, pos, ori = pk.constrained_least_squares(q, model, goal, tol,
-                                                                 settings.local, math.inf)
+        evaluations = it = 0
+        if settings.local_pose_iterations > 0:
+            # The pose's own local solve first, briefly: where the pose is reached next to the
+            # seed (most warm starts, in 2-3 steps) the answer is exactly priority "pose"'s.
+            it, evaluations, pos, ori = lm.local_least_squares(q, model, goal, True, tol,
+                                                               settings.local_pose)
+            if problem.within(pos, ori):
+                return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
+                               evaluations, branch="local")
+            q[:] = seed
+        it_c, ev_c, pos, ori = pk.constrained_least_squares(q, model, goal, tol, settings.local,
+                                                            math.inf)
+        it, evaluations = it + it_c, evaluations + ev_c
         if pos <= problem.options.tolerance_position:
             return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
                            evaluations, branch="local")

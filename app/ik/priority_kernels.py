@@ -58,6 +58,7 @@ STALL_STEP = 1e-12  # rad or m: a trust radius this small means the minimum is r
 AT_LIMIT = 1e-12  # rad or m: a joint this close to a limit is at it
 POSITION_FINISH = 4  # corrections of the position alone at the end, when above its aim
 CORRECTIONS = 3  # corrections back onto the position after a step along it
+STEP_DONE = 1e-6  # rad or m: a Newton step this small (position in band) means converged
 RHO = 10.0  # weight of J_p^T J_p added to the Newton matrix (convexity along the position rows)
 POLISH_DAMPING = 0.1  # Chan-Lawrence k of the optional pose polish (dpso's)
 PIVOT_FLOOR = 1e-10  # of the largest diagonal: the smallest pivot _cholesky keeps
@@ -286,6 +287,14 @@ def _move(q, dq, radius, model, q_new):
 
 
 @njit(**JIT)
+def _largest(v):
+    biggest = 0.0
+    for x in v:
+        biggest = max(biggest, abs(x))
+    return biggest
+
+
+@njit(**JIT)
 def _change(q, seed):
     biggest = 0.0
     for i in range(q.shape[0]):
@@ -349,7 +358,8 @@ def constrained_least_squares(q, model, goal, tol, settings, give_up):
     """
     n = q.shape[0]
     max_iter, max_step = int(settings[MAX_ITERATIONS]), settings[MAX_STEP]
-    band = max(settings[BAND] * tol[TOL_P], settings[NEWTON_SWITCH])
+    band = settings[BAND] * tol[TOL_P]
+    switch = max(band, settings[NEWTON_SWITCH])
     stall = settings[STALL]
     near_factor, near_slack = settings[NEAR_FACTOR], settings[NEAR_SLACK]
     inside_p, inside_o = settings[INSIDE] * tol[TOL_P], settings[INSIDE] * tol[TOL_O]
@@ -374,7 +384,7 @@ def constrained_least_squares(q, model, goal, tol, settings, give_up):
     while it < max_iter:
         if pos <= tol[AIM_P] and ori <= tol[AIM_O]:
             return it, evaluations, pos, ori
-        along = pos <= band
+        along = pos <= switch
         if along and inside_at < 0:
             inside_at = it
         if (not along and it >= position_check) or (
@@ -383,6 +393,8 @@ def constrained_least_squares(q, model, goal, tol, settings, give_up):
         it += 1
         if along:
             _newton_step(q, J, c, e, goal, mu, nu, rho, model, work, free, dq)
+            if pos <= band and _largest(dq) <= STEP_DONE:
+                break  # converged: what is left of the orientation error is second order in it
         else:
             _position_step(q, J, e, mu, model, work, free, dq)
         step = _move(q, dq, radius, model, q_try)
@@ -404,13 +416,13 @@ def constrained_least_squares(q, model, goal, tol, settings, give_up):
             kappa = max(KAPPA, 2.0 * math.sqrt(nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2]))
             merit = 0.5 * ori * ori + kappa * pos
             merit_try = 0.5 * ori_try * ori_try + kappa * pos_try
-            better = pos_try <= band and merit_try < merit
+            better = pos_try <= switch and merit_try < merit
         else:
             better = pos_try < pos
         if better and bound < np.inf and _change(q_try, start) > bound:
             break
         if better:
-            converged = along and merit - merit_try <= stall * merit
+            converged = pos_try <= band and merit - merit_try <= stall * merit
             q[:] = q_try
             J, J_try, c, c_try, e, e_try = J_try, J, c_try, c, e_try, e
             pos, ori = pos_try, ori_try
