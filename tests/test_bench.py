@@ -16,13 +16,18 @@ def test_ik_bench_quick_writes_report_and_plot(tmp_path):
     report = (tmp_path / "report.md").read_text()
     for section in ("Table 5", "as the paper reports it", "true errors of the joints returned",
                     "Verdict", "paper's comparisons", "roll-pitch-yaw", "TRAC-IK protocol",
-                    "arithmetic floor", "ablation", "Warm start", "Batch throughput",
+                    "arithmetic floor", "ablation", "Warm start", "Position priority",
+                    "out of reach", "SLSQP", "stick paths", "Batch throughput",
                     "Other arms", "Batched forward kinematics"):
         assert section in report
     figures = json.loads((tmp_path / "figures.json").read_text())
     assert figures["protocol"]["dpso@5 mm / 0.008 rad"]["success_pct"] == 100.0
     warm = figures["warm_start"]["paper 5 mm / 0.008 rad"]
     assert warm["success_pct"] == 100.0 and warm["changes_over_1_rad"] == 0
+    priority = figures["position_priority"]
+    assert priority["cold"]["priority_position_reached_pct"] == 100.0
+    assert priority["warm"]["position"]["position_reached_pct"] == 100.0
+    assert priority["warm"]["position"]["local_pct"] == 100.0
     # The bookkeeping reading's own E_p and E_o can look fine; the joints it returns never do.
     assert figures["table5"]["bookkeeping"]["true_success_pct"] == 0.0
     assert (tmp_path / "convergence.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

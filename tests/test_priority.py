@@ -94,6 +94,34 @@ def test_orientation_matches_a_constrained_reference(robot, square):
         assert ours <= 1.05 * reference + 1e-3, (ours, reference)
 
 
+def test_newton_matrix_is_the_lagrangians_hessian(robot):
+    """The constrained solve's closed-form Hessian of t^2 / 2 + nu . (p - p*) (t the geodesic
+    angle) against central differences of the oracle FK, at random joints and targets."""
+    from app.ik import priority_kernels as pk
+
+    rng = np.random.default_rng(6)
+    n, h = robot.dof, 1e-4
+    for q, goal_q in zip(robot.random_joints(rng, 5), robot.random_joints(rng, 5), strict=True):
+        T_goal, nu = oracle_fk(robot, goal_q), rng.normal(size=3)
+
+        def lagrangian(x, T_goal=T_goal, nu=nu):
+            T = oracle_fk(robot, x)
+            angle = Rotation.from_matrix(T_goal[:3, :3].T @ T[:3, :3]).magnitude()
+            return 0.5 * angle**2 + nu @ (T[:3, 3] - T_goal[:3, 3])
+
+        J, c, e = np.empty((6, n)), np.empty(12), np.zeros(6)
+        pk._evaluate(q, robot.model, T_goal, np.empty((n, 3)), np.empty((n, 3)), J, c, e)
+        H = np.empty((n, n))
+        pk._newton_matrix(J, c, T_goal, e, nu, 0.0, np.empty((3, 3)), np.empty(n), H)
+        numeric = np.empty((n, n))
+        for i in range(n):
+            for k in range(n):
+                di, dk = np.eye(n)[i] * h, np.eye(n)[k] * h
+                numeric[i, k] = (lagrangian(q + di + dk) - lagrangian(q + di - dk)
+                                 - lagrangian(q - di + dk) + lagrangian(q - di - dk)) / (4 * h * h)
+        assert np.allclose(H, numeric, atol=1e-5 * max(1.0, np.abs(H).max()))
+
+
 def test_warm_answers_stay_continuous_along_a_stick_path(robot):
     """Absolute mode's case: every target from the previous answer. Each answer is local,
     reaches the position at the session's tolerance and moves the joints a little."""

@@ -9,7 +9,7 @@ often outside it (a third of the absolute-mode square, `python -m app bench`, se
 priority"). The pose solve then answers `reached: false` with a compromise on both errors. Here
 the compromise is explicit: PSO-1 ranks the swarm on the position, PSO-2 on eq. 18 around its
 best, and each of the best candidates of both is solved by a constrained least-squares polish
-(`priority_kernels.constrained_least_squares`: the position held to first order at every step,
+(`priority_kernels.constrained_solve`: the position held to first order at every step,
 the orientation minimised in what it leaves free, joint limits as an active set). The best answer
 is the one with the position within tolerance and the smallest geodesic orientation error.
 
@@ -87,7 +87,6 @@ class PrioritySettings:
     position_check: int = 12  # steps to bring the position inside its band, or give up
     orientation_check: int = 8  # then steps to come within give_up_margin of the best
     give_up_margin: float = 0.3  # rad
-    pose_polish: int = 0  # LM steps on the whole pose before a candidate's constrained solve
     newton_switch: float = 0.05  # m: Newton steps once the position is this close (PSO-1 hands
     # over to PSO-2 at the same distance) or within band * tolerance
 
@@ -106,12 +105,12 @@ class PrioritySettings:
 
     @cached_property
     def search(self) -> np.ndarray:
-        """constrained_least_squares' settings for the swarm's candidates."""
+        """constrained_solve' settings for the swarm's candidates."""
         return self._settings(self.iterations, self.max_step, math.inf)
 
     @cached_property
     def local(self) -> np.ndarray:
-        """constrained_least_squares' settings for the warm start's local solve."""
+        """constrained_solve' settings for the warm start's local solve."""
         return self._settings(self.local_iterations, self.local_max_step, self.near_factor)
 
     def _settings(self, iterations: int, max_step: float, near_factor: float) -> np.ndarray:
@@ -121,7 +120,7 @@ class PrioritySettings:
                        pk.INSIDE: self.near_inside, pk.CANDIDATES: self.candidates,
                        pk.AGREE: self.agree, pk.POSITION_CHECK: self.position_check,
                        pk.ORIENTATION_CHECK: self.orientation_check,
-                       pk.GIVE_UP_MARGIN: self.give_up_margin, pk.POSE_POLISH: self.pose_polish,
+                       pk.GIVE_UP_MARGIN: self.give_up_margin,
                        pk.NEWTON_SWITCH: self.newton_switch})
 
 
@@ -175,7 +174,7 @@ def solve_position_priority(problem: Problem, rng: np.ndarray, deadline: float,
                 return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
                                evaluations, branch="local")
             q[:] = seed
-        it_c, ev_c, pos, ori = pk.constrained_least_squares(q, model, goal, tol, settings.local,
+        it_c, ev_c, pos, ori = pk.constrained_solve(q, model, goal, tol, settings.local,
                                                             math.inf)
         it, evaluations = it + it_c, evaluations + ev_c
         if pos <= problem.options.tolerance_position:

@@ -2,31 +2,30 @@
 the arm allows there (Section 3.2's PSO-1 -> PSO-2, Step 8: "the end effector position remains
 the same but the desired orientation is obtained", made exact).
 
-`constrained_least_squares` is a sequential equality-constrained Levenberg-Marquardt: each step
-solves
-
-    min  |J_o dq - e_o|^2 + mu |dq|^2   subject to   J_p dq = e_p   (softened by eps = POSITION_SOFT * mu)
-
-(e_p the position error, e_o the rotation vector of R_target R^T, J_p / J_o the geometric
-Jacobian's rows) through the Schur complement of the position rows: dq = H^-1 (g + J_p^T lam),
-(J_p H^-1 J_p^T + eps I) lam = e_p - J_p H^-1 g with H = J_o^T J_o + mu I, g = J_o^T e_o. The
-position rows are met to first order at every step (so the position converges quadratically and
-stays put), the orientation descends in what they leave free. The gradient of half the squared
-geodesic angle is exactly -J_o^T e_o (the rotation vector is an eigenvector of the log map's
-Jacobian), so the fixed points are the true constrained minima of the geodesic angle; only the
-Hessian is Gauss-Newton's. Joints at a limit whose step points outward are frozen and the step
-solved again (an active set), which is where the minimum usually lies when the full pose is out
-of reach: on this arm the reachable orientations at a point end at joint limits.
-
-A step is taken only if it is better in the lexicographic sense: while the position is outside
-its band (BAND * tolerance) it must lower the position error; inside, it must stay inside and
-lower the orientation error. So the iterate only goes downhill from where it starts, which is
-what keeps a warm start on the seed's branch.
+`constrained_solve` minimises half the squared geodesic orientation error t subject to the
+position, p(q) = p*, and the joint limits, from a start q:
+- While the position is more than NEWTON_SWITCH away (PSO-1's hand-over distance), only the
+  position moves: dq = J_p^T (J_p J_p^T + mu I)^-1 e_p, taken if it lowers the position error.
+- Then SQP: Newton steps on the Lagrangian t^2 / 2 + nu . (p - p*) with its exact Hessian in
+  closed form (`_newton_matrix`), made positive definite by a modified Cholesky and Levenberg's
+  mu, solved through the Schur complement of the position rows (`_kkt`): the position is met to
+  first order at every step. The gradient of t^2 / 2 is exactly -J_o^T e for the rotation
+  vector e of R_target R^T (e is an eigenvector of the log map's Jacobian), so the fixed points
+  are the constrained minima of the geodesic angle itself.
+- Joints at a limit whose step points outward are frozen and the step solved again (an active
+  set); after each step up to CORRECTIONS minimum-norm corrections bring the position back (the
+  second-order correction of SQP), and the step is taken only if an exact-penalty merit
+  t^2 / 2 + kappa |e_p| falls, so the iterate only goes downhill from where it starts, which is
+  what keeps a warm start on the seed's branch.
+Where the full pose is out of reach the minimum lies where the reachable orientations fold (on
+this arm th4 = +-pi/2, a singular Jacobian) or at a joint limit. A Gauss-Newton model (J_o^T J_o
+for the Hessian) crawls there, with linear convergence, since the residual does not vanish and
+the fold's curvature is second order; the exact Hessian converges in a few steps.
 
 `priority_round` is one compiled round of the cold (or widened) search: a swarm, PSO-1 on the
 position (eq. 15) and PSO-2 around its best (eq. 18), then the constrained solve from the best
-personal bests of both, keeping the best answer: position within tolerance first, then the
-smallest orientation error, then (given a seed) the smallest joint change.
+personal bests of both, keeping the best answer (`offer`): position within tolerance first, then
+the smallest orientation error, then (given a seed) the smallest joint change.
 """
 
 from __future__ import annotations
@@ -38,14 +37,12 @@ from numba import njit
 
 from app.dh_kernels import JIT, LOWER, UPPER, chain_with_frames, rotation_error
 from app.ik.dpso_kernels import _swarm
-from app.ik.lm import AIM_O, AIM_P, ROTATION_VECTOR, TOL_O, TOL_P, damped_least_squares
+from app.ik.lm import AIM_O, AIM_P, TOL_O, TOL_P
 from app.ik.swarm_kernels import around, random_joints
 
-# settings of constrained_least_squares.
+# settings of constrained_solve.
 MAX_ITERATIONS, MAX_STEP, BAND, DAMPING, STALL, NEAR_FACTOR, NEAR_SLACK, INSIDE, \
-    CANDIDATES, AGREE, POSITION_CHECK, ORIENTATION_CHECK, GIVE_UP_MARGIN, POSE_POLISH, \
-    NEWTON_SWITCH = range(15)
-SETTINGS_SIZE = 15
+    CANDIDATES, AGREE, POSITION_CHECK, ORIENTATION_CHECK, GIVE_UP_MARGIN, NEWTON_SWITCH = range(14)
 # info of priority_round: the best answer so far and the work spent (carried across rounds).
 MISSED, ERROR, CHANGE, EXACT, AGREED, PSO1_IT, PSO2_IT, STEPS, EVALUATIONS = range(9)
 INFO_SIZE = 9
@@ -60,7 +57,6 @@ POSITION_FINISH = 4  # corrections of the position alone at the end, when above 
 CORRECTIONS = 3  # corrections back onto the position after a step along it
 STEP_DONE = 1e-6  # rad or m: a Newton step this small (position in band) means converged
 RHO = 10.0  # weight of J_p^T J_p added to the Newton matrix (convexity along the position rows)
-POLISH_DAMPING = 0.1  # Chan-Lawrence k of the optional pose polish (dpso's)
 PIVOT_FLOOR = 1e-10  # of the largest diagonal: the smallest pivot _cholesky keeps
 KAPPA = 10.0  # per metre: the least weight of the position in the merit t^2 / 2 + kappa |e_p|
 
@@ -103,7 +99,7 @@ def _cholesky(A, L):
 def _newton_matrix(J, c, goal, e, nu, rho, m, g, H):
     """H = the Hessian of the Lagrangian t^2 / 2 + nu . (p - p*), t the geodesic orientation
     error, plus rho J_p^T J_p (convexity along the position rows, which the constraint fixes
-    anyway) and mu I, over the free joints.
+    anyway); m (3, 3) and g (n) are scratch.
 
     With u_i the signed axis of revolute joint i (J's angular column, 0 for a prismatic joint),
     x_k the tool's axes, a_k the target's and M = R_target R^T, f = 1 - cos t =
@@ -314,47 +310,36 @@ def _workspace(n):
 @njit(**JIT)
 def _evaluate(q, model, goal, fz, fo, J, c, e):
     """FK and Jacobian of q into J, the pose into c (12), the errors into e: position
-    difference (0-2), rotation vector of goal_R R^T (3-5), w = sum_k x_k x a_k (6-8);
-    returns (pos, ori)."""
+    difference (0-2), rotation vector of goal_R R^T (3-5); returns (pos, ori)."""
     out = chain_with_frames(q, model, fz, fo, J)
     for k in range(12):
         c[k] = out[k]
     pos, ori = _errors(out, goal, e)
-    # w = sum_k x_k x a_k over the columns k of R (x) and of the target (a)
-    wx = wy = wz = 0.0
-    for k in range(3):
-        x0, x1, x2 = c[k], c[3 + k], c[6 + k]
-        a0, a1, a2 = goal[0, k], goal[1, k], goal[2, k]
-        wx += x1 * a2 - x2 * a1
-        wy += x2 * a0 - x0 * a2
-        wz += x0 * a1 - x1 * a0
-    e[6], e[7], e[8] = wx, wy, wz
     return pos, ori
 
 
 @njit(**JIT)
-def constrained_least_squares(q, model, goal, tol, settings, give_up):
+def constrained_solve(q, model, goal, tol, settings, give_up):
     """Position first, then the smallest orientation error the position leaves, from q, in
-    place; returns (iterations, evaluations, pos err, ori err).
+    place (the module docstring's method); returns (iterations, evaluations, pos err, ori err).
 
-    While the position is outside settings[BAND] times its tolerance, minimum-norm steps on the
-    position alone, each taken only if it lowers the position error. Inside, SQP (Newton) steps
-    on f = 1 - cos(orientation error) under the position (same minimiser as the geodesic
-    angle, and smooth): each followed by up to CORRECTIONS corrections back onto the position
-    and taken only if the position stays inside the band and the orientation error falls.
+    Position-only steps while the position is more than max(settings[NEWTON_SWITCH],
+    settings[BAND] * tolerance) away, Newton steps within (a step may not leave that distance).
     Stops when both errors are within their aims (tol[AIM_P], tol[AIM_O]: the full pose is
-    reached), when the orientation error stops falling (an accepted step lowering it by less
-    than settings[STALL] of itself, or the trust radius collapsing), or after
-    settings[MAX_ITERATIONS] steps; the trust radius starts at settings[MAX_STEP] rad or m per
-    joint and halves on a refused step. Once both are well inside their tolerances
-    (settings[INSIDE] of them) at a largest joint change c from the start, it stops rather
-    than move further than max(settings[NEAR_FACTOR] * c, c + settings[NEAR_SLACK]) on its way
-    to the aims, as the warm start's local solve does (app/ik/lm.py). If the position then is
-    still above its aim, up to POSITION_FINISH corrections settle it.
+    reached); when, with the position inside settings[BAND] times its tolerance, a Newton step
+    is under STEP_DONE or an accepted one lowers the merit by less than settings[STALL] of it;
+    when the trust radius collapses; or after settings[MAX_ITERATIONS] steps. The trust radius
+    starts at settings[MAX_STEP] rad or m per joint, halves on a refused step and doubles on a
+    taken one (settings[DAMPING] is the initial mu). Once both errors are well inside their
+    tolerances (settings[INSIDE] of them) at a largest joint change c from the start, it stops
+    rather than move further than max(settings[NEAR_FACTOR] * c, c + settings[NEAR_SLACK]) on
+    its way to the aims, as the warm start's local solve does (app/ik/lm.py). If the position
+    is then still above its aim, up to POSITION_FINISH corrections settle it.
 
-    A start that has not brought the position inside its band after settings[POSITION_CHECK]
-    steps, or whose orientation error is still above `give_up` settings[ORIENTATION_CHECK]
-    steps after that (inf: never), is given up: the search has better uses for the time.
+    A start that has not brought the position within the Newton distance after
+    settings[POSITION_CHECK] steps, or whose orientation error is still above `give_up`
+    settings[ORIENTATION_CHECK] steps after that (inf: never), is given up: the search has
+    better uses for the time.
     """
     n = q.shape[0]
     max_iter, max_step = int(settings[MAX_ITERATIONS]), settings[MAX_STEP]
@@ -367,7 +352,7 @@ def constrained_least_squares(q, model, goal, tol, settings, give_up):
     fz, fo = np.empty((n, 3)), np.empty((n, 3))
     J, J_try = np.empty((6, n)), np.empty((6, n))
     c, c_try = np.empty(12), np.empty(12)
-    e, e_try = np.zeros(9), np.zeros(9)
+    e, e_try = np.zeros(6), np.zeros(6)
     nu = np.zeros(3)
     work = _workspace(n)
     free = np.empty(n, dtype=np.bool_)
@@ -402,8 +387,8 @@ def constrained_least_squares(q, model, goal, tol, settings, give_up):
         evaluations += 1
         if along:
             # A step along the position's constraint leaves it at third order and by the trust
-            # radius' cut: corrections back onto it, each changing the orientation the least,
-            # before the step is judged (SQP's second-order correction).
+            # radius' cut: minimum-norm corrections back onto it before the step is judged
+            # (SQP's second-order correction).
             for _ in range(CORRECTIONS):
                 if pos_try <= max(pos, tol[AIM_P]):
                     break
@@ -411,8 +396,9 @@ def constrained_least_squares(q, model, goal, tol, settings, give_up):
                 _move(q_try, dq, max_step, model, q_try)
                 pos_try, ori_try = _evaluate(q_try, model, goal, fz, fo, J_try, c_try, e_try)
                 evaluations += 1
-            # An exact penalty merit: without it the iterate trades the position's band for
-            # orientation and then sticks to the band's edge.
+            # An exact penalty merit (kappa above the multipliers): judged on the orientation
+            # alone, the iterate trades position for orientation and sticks to the edge of
+            # what it may give up.
             kappa = max(KAPPA, 2.0 * math.sqrt(nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2]))
             merit = 0.5 * ori * ori + kappa * pos
             merit_try = 0.5 * ori_try * ori_try + kappa * pos_try
@@ -492,7 +478,7 @@ def priority_round(model, goal, tol, state, centers, n, spread, k1, k2, pso1, ps
     joint's range around centers[0]. PSO-1 ranks (k1 iterations of eq. 15) on the position,
     PSO-2 (k2 iterations of eq. 18 around PSO-1's best half) on position and orientation; up to
     settings[CANDIDATES] of their best personal bests, taken in turn (PSO-2's first), are solved
-    by constrained_least_squares and offered to the best answer (`offer`).
+    by constrained_solve and offered to the best answer (`offer`).
     """
     dof = model.shape[1]
     X = np.empty((n, dof))
@@ -517,18 +503,9 @@ def priority_round(model, goal, tol, state, centers, n, spread, k1, k2, pso1, ps
             if count < wanted and i < ranked.shape[0]:
                 count += 1
                 q = ranked[i].copy()
-                if settings[POSE_POLISH] > 0:
-                    steps, pos, ori, converged = damped_least_squares(
-                        q, model, goal, True, tol[AIM_P], tol[AIM_O], int(settings[POSE_POLISH]),
-                        POLISH_DAMPING, settings[MAX_STEP], ROTATION_VECTOR, -1, np.inf)
-                    info[STEPS] += steps
-                    info[EVALUATIONS] += steps + 1
-                    if converged:
-                        offer(q, pos, ori, tol, seed, settings[AGREE], best_q, info)
-                        return True
                 give_up = info[ERROR] + settings[GIVE_UP_MARGIN] if info[MISSED] == 0.0 \
                     else np.inf
-                steps, spent, pos, ori = constrained_least_squares(q, model, goal, tol, settings,
+                steps, spent, pos, ori = constrained_solve(q, model, goal, tol, settings,
                                                                    give_up)
                 info[STEPS] += steps
                 info[EVALUATIONS] += spent
