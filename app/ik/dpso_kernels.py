@@ -58,6 +58,32 @@ def _polish(q, model, goal, orient, tol, params, best_q, info):
 
 
 @njit(**JIT)
+def ranked_swarms(model, goal, orient, state, centers, n, spread, k1, k2, pso1, pso2, switch,
+                  pso2_spread, vmax_fraction, with_pso2):
+    """A round's two swarms: PSO-1's n particles, uniform inside the limits (spread < 0) or
+    drawn within +-spread of each joint's range around centers[0], k1 iterations (fewer once
+    its best is within `switch`); with_pso2, PSO-2's n / 2 around PSO-1's best half within
+    +-pso2_spread, k2 iterations. Returns both swarms' personal bests ranked best first (PSO-2's
+    empty without it), their iterations and the evaluations spent."""
+    dof = model.shape[1]
+    X = np.empty((n, dof))
+    if spread < 0.0:
+        random_joints(X, model, state)
+    else:
+        around(X, centers, spread, model, state)
+    ranked1, it1, evaluations = _swarm(X, k1, pso1, switch, vmax_fraction, model, goal, orient,
+                                       state)
+    ranked2, it2 = np.empty((0, dof)), 0
+    if with_pso2:
+        X2 = np.empty((max(2, n // 2), dof))
+        around(X2, ranked1, pso2_spread, model, state)
+        ranked2, it2, spent = _swarm(X2, k2, pso2, -1.0, vmax_fraction, model, goal, orient,
+                                     state)
+        evaluations += spent
+    return ranked1, ranked2, it1, it2, evaluations
+
+
+@njit(**JIT)
 def dpso_round(model, goal, orient, tol, state, centers, n, spread, k1, k2, pso1, pso2, params,
                best_q, info):
     """One PSO-1 -> PSO-2 -> polish round; returns True once an answer reached the aim.
@@ -67,24 +93,12 @@ def dpso_round(model, goal, orient, tol, state, centers, n, spread, k1, k2, pso1
     around PSO-1's best half, within +-PSO2_SPREAD. Candidates are the best personal bests,
     taken in turn from each swarm, PSO-2's first.
     """
-    dof = model.shape[1]
-    X = np.empty((n, dof))
-    if spread < 0.0:
-        random_joints(X, model, state)
-    else:
-        around(X, centers, spread, model, state)
-    ranked1, it, evaluations = _swarm(X, k1, pso1, params[POSITION_SWITCH],
-                                      params[VMAX_FRACTION], model, goal, orient, state)
-    info[PSO1_IT] += it
+    ranked1, ranked2, it1, it2, evaluations = ranked_swarms(
+        model, goal, orient, state, centers, n, spread, k1, k2, pso1, pso2,
+        params[POSITION_SWITCH], params[PSO2_SPREAD], params[VMAX_FRACTION], orient and k2 > 0)
+    info[PSO1_IT] += it1
+    info[PSO2_IT] += it2
     info[EVALUATIONS] += evaluations
-    ranked2 = np.empty((0, dof))
-    if orient and k2 > 0:
-        X2 = np.empty((max(2, n // 2), dof))
-        around(X2, ranked1, params[PSO2_SPREAD], model, state)
-        ranked2, it, evaluations = _swarm(X2, k2, pso2, -1.0, params[VMAX_FRACTION], model,
-                                          goal, orient, state)
-        info[PSO2_IT] += it
-        info[EVALUATIONS] += evaluations
     count, i = 0, 0
     wanted = int(params[CANDIDATES])
     while count < wanted and (i < ranked1.shape[0] or i < ranked2.shape[0]):

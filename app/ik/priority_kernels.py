@@ -36,9 +36,8 @@ import numpy as np
 from numba import njit
 
 from app.dh_kernels import JIT, LOWER, UPPER, chain_with_frames, rotation_error
-from app.ik.dpso_kernels import _swarm
-from app.ik.lm import AIM_O, AIM_P, TOL_O, TOL_P
-from app.ik.swarm_kernels import around, random_joints
+from app.ik.dpso_kernels import ranked_swarms
+from app.ik.lm import AIM_O, AIM_P, TOL_O, TOL_P, _capped_step, _change
 
 # settings of constrained_solve.
 MAX_ITERATIONS, MAX_STEP, BAND, DAMPING, STALL, NEAR_FACTOR, NEAR_SLACK, INSIDE, \
@@ -219,18 +218,25 @@ def _position_step(q, J, e, mu, model, work, free, dq):
                 S[k, a] = s
             S[a, a] += mu
         _solve3(S, e, lam)
-        changed = False
         for i in range(n):
             dq[i] = (J[0, i] * lam[0] + J[1, i] * lam[1] + J[2, i] * lam[2]) if free[i] else 0.0
-            if free[i] and ((dq[i] < 0.0 and q[i] <= model[LOWER, i] + AT_LIMIT)
-                            or (dq[i] > 0.0 and q[i] >= model[UPPER, i] - AT_LIMIT)):
-                free[i] = False
-                changed = True
-        if not changed:
+        if not _freeze_outward(q, dq, model, free):
             break
     for i in range(n):
         if not free[i]:
             dq[i] = 0.0
+
+
+@njit(**JIT)
+def _freeze_outward(q, dq, model, free):
+    """Freeze the free joints at a limit whose step points out of it; True if any was."""
+    changed = False
+    for i in range(q.shape[0]):
+        if free[i] and ((dq[i] < 0.0 and q[i] <= model[LOWER, i] + AT_LIMIT)
+                        or (dq[i] > 0.0 and q[i] >= model[UPPER, i] - AT_LIMIT)):
+            free[i] = False
+            changed = True
+    return changed
 
 
 @njit(**JIT)
@@ -255,13 +261,7 @@ def _newton_step(q, J, c, e, goal, mu, nu, rho, model, work, free, dq):
             H[i, i] += mu if free[i] else 1.0
             b[i] = b0[i] if free[i] else 0.0
         _kkt(J, H, b, e, free, mu, work, dq, lam)
-        changed = False
-        for i in range(n):
-            if free[i] and ((dq[i] < 0.0 and q[i] <= model[LOWER, i] + AT_LIMIT)
-                            or (dq[i] > 0.0 and q[i] >= model[UPPER, i] - AT_LIMIT)):
-                free[i] = False
-                changed = True
-        if not changed:
+        if not _freeze_outward(q, dq, model, free):
             break
     for a in range(3):  # H dq = b + J_p^T lam: the Lagrangian's nu is -lam
         nu[a] = -lam[a]
@@ -271,15 +271,8 @@ def _newton_step(q, J, c, e, goal, mu, nu, rho, model, work, free, dq):
 def _move(q, dq, radius, model, q_new):
     """q_new = q + dq scaled to at most radius per joint, clipped to the limits; returns the
     largest joint change."""
-    biggest = 0.0
-    for i in range(q.shape[0]):
-        biggest = max(biggest, abs(dq[i]))
-    scale = radius / biggest if biggest > radius else 1.0
-    step = 0.0
-    for i in range(q.shape[0]):
-        q_new[i] = min(max(q[i] + scale * dq[i], model[LOWER, i]), model[UPPER, i])
-        step = max(step, abs(q_new[i] - q[i]))
-    return step
+    _capped_step(q, dq, radius, model, q_new)
+    return _change(q_new, q)
 
 
 @njit(**JIT)
@@ -287,14 +280,6 @@ def _largest(v):
     biggest = 0.0
     for x in v:
         biggest = max(biggest, abs(x))
-    return biggest
-
-
-@njit(**JIT)
-def _change(q, seed):
-    biggest = 0.0
-    for i in range(q.shape[0]):
-        biggest = max(biggest, abs(q[i] - seed[i]))
     return biggest
 
 
@@ -480,21 +465,11 @@ def priority_round(model, goal, tol, state, centers, n, spread, k1, k2, pso1, ps
     settings[CANDIDATES] of their best personal bests, taken in turn (PSO-2's first), are solved
     by constrained_solve and offered to the best answer (`offer`).
     """
-    dof = model.shape[1]
-    X = np.empty((n, dof))
-    if spread < 0.0:
-        random_joints(X, model, state)
-    else:
-        around(X, centers, spread, model, state)
-    ranked1, it, evaluations = _swarm(X, k1, pso1, params[POSITION_SWITCH],
-                                      params[VMAX_FRACTION], model, goal, True, state)
-    info[PSO1_IT] += it
-    info[EVALUATIONS] += evaluations
-    X2 = np.empty((max(2, n // 2), dof))
-    around(X2, ranked1, params[PSO2_SPREAD], model, state)
-    ranked2, it, evaluations = _swarm(X2, k2, pso2, -1.0, params[VMAX_FRACTION], model, goal,
-                                      True, state)
-    info[PSO2_IT] += it
+    ranked1, ranked2, it1, it2, evaluations = ranked_swarms(
+        model, goal, True, state, centers, n, spread, k1, k2, pso1, pso2,
+        params[POSITION_SWITCH], params[PSO2_SPREAD], params[VMAX_FRACTION], True)
+    info[PSO1_IT] += it1
+    info[PSO2_IT] += it2
     info[EVALUATIONS] += evaluations
     count, i = 0, 0
     wanted = int(settings[CANDIDATES])
@@ -505,8 +480,7 @@ def priority_round(model, goal, tol, state, centers, n, spread, k1, k2, pso1, ps
                 q = ranked[i].copy()
                 give_up = info[ERROR] + settings[GIVE_UP_MARGIN] if info[MISSED] == 0.0 \
                     else np.inf
-                steps, spent, pos, ori = constrained_solve(q, model, goal, tol, settings,
-                                                                   give_up)
+                steps, spent, pos, ori = constrained_solve(q, model, goal, tol, settings, give_up)
                 info[STEPS] += steps
                 info[EVALUATIONS] += spent
                 offer(q, pos, ori, tol, seed, settings[AGREE], best_q, info)
