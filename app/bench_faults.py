@@ -340,27 +340,36 @@ async def _guessing(url: str, seconds: float) -> dict:
 
 
 # ----- malformed frames ------------------------------------------------------------------------------
-async def _malformed(url: str, repeat: int) -> dict:
+async def _malformed(url: str) -> dict:
+    """The hostile corpus twice (inside the bad-frame budget: every frame answered, the socket
+    stays), then a flood of bad frames on another socket: after how many it is closed."""
     import websockets
 
     codes: dict[str, int] = {}
     async with websockets.connect(_ws_url(url), max_size=None) as ws:
         await ws.send(json.dumps({"type": "hello", "role": "observer"}))
         await recv_json(ws)
-        for _ in range(repeat):
-            for frame in HOSTILE_FRAMES:
-                await ws.send(frame)
-                while True:
-                    msg = await recv_json(ws)
-                    if msg.get("type") == "error":
-                        codes[msg["code"]] = codes.get(msg["code"], 0) + 1
-                        break
-            await asyncio.sleep(0.6)  # stay inside the bad-frame budget: this client is not closed
+        for frame in HOSTILE_FRAMES * 2:
+            await ws.send(frame)
+            while True:
+                msg = await recv_json(ws)
+                if msg.get("type") == "error":
+                    codes[msg["code"]] = codes.get(msg["code"], 0) + 1
+                    break
         await ws.send(json.dumps({"type": "ping"}))
         while (await recv_json(ws)).get("type") != "pong":
             pass
-    return {"frames": repeat * len(HOSTILE_FRAMES), "errors": sum(codes.values()), "codes": codes,
-            "socket_open_after": True}
+    answered = 0
+    async with websockets.connect(_ws_url(url), max_size=None) as ws:
+        await ws.send(json.dumps({"type": "hello", "role": "observer"}))
+        await recv_json(ws)
+        with contextlib.suppress(websockets.ConnectionClosed):
+            for _ in range(200):
+                await ws.send("not json")
+            while True:  # count the errors it answered before it closed the socket
+                answered += (await recv_json(ws)).get("type") == "error"
+    return {"frames": 2 * len(HOSTILE_FRAMES), "errors": sum(codes.values()), "codes": codes,
+            "flood_closed_after": answered}
 
 
 # ----- REST: abandoned batches and SIGTERM ------------------------------------------------------------
@@ -428,7 +437,7 @@ def run_fault_bench(args: argparse.Namespace, robot: Robot) -> int:
         figures["estop"] = asyncio.run(_flood_then_stop(station.url, "estop", 2000,
                                                         1.5 if quick else 3))
         figures["rest_load"] = _with_rest_load(station.url, robot, 8 if quick else 30)
-        figures["malformed"] = asyncio.run(_malformed(station.url, 2 if quick else 5))
+        figures["malformed"] = asyncio.run(_malformed(station.url))
         figures["silent_link"] = asyncio.run(_silent_link_takeover(station.url, station.port))
         figures["abandoned"] = _abandoned_batches(station.url, robot)
     with station_process(rf) as station:
@@ -473,7 +482,8 @@ def _report(f: dict, quick: bool) -> str:
          f"{f['guessing']['guesses_per_socket']:.1f} per socket before it closes; "
          f"{f['guessing']['refused']} refused by the backoff"),
         ("malformed frames", f"{f['malformed']['errors']}/{f['malformed']['frames']} answered "
-         f"with an error code, socket still open; tracebacks in the server log: "
+         f"with an error code, socket still open; a flood of bad frames is closed after "
+         f"{f['malformed']['flood_closed_after']}; tracebacks in the server log: "
          f"{f['tracebacks_in_log']}"),
         ("3 abandoned batches (1000 unreachable x 10 s)",
          f"`/solve` median {f['abandoned']['solve_median_ms']:.1f} ms right after "

@@ -4,8 +4,11 @@ A state is serialised once (by the publisher) and offered to every client as the
 client has its own sender task with two bounded slots, so a slow or stuck client only ever loses
 its own frames and never delays anyone:
 - messages meant for it (welcome, errors, pongs): a short FIFO, sent first;
-- the newest state: one slot, overwritten by every newer state (states are snapshots). The
-  operator gets every state its sender can take; observers at most OBSERVER_RATE per second.
+- the newest state: one slot, overwritten by every newer state (states are snapshots).
+The operator's slot is filled on every publish. Observers' slots are filled by one ticker, at
+most OBSERVER_RATE times a second and less when there are many of them (OBSERVER_BUDGET states a
+second in all), so the event loop's work for observers is bounded whatever their number and
+the operator's stream never waits behind it.
 A client is only added to the fan-out once its handshake is done (`admit`), after its welcome
 or error, so its first message is always one of those (DESIGN.md).
 All methods run on the event loop thread.
@@ -16,7 +19,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
-import time
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -25,6 +27,7 @@ from fastapi import WebSocket
 from app.server.access import FrameBudget
 
 OBSERVER_RATE = 30.0  # states per second at most, per observer
+OBSERVER_BUDGET = 1200.0  # states per second to all observers together, at most
 DIRECT_QUEUE = 32  # messages meant for one client
 
 
@@ -40,12 +43,7 @@ class Client:
     _direct: deque[str] = field(default_factory=lambda: deque(maxlen=DIRECT_QUEUE))
     _state: str | None = None
     _wake: asyncio.Event = field(default_factory=asyncio.Event)
-    _last_state_at: float = -1e300
     sender: asyncio.Task | None = None
-
-    @property
-    def interval(self) -> float:
-        return 0.0 if self.role == "operator" else 1.0 / OBSERVER_RATE
 
     def send(self, text: str) -> None:
         """A message for this client alone, sent before any pending state."""
@@ -63,16 +61,8 @@ class Client:
             self._wake.clear()
             while self._direct:
                 await ws.send_text(self._direct.popleft())
-            if self._state is None:
-                continue
-            wait = self._last_state_at + self.interval - time.monotonic()
-            if wait > 0:
-                await asyncio.sleep(wait)  # newer states replace the pending one meanwhile
-                while self._direct:
-                    await ws.send_text(self._direct.popleft())
             text, self._state = self._state, None
             if text is not None:
-                self._last_state_at = time.monotonic()
                 await ws.send_text(text)
 
     async def close(self, last: str, code: int) -> None:
@@ -91,6 +81,9 @@ class Hub:
         self.connected: set[Client] = set()  # every open socket, handshake done or not
         self.clients: dict[str, Client] = {}  # admitted to the fan-out, by id
         self._ids = itertools.count(1)
+        self._latest: str | None = None
+        self._version = 0
+        self._ticker: asyncio.Task | None = None
 
     def connect(self, websocket: WebSocket) -> Client:
         client = websocket.client
@@ -98,6 +91,8 @@ class Hub:
         c = Client(websocket, f"client-{next(self._ids)}", address)
         c.sender = asyncio.create_task(c.pump())
         self.connected.add(c)
+        if self._ticker is None:
+            self._ticker = asyncio.create_task(self._observer_ticker())
         return c
 
     def admit(self, client: Client, role: str, messages: list[str]) -> None:
@@ -124,13 +119,29 @@ class Hub:
             client.sender.cancel()
 
     def publish_state(self, text: str) -> None:
+        self._latest, self._version = text, self._version + 1
         for client in self.clients.values():
-            client.offer_state(text)
+            if client.role == "operator":
+                client.offer_state(text)
+
+    def observer_interval(self) -> float:
+        """Seconds between two states to each observer: OBSERVER_RATE, or the budget's share."""
+        return max(1.0 / OBSERVER_RATE, self.count("observer") / OBSERVER_BUDGET)
+
+    async def _observer_ticker(self) -> None:
+        seen = 0
+        while True:
+            await asyncio.sleep(self.observer_interval())
+            if self._version == seen or self._latest is None:
+                continue
+            seen = self._version
+            for client in self.clients.values():
+                if client.role != "operator":
+                    client.offer_state(self._latest)
 
     def count(self, role: str) -> int:
         return sum(1 for c in self.clients.values() if c.role == role)
 
-    async def close_all(self) -> None:
-        for client in list(self.connected):
-            with contextlib.suppress(Exception):
-                await client.websocket.close(code=1001)
+    def stop(self) -> None:
+        if self._ticker is not None:
+            self._ticker.cancel()

@@ -75,6 +75,7 @@ class Station:
         return await asyncio.wrap_future(self.control.call(fn, publish))
 
     def close(self) -> None:
+        self.hub.stop()
         self.control.stop()
         if self.persister is not None:
             self.persister.close()
