@@ -1,4 +1,4 @@
-"""Command line: `python -m app serve | solve | bench`."""
+"""Command line: `python -m app serve | solve | bench | urdf | replay` (installed: `dpso-teleop`)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from app.robot import Robot, RobotError, paper_robot
+from app.errors import DpsoError
+from app.robot import Robot, paper_robot
 
 
 class CliError(Exception):
@@ -23,26 +24,41 @@ def _floats(n: int, name: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m app", description=__doc__)
+    parser = argparse.ArgumentParser(prog="dpso-teleop", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
+    # Flags left out fall through to DPSO_ variables, then the --config file, then the defaults
+    # (app/config.py; README, Settings).
     serve = sub.add_parser("serve", help="run the teleoperation station (REST, websocket, viser)")
-    serve.add_argument("--host", default="127.0.0.1")
-    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument("--config", metavar="FILE", help="TOML settings file")
+    serve.add_argument("--host", help="default 127.0.0.1")
+    serve.add_argument("--port", type=int, help="default 8000")
     serve.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
     serve.add_argument("--operator-token", help="operator token (default: $DPSO_OPERATOR_TOKEN "
                                                 "or a generated one, printed at start)")
-    serve.add_argument("--workers", type=int, default=2, help="solver threads")
-    serve.add_argument("--state-dir", default="dpso-state",
-                       help="where the safety state (e-stop, joints, mode) survives restarts "
-                            "(default: ./dpso-state)")
+    serve.add_argument("--workers", type=int, help="solver threads (default 2)")
+    serve.add_argument("--state-dir",
+                       help="where the safety state (e-stop, joints, mode) survives restarts and "
+                            "operator sessions are recorded (default: ./dpso-state)")
     serve.add_argument("--observer-token", help="require this token from observers (default: "
                                                 "$DPSO_OBSERVER_TOKEN, or none)")
-    serve.add_argument("--allowed-origin", action="append", default=[], metavar="ORIGIN",
-                       help="a browser origin allowed besides the station's own, e.g. "
-                            "https://control-room.example (repeatable)")
-    serve.add_argument("--max-clients", type=int, default=256,
-                       help="teleop websocket connections at most (observers and operator)")
+    serve.add_argument("--allowed-origin", action="append", dest="allowed_origins",
+                       metavar="ORIGIN", help="a browser origin allowed besides the station's "
+                                              "own, e.g. https://control-room.example (repeatable)")
+    serve.add_argument("--max-clients", type=int,
+                       help="teleop websocket connections at most (default 256)")
+    serve.add_argument("--api-only", action="store_true", default=None,
+                       help="REST IK only: no teleop session, no viser; stateless, for replicas")
+
+    urdf = sub.add_parser("urdf", help="print the arm's URDF (generated from its DH model)")
+    urdf.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
+    urdf.add_argument("--out", help="write it to this file instead of stdout")
+
+    replay = sub.add_parser("replay", help="play a recorded operator session in a 3D scene")
+    replay.add_argument("file", help="an MCAP recording (GET /recordings/{id})")
+    replay.add_argument("--host", default="127.0.0.1")
+    replay.add_argument("--port", type=int, default=8080, help="viser's port (default 8080)")
+    replay.add_argument("--robot", help="robot JSON file (default: the one in the recording)")
 
     solve = sub.add_parser("solve", help="solve one target, or a JSON-lines batch")
     solve.add_argument("--position", **_floats(3, "X"))
@@ -131,9 +147,42 @@ def _open(path: str):
         raise CliError(f"cannot read {path}: {exc.strerror}") from exc
 
 
+def run_serve(args: argparse.Namespace) -> int:
+    from app.config import Settings
+    from app.server.run import serve
+
+    flags = {key: getattr(args, key) for key in (
+        "host", "port", "robot", "operator_token", "workers", "state_dir", "observer_token",
+        "allowed_origins", "max_clients", "api_only")}
+    settings = Settings.load(args.config, **flags)
+    return serve(settings, load_robot(None if settings.robot is None else str(settings.robot)))
+
+
+def run_urdf(args: argparse.Namespace) -> int:
+    from app.urdf import robot_urdf
+
+    text = robot_urdf(load_robot(args.robot))
+    if args.out is None:
+        print(text)
+    else:
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from app.recording import replay
+
+    return replay(args.file, args.host, args.port, None if args.robot is None else
+                  load_robot(args.robot))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.command == "urdf":
+            return run_urdf(args)
+        if args.command == "replay":
+            return run_replay(args)
         if args.command == "solve":
             return run_solve(args)
         if args.command == "bench" and args.suite == "faults":
@@ -144,10 +193,8 @@ def main(argv: list[str] | None = None) -> int:
             from app.bench import run_bench
 
             return run_bench(args, load_robot(args.robot))
-        from app.server.run import serve
-
-        return serve(args, load_robot(args.robot))
-    except (CliError, RobotError) as exc:
+        return run_serve(args)
+    except (CliError, DpsoError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -12,10 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.errors import DpsoError
+
 GIMBAL_EPS = 1e-9
 
 
-class PoseError(ValueError):
+class PoseError(DpsoError, ValueError):
     """A pose argument is malformed; the message names the field."""
 
 

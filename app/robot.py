@@ -15,11 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from app import dh_kernels
+from app.errors import DpsoError
 
 JOINT_KINDS = ("prismatic", "revolute")
 
 
-class RobotError(ValueError):
+class RobotError(DpsoError, ValueError):
     """A robot description or a joint vector is invalid; the message names the problem."""
 
 

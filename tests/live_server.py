@@ -10,6 +10,7 @@ from contextlib import contextmanager
 import httpx
 import uvicorn
 
+from app.config import Settings
 from app.robot import paper_robot
 from app.server.app import create_app
 
@@ -33,9 +34,15 @@ class LiveServer:
         return self.app.state.station
 
 
+def station_settings(token: str | None = TOKEN, **fields) -> Settings:
+    """Settings from these fields and the defaults only (the environment is not read); no state
+    directory unless one is given, so a test station starts latched and remembers nothing."""
+    return Settings.model_validate({"operator_token": token, "state_dir": None, **fields})
+
+
 @contextmanager
-def live_server(robot=None, token: str = TOKEN, **kwargs):
-    app = create_app(robot or paper_robot(), token, **kwargs)
+def live_server(robot=None, token: str = TOKEN, access=None, **fields):
+    app = create_app(robot or paper_robot(), station_settings(token, **fields), access)
     port = free_port()
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
                                            ws_max_size=1 << 20, ws_ping_interval=2.0,

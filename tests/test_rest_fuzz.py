@@ -16,7 +16,7 @@ import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from live_server import live_server
+from live_server import live_server, station_settings
 from oracle import oracle_errors, oracle_fk
 from schemathesis.specs.openapi.checks import positive_data_acceptance
 from scipy.spatial.transform import Rotation
@@ -56,7 +56,7 @@ def client(fuzz_server):
 # ----- schemathesis: the OpenAPI schema as the test oracle -------------------------------------
 # The schema comes from the app object (nothing runs): schemathesis' lazy from_fixture loader
 # does not work with pytest 9 (it sets the private `Function._nodeid`).
-schema = schemathesis.openapi.from_dict(create_app(paper_robot(), "unused").openapi())
+schema = schemathesis.openapi.from_dict(create_app(paper_robot(), station_settings()).openapi())
 schema.config.generation.update(max_examples=40, database="none",
                                 modes=[schemathesis.GenerationMode.POSITIVE,
                                        schemathesis.GenerationMode.NEGATIVE])

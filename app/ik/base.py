@@ -10,6 +10,7 @@ from functools import cached_property
 
 import numpy as np
 
+from app.errors import DpsoError
 from app.pose import Target, pose_dict
 from app.robot import Robot
 
@@ -26,7 +27,7 @@ MAX_TIME_BUDGET = 10.0  # s
 MAX_POSITION = 1000.0  # m from the base, per coordinate
 
 
-class SolveError(ValueError):
+class SolveError(DpsoError, ValueError):
     """A solve was asked with bad arguments; the message names the argument."""
 
 

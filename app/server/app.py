@@ -1,9 +1,11 @@
-"""The FastAPI app factory: one process, one port for REST, teleop, the pages and viser."""
+"""The FastAPI app factory: one process, one port for REST, teleop, the pages and viser; or,
+with `api_only`, the REST IK alone (no teleop session, no viser, no state), to run as replicas."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import importlib.resources
 import logging
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -17,24 +19,31 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException
 
 from app import ik
+from app.config import Settings, SettingsError
+from app.errors import DpsoError
 from app.robot import Robot
 from app.scene import ArmScene
 from app.server import guards, rest, teleop_ws, viser_proxy
+from app.server.access import OriginPolicy
 from app.server.hub import Hub
 from app.server.metrics import Metrics
 from app.server.pool import SolverPool
+from app.server.rest import Api
 from app.server.schemas import describe_validation_error, state_joint_count
 from app.server.station import Access, Station
 from app.teleop.persistence import Persister, SavedState, StateStore
-from app.teleop.session import TeleopConfig, TeleopSession
+from app.teleop.session import TeleopSession
+from app.teleop.workspace import Workspace
 
-STATIC = Path(__file__).resolve().parents[2] / "static"
+# The pages: package data of app.static (pyproject maps the source's static/ onto it), so they
+# are found the same way in a checkout, an editable install and an installed wheel.
+STATIC = Path(str(importlib.resources.files("app.static")))
 # Swagger UI and ReDoc from a pip package, so /docs and /redoc work offline; the pages that load
 # them are ours (static/api-*.html), with no inline script, so they work under a strict CSP.
 DOCS_ASSETS = Path(fastapi_offline.__file__).parent / "static"
 REDOC_CDN_LOGO = "https://cdn.redoc.ly/redoc/logo-mini.svg"
-PAGES = {"/": "console.html", "/observer": "observer.html", "/docs": "api-docs.html",
-         "/redoc": "api-redoc.html"}
+DOC_PAGES = {"/docs": "api-docs.html", "/redoc": "api-redoc.html"}
+TELEOP_PAGES = {"/": "console.html", "/observer": "observer.html"}
 log = logging.getLogger(__name__)
 
 
@@ -49,25 +58,46 @@ def _restore(robot: Robot, state_dir: str | Path | None
     return saved, problem, Persister(store, saved)
 
 
-def create_app(robot: Robot, operator_token: str, workers: int = 2,
-               teleop: TeleopConfig | None = None, state_dir: str | Path | None = None,
-               access: Access | None = None) -> FastAPI:
-    """The station. With `state_dir` the safety state survives restarts (`teleop.persistence`);
-    without it (tests, the benchmarks) the station starts latched and remembers nothing."""
-    access = access or Access(operator_token)
+def access_of(settings: Settings) -> Access:
+    """Who may connect, from the settings; a station needs its operator token by now."""
+    if settings.operator_token is None:
+        raise SettingsError("operator_token: a station needs one (serve generates it)")
+    observer = settings.observer_token
+    return Access(operator_token=settings.operator_token.get_secret_value(),
+                  observer_token=None if observer is None else observer.get_secret_value(),
+                  origins=OriginPolicy.of(settings.allowed_origins),
+                  max_clients=settings.max_clients)
+
+
+def create_app(robot: Robot, settings: Settings, access: Access | None = None) -> FastAPI:
+    """The station (or, with `settings.api_only`, the REST IK alone). With `settings.state_dir`
+    the safety state survives restarts (`teleop.persistence`) and operator sessions are recorded
+    (`app.recording`); without it (tests, the benchmarks) the station starts latched and
+    remembers nothing. `access` overrides the one made from the settings (tests)."""
+    if not settings.api_only:
+        access = access or access_of(settings)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await asyncio.to_thread(ik.warm_up)
-        saved, problem, persister = _restore(robot, state_dir)
+        pool, metrics = SolverPool(settings.workers), Metrics()
+        if settings.api_only:
+            app.state.api = Api(robot, settings, Workspace.of(robot), pool, metrics)
+            try:
+                yield
+            finally:
+                pool.shutdown()
+            return
+        saved, problem, persister = _restore(robot, settings.state_dir)
         if problem is not None:
             log.warning("starting with the e-stop latched: %s", problem)
-        session = TeleopSession(robot, teleop, saved)
+        session = TeleopSession(robot, settings.teleop_config(), saved)
         server = viser.ViserServer(host="127.0.0.1", port=0, label="DPSO teleop", verbose=False)
         ws = session.workspace
         scene = ArmScene(server, robot, ws.radius, (ws.z_min, ws.z_max))
-        st = Station(robot=robot, access=access, session=session, pool=SolverPool(workers),
-                     metrics=Metrics(), hub=Hub(), viser_server=server, scene=scene,
+        app.state.api = Api(robot, settings, ws, pool, metrics)
+        st = Station(robot=robot, access=access, session=session, pool=pool,
+                     metrics=metrics, hub=Hub(), viser_server=server, scene=scene,
                      loop=asyncio.get_running_loop(), persister=persister,
                      startup_problem=problem)
         app.state.station = st
@@ -84,7 +114,8 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
     # Added innermost first: headers go on every response, the 413s included.
     app.add_middleware(guards.BodyLimit)
     app.add_middleware(guards.CountRequests)
-    app.add_middleware(guards.SecurityHeaders, origins=tuple(sorted(access.origins.allowed)))
+    origins = () if access is None else tuple(sorted(access.origins.allowed))
+    app.add_middleware(guards.SecurityHeaders, origins=origins)
     app.add_exception_handler(HTTPException, guards.http_error)
     build_openapi = app.openapi
     app.openapi = lambda: app.openapi_schema or state_joint_count(build_openapi(), robot.dof)
@@ -95,13 +126,16 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
                   for e in exc.errors()]
         return JSONResponse({"detail": describe_validation_error(exc), "errors": errors}, 422)
 
-    @app.exception_handler(ValueError)
-    async def invalid_value(_: Request, exc: ValueError) -> JSONResponse:
+    @app.exception_handler(DpsoError)
+    async def invalid_value(_: Request, exc: DpsoError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, 422)
 
     app.include_router(rest.router)
-    app.include_router(teleop_ws.router)
-    app.include_router(viser_proxy.router)
+    pages = DOC_PAGES
+    if not settings.api_only:
+        app.include_router(teleop_ws.router)
+        app.include_router(viser_proxy.router)
+        pages = {**TELEOP_PAGES, **DOC_PAGES}
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     redoc = (DOCS_ASSETS / "redoc.standalone.js").read_text().replace(REDOC_CDN_LOGO, "/static/favicon.svg")
 
@@ -110,7 +144,7 @@ def create_app(robot: Robot, operator_token: str, workers: int = 2,
         return Response(redoc, media_type="text/javascript")
 
     app.mount("/static-docs", StaticFiles(directory=DOCS_ASSETS), name="static-docs")
-    for path, page in PAGES.items():
+    for path, page in pages.items():
         app.add_api_route(path, _page(STATIC / page), include_in_schema=False)
 
     return app

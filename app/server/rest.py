@@ -8,6 +8,7 @@ import asyncio
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request
@@ -15,11 +16,14 @@ from fastapi.responses import PlainTextResponse
 from prometheus_client import CONTENT_TYPE_LATEST
 
 from app import ik
+from app.config import Settings
+from app.errors import DpsoError
 from app.pose import pose_dict
-from app.robot import RobotError
-from app.server.pool import SHUTDOWN, PoolFull
+from app.robot import Robot
+from app.server.metrics import Metrics
+from app.server.pool import SHUTDOWN, PoolFull, SolverPool
 from app.server.schemas import MAX_BATCH, BatchRequest, BatchResponse, FKRequest, SolveRequest, SolveResponse
-from app.server.station import Station
+from app.teleop.workspace import Workspace
 
 BATCH_TIME_CAP = 30.0  # s a /solve/batch request may take in all, its wait for a thread included
 POLL_INTERVAL = 0.1  # s between checks that the client is still connected
@@ -31,11 +35,24 @@ ERRORS = {413: {"description": "Body over 1 MiB"},
                                "Retry-After seconds"}}
 
 
-def station(request: Request) -> Station:
-    return request.app.state.station
+@dataclass
+class Api:
+    """What the REST routes need; the same in a station and in an `--api-only` replica, which
+    holds nothing else (no teleop session, no viser), so replicas are interchangeable."""
+
+    robot: Robot
+    settings: Settings
+    workspace: Workspace
+    pool: SolverPool
+    metrics: Metrics
+    started: float = field(default_factory=time.monotonic)
 
 
-def _solve(st: Station, req: SolveRequest, cancel: ik.Cancel,
+def api(request: Request) -> Api:
+    return request.app.state.api
+
+
+def _solve(st: Api, req: SolveRequest, cancel: ik.Cancel,
            seed_joints: list[float] | None = None) -> dict:
     result = ik.solve(st.robot, req.target(), req.method, req.options(seed_joints, cancel))
     st.metrics.solve_seconds.labels(method=req.method, source="rest").observe(
@@ -47,7 +64,7 @@ def _solve(st: Station, req: SolveRequest, cancel: ik.Cancel,
     return result.as_dict()
 
 
-def _solve_batch(st: Station, batch: BatchRequest, cancel: ik.Cancel) -> dict:
+def _solve_batch(st: Api, batch: BatchRequest, cancel: ik.Cancel) -> dict:
     start = time.perf_counter()
     results: list[dict] = []
     for i, req in enumerate(batch.targets):
@@ -56,8 +73,8 @@ def _solve_batch(st: Station, batch: BatchRequest, cancel: ik.Cancel) -> dict:
         seed = results[-1]["joints"] if batch.chain and results else None
         try:
             results.append(_solve(st, req, cancel, seed))
-        except ValueError as exc:
-            raise ValueError(f"targets[{i}]: {exc}") from exc
+        except DpsoError as exc:
+            raise DpsoError(f"targets[{i}]: {exc}") from exc
     answer = {"results": results, "reached": sum(r["reached"] for r in results),
               "solve_time_ms": 1000 * (time.perf_counter() - start), "complete": not cancel.is_set()}
     if cancel.is_set():
@@ -75,7 +92,7 @@ async def _in_pool(request: Request, fn: Callable[..., dict], *args: object, bat
     stopped early (its answer may be cut short) and any request still open at shutdown answer
     503 with Retry-After.
     """
-    st = station(request)
+    st = api(request)
     cancel = ik.Cancel()
     try:
         future = st.pool.submit(fn, st, *args, cancel, cancel=cancel, batch=batch)
@@ -131,20 +148,17 @@ async def solve_batch(batch: BatchRequest, request: Request) -> dict:
 
 @router.post("/fk", tags=["kinematics"], responses=ERRORS, summary="Forward kinematics")
 async def fk(req: FKRequest, request: Request) -> dict:
-    robot = station(request).robot
-    try:
-        q = robot.check_joints(req.joints, "joints", within_limits=False)
-    except RobotError as exc:
-        raise ValueError(str(exc)) from exc
+    robot = api(request).robot
+    q = robot.check_joints(req.joints, "joints", within_limits=False)
     inside = bool(((q >= robot.lower) & (q <= robot.upper)).all())
     return {"joints": q.tolist(), "pose": pose_dict(robot.fk(q)), "within_limits": inside}
 
 
 @router.get("/robot", tags=["kinematics"], summary="The robot model and its conventions")
 async def robot(request: Request) -> dict:
-    st = station(request)
+    st = api(request)
     return {**st.robot.as_dict(), "dof": st.robot.dof,
-            "workspace": st.session.workspace.as_dict(),
+            "workspace": st.workspace.as_dict(),
             "conventions": {
                 "dh": "standard (distal): T_i = Rz(theta) Tz(d) Tx(a) Rx(alpha)",
                 "joint_variable": "adds sign*q to d (prismatic) or theta (revolute); "
@@ -155,17 +169,28 @@ async def robot(request: Request) -> dict:
                 "orientation_error": "geodesic angle of R_target^T R_actual (rad)",
                 "position_error": "Euclidean distance (m)"},
             "methods": sorted(ik.METHODS), "max_batch": MAX_BATCH,
-            "pad_mapping": st.session.config.mapping.as_dict()}
+            "pad_mapping": st.settings.teleop_config().mapping.as_dict()}
+
+
+@router.get("/settings", tags=["ops"], summary="The effective settings, tokens masked")
+async def settings(request: Request) -> dict:
+    """Defaults, the TOML file, DPSO_ variables and flags, merged as this process runs them."""
+    return api(request).settings.public()
 
 
 @router.get("/healthz", tags=["ops"])
 async def healthz(request: Request) -> dict:
-    st = station(request)
-    return {"status": "ok", "uptime_s": round(time.monotonic() - st.started, 3),
-            "viser_port": st.viser_port, "operator": st.session.operator,
-            "clients": len(st.hub.clients), "solver_queue": st.pool.pending}
+    """Liveness; a station adds its teleop side, an api-only replica has none."""
+    st = api(request)
+    body = {"status": "ok", "role": "api" if st.settings.api_only else "station",
+            "uptime_s": round(time.monotonic() - st.started, 3), "solver_queue": st.pool.pending}
+    station = getattr(request.app.state, "station", None)
+    if station is not None:
+        body |= {"viser_port": station.viser_port, "operator": station.session.operator,
+                 "clients": len(station.hub.clients)}
+    return body
 
 
 @router.get("/metrics", tags=["ops"], response_class=PlainTextResponse)
 async def metrics(request: Request) -> PlainTextResponse:
-    return PlainTextResponse(station(request).metrics.render(), media_type=CONTENT_TYPE_LATEST)
+    return PlainTextResponse(api(request).metrics.render(), media_type=CONTENT_TYPE_LATEST)
