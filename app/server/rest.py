@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request
-from fastapi.responses import PlainTextResponse
+from fastapi.responses import PlainTextResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST
 
-from app import ik
+from app import ik, urdf
 from app.config import Settings
 from app.errors import DpsoError
 from app.pose import pose_dict
@@ -170,6 +170,14 @@ async def robot(request: Request) -> dict:
                 "position_error": "Euclidean distance (m)"},
             "methods": sorted(ik.METHODS), "max_batch": MAX_BATCH,
             "pad_mapping": st.settings.teleop_config().mapping.as_dict()}
+
+
+@router.get("/robot.urdf", tags=["kinematics"], summary="The robot as URDF",
+            response_class=Response, responses={200: {"content": {"application/xml": {}}}})
+async def robot_urdf(request: Request) -> Response:
+    """Generated from the DH model this process runs (app/urdf.py): the API's joint order, the
+    model's limits and velocities; its FK equals /fk's."""
+    return Response(urdf.robot_urdf(api(request).robot), media_type="application/xml")
 
 
 @router.get("/settings", tags=["ops"], summary="The effective settings, tokens masked")

@@ -1,0 +1,77 @@
+"""The URDF (app/urdf.py) loaded by yourdfpy, the library viser's ViserUrdf builds on: its FK at
+random joints equals the independent oracle's, for the paper's arm and for a loaded arm with
+offsets and an upward prismatic joint; served at /robot.urdf and printed by `urdf`."""
+
+import io
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yourdfpy
+from fastapi.testclient import TestClient
+from live_server import station_settings
+from oracle import oracle_fk
+
+from app.robot import Robot, paper_robot
+from app.server.app import create_app
+from app.urdf import BASE_LINK, TOOL_LINK, robot_urdf
+
+# Not the paper's: theta offsets, a prismatic joint that is not flipped and sits mid-chain.
+OTHER = Robot.from_dict({"name": "offset-arm", "home": [0.1, 0.5, 0.2, 0.0, 0.3], "joints": [
+    {"name": "turn", "kind": "revolute", "theta": 0.4, "d": 0.3, "a": 0.1, "alpha": -1.2,
+     "lower": -3.0, "upper": 3.0, "max_velocity": 0.7},
+    {"name": "lift", "kind": "revolute", "theta": -0.2, "d": 0.0, "a": 0.5, "alpha": 0.0,
+     "lower": -2.0, "upper": 2.0},
+    {"name": "slide", "kind": "prismatic", "theta": 0.9, "d": 0.05, "a": 0.0, "alpha": 1.1,
+     "lower": -0.5, "upper": 0.6, "max_velocity": 0.2},
+    {"name": "twist", "kind": "revolute", "theta": 0.0, "d": 0.2, "a": 0.0, "alpha": 0.7,
+     "lower": -1.5, "upper": 1.5, "flip": True},
+    {"name": "end", "kind": "revolute", "theta": 1.3, "d": 0.1, "a": 0.05, "alpha": 0.0,
+     "lower": -1.0, "upper": 1.0}]})
+
+
+def load(robot):
+    return yourdfpy.URDF.load(io.StringIO(robot_urdf(robot)))
+
+
+@pytest.mark.parametrize("robot", [paper_robot(), OTHER], ids=lambda r: r.name)
+def test_fk_of_the_urdf_equals_the_model(robot, rng):
+    urdf = load(robot)
+    assert urdf.actuated_joint_names == [j.name for j in robot.joints]
+    for q in robot.random_joints(rng, 50):
+        urdf.update_cfg(q)
+        assert np.allclose(urdf.get_transform(TOOL_LINK, BASE_LINK), oracle_fk(robot, q),
+                           atol=1e-12)
+
+
+def test_limits_velocities_and_the_downward_mast(robot):
+    urdf = load(robot)
+    for model, joint in zip(robot.joints, (urdf.joint_map[j.name] for j in robot.joints),
+                            strict=True):
+        assert joint.type == model.kind
+        assert (joint.limit.lower, joint.limit.upper) == (model.lower, model.upper)
+        assert joint.limit.velocity == model.max_velocity
+    q = np.array(robot.home)
+    urdf.update_cfg(q)
+    low = urdf.get_transform(f"{robot.joints[0].name}_link", BASE_LINK)[2, 3]
+    q[0] += 1.0
+    urdf.update_cfg(q)
+    assert urdf.get_transform(f"{robot.joints[0].name}_link", BASE_LINK)[2, 3] == \
+        pytest.approx(low - 1.0)  # a longer mast is lower
+    assert math.isclose(low, -robot.home[0])
+
+
+def test_served_for_the_loaded_robot_and_printed_by_the_cli(tmp_path):
+    with TestClient(create_app(OTHER, station_settings(api_only=True))) as client:
+        r = client.get("/robot.urdf")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("application/xml")
+    assert r.text == robot_urdf(OTHER)
+    robot_file = tmp_path / "arm.json"
+    robot_file.write_text(json.dumps(OTHER.as_dict()))
+    out = subprocess.run([sys.executable, "-m", "app", "urdf", "--robot", str(robot_file)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == robot_urdf(OTHER).strip()
