@@ -1,12 +1,13 @@
-"""A small synchronous teleop client for the tests: hello, samples, commands, states."""
+"""The tests' teleop pad: `app.client.TeleopClient` with the messages as the JSON objects that
+came over the wire (the tests check the wire form), and the state of each sample awaited."""
 
 from __future__ import annotations
 
-import json
 import time
 
 from live_server import TOKEN
-from websockets.sync.client import connect
+
+from app.client import TeleopClient
 
 __all__ = ["DEADMAN", "ESTOP", "FASTER", "HOME", "PERIOD", "TOKEN", "Pad", "operator_pad"]
 
@@ -18,13 +19,21 @@ class Pad:
     """A teleop client: hello, then gamepad samples answered by state messages."""
 
     def __init__(self, server, role="operator", token=TOKEN, url=None, **connect_args):
-        self.ws = connect(url or server.ws_url + "/ws/teleop", open_timeout=10, **connect_args)
-        self.ws.send(json.dumps({"type": "hello", "role": role, "token": token}))
-        self.first = self.recv()
-        self.seq = 0
+        self.client = TeleopClient(url or server.url, role, token, **connect_args)
+        self.ws = self.client.ws
+        self.first = self.client.first.model_dump(mode="json")
+
+    @property
+    def seq(self) -> int:
+        """The seq of the last sample sent (set it to send out-of-order samples)."""
+        return self.client.seq
+
+    @seq.setter
+    def seq(self, value: int) -> None:
+        self.client.seq = value
 
     def recv(self, timeout=5.0):
-        return json.loads(self.ws.recv(timeout=timeout))
+        return self.client.recv_json(timeout)
 
     def recv_until(self, predicate, timeout=5.0):
         deadline = time.monotonic() + timeout
@@ -34,13 +43,9 @@ class Pad:
                 return msg
 
     def sample(self, axes=(0, 0, 0, 0), buttons=(), pad=0, wait=True):
-        self.seq += 1
-        pressed = [{"pressed": i in buttons, "value": float(i in buttons)} for i in range(17)]
-        self.ws.send(json.dumps({"type": "gamepad", "seq": self.seq, "axes": list(axes),
-                                 "buttons": pressed, "pad": pad, "t": time.time() * 1000}))
+        seq = self.client.send_sample(axes, buttons, pad)
         if not wait or pad == 1:
             return None
-        seq = self.seq
         return self.recv_until(lambda m: m["type"] == "state" and m["seq"] == seq)
 
     def drive(self, n, axes=(0, 0, 0, 0), buttons=(DEADMAN,)):
@@ -51,10 +56,10 @@ class Pad:
         return states
 
     def command(self, action, **extra):
-        self.ws.send(json.dumps({"type": "command", "action": action, **extra}))
+        self.client.command(action, **extra)
 
     def close(self):
-        self.ws.close()
+        self.client.close()
 
 
 def operator_pad(server, **kwargs) -> Pad:

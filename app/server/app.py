@@ -21,9 +21,10 @@ from starlette.exceptions import HTTPException
 from app import ik
 from app.config import Settings, SettingsError
 from app.errors import DpsoError
+from app.recording import Recorder
 from app.robot import Robot
 from app.scene import ArmScene
-from app.server import guards, rest, teleop_ws, viser_proxy
+from app.server import audit, guards, rest, teleop_ws, viser_proxy
 from app.server.access import OriginPolicy
 from app.server.hub import Hub
 from app.server.metrics import Metrics
@@ -96,10 +97,13 @@ def create_app(robot: Robot, settings: Settings, access: Access | None = None) -
         ws = session.workspace
         scene = ArmScene(server, robot, ws.radius, (ws.z_min, ws.z_max))
         app.state.api = Api(robot, settings, ws, pool, metrics)
+        recordings = settings.recordings_dir
         st = Station(robot=robot, access=access, session=session, pool=pool,
                      metrics=metrics, hub=Hub(), viser_server=server, scene=scene,
                      loop=asyncio.get_running_loop(), persister=persister,
-                     startup_problem=problem)
+                     startup_problem=problem,
+                     recorder=None if recordings is None else
+                     Recorder(recordings, robot, settings.recording))
         app.state.station = st
         try:
             yield
@@ -134,6 +138,7 @@ def create_app(robot: Robot, settings: Settings, access: Access | None = None) -
     pages = DOC_PAGES
     if not settings.api_only:
         app.include_router(teleop_ws.router)
+        app.include_router(audit.router)
         app.include_router(viser_proxy.router)
         pages = {**TELEOP_PAGES, **DOC_PAGES}
     app.mount("/static", StaticFiles(directory=STATIC), name="static")

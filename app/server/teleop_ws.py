@@ -26,6 +26,7 @@ import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
+from app.recording import COMMAND, ERROR, SAMPLE, CommandRecord, ControlEvent, ErrorRecord, SampleRecord
 from app.server import protocol
 from app.server.access import SOCKET_FAILURES
 from app.server.hub import OBSERVER_RATE, Client
@@ -51,6 +52,13 @@ class Closing(Exception):
 
 
 _error = protocol.error
+
+
+def _fail(st: Station, client: Client, code: ErrorCode, message: str) -> str:
+    """An error for `client`, recorded in the open session."""
+    st.record(ERROR, ErrorRecord.model_construct(
+        client=client.id, error=protocol.ErrorMessage.model_construct(code=code, message=message)))
+    return _error(code, message)
 
 
 def _welcome(st: Station, client_id: str, role: str, session: TeleopSession) -> str:
@@ -94,14 +102,18 @@ async def teleop(websocket: WebSocket) -> None:
         if await _handshake(st, client):
             await _serve(st, client)
     except Closing as exc:
-        await client.close(_error(exc.code, str(exc)), POLICY_VIOLATION)
+        await client.close(_fail(st, client, exc.code, str(exc)), POLICY_VIOLATION)
     except WebSocketDisconnect:
         pass
     finally:
         st.hub.leave(client)
         if client.role == "operator":
+            def disconnect(session: TeleopSession) -> None:
+                if session.release(client.id):
+                    st.control_changed(ControlEvent(event="disconnect", client=client.id,
+                                                    address=client.address))
             with contextlib.suppress(RuntimeError):  # the control loop stopped: shutting down
-                await st.run(lambda s: s.release(client.id), publish=True)
+                await st.run(disconnect, publish=True)
         _count_clients(st)
 
 
@@ -172,6 +184,8 @@ async def _claim(st: Station, client: Client, token: str | None, in_handshake: b
         outcome, other = session.claim(client.id, time.monotonic())
         hub, call = st.hub, st.loop.call_soon_threadsafe
         if outcome is Claim.HELD:
+            st.control_changed(ControlEvent(event="refused", client=client.id,
+                                            address=client.address, other=other))
             held = _error(ErrorCode.control_held,
                           f"control is held by {other}; you are an observer until they release "
                           "it, disconnect, or their link has been stale for "
@@ -182,6 +196,12 @@ async def _claim(st: Station, client: Client, token: str | None, in_handshake: b
             else:
                 call(hub.change_role, client.id, "observer", messages)
             return
+        if outcome is not Claim.ALREADY:
+            displaced = hub.clients.get(other) if other is not None else None
+            st.control_changed(ControlEvent(
+                event="claim" if in_handshake else "take", client=client.id,
+                address=client.address, other=other,
+                other_address=None if displaced is None else displaced.address))
         if outcome is Claim.DISPLACED and other is not None:
             taken = _error(ErrorCode.control_taken, f"your link was stale: {client.id} took "
                                                     "control; you are now an observer")
@@ -219,12 +239,13 @@ async def _serve(st: Station, client: Client) -> None:
         except ProtocolError as exc:
             _bad_frame(st, client, exc.code, str(exc))
         except Refused as exc:
-            client.send(_error(ErrorCode(exc.code), str(exc)))
+            client.send(_fail(st, client, ErrorCode(exc.code), str(exc)))
         except (Closing, WebSocketDisconnect):
             raise
         except Exception:  # a bug must not drop the socket, nor let a client flood the log
             _log_failure(client)
-            client.send(_error(ErrorCode.internal, "the server could not handle this message"))
+            client.send(_fail(st, client, ErrorCode.internal,
+                              "the server could not handle this message"))
 
 
 _last_failure_log = [0.0]
@@ -243,7 +264,7 @@ def _bad_frame(st: Station, client: Client, code: ErrorCode, message: str) -> No
     st.metrics.teleop_bad_frames.labels(code=str(code)).inc()
     if not client.frames.spend(time.monotonic()):
         raise Closing(ErrorCode.rate_limited, "too many bad frames: closing")
-    client.send(_error(code, message))
+    client.send(_fail(st, client, code, message))
 
 
 def _on_gamepad(st: Station, client: Client, msg: Gamepad, received: float) -> None:
@@ -253,10 +274,13 @@ def _on_gamepad(st: Station, client: Client, msg: Gamepad, received: float) -> N
                                                  "operator token first")
     st.metrics.teleop_samples.labels(outcome="received").inc()
     st.control.submit(client.id, msg.sample(), received)
+    st.record(SAMPLE, SampleRecord.model_construct(client=client.id, sample=msg))
 
 
 async def _on_command(st: Station, client: Client, msg: Command) -> None:
     action = msg.action
+    st.record(COMMAND, CommandRecord.model_construct(
+        client=client.id, address=client.address, command=msg.model_copy(update={"token": None})))
     if action == "take":
         if client.role != "operator":
             token = msg.token if msg.token is not None else client.token
@@ -273,6 +297,8 @@ async def _on_command(st: Station, client: Client, msg: Command) -> None:
         if client.role == "operator":
             def release(session: TeleopSession) -> None:
                 if session.release(client.id):
+                    st.control_changed(ControlEvent(event="release", client=client.id,
+                                                    address=client.address))
                     st.loop.call_soon_threadsafe(st.hub.change_role, client.id, "observer",
                                                  [_welcome(st, client.id, "observer", session)])
             await st.run(release, publish=True)
