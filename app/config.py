@@ -46,6 +46,9 @@ TELEOP_DOCS = {
                        "refused as a jump to another branch",
     "tolerance_position": "m: a target closer than this is `reached`",
     "tolerance_orientation": "rad: likewise for the orientation",
+    "singularity_slow": "smallest singular value below which rate mode slows down",
+    "singularity_stop": "smallest singular value at which it is slowed the most",
+    "singularity_floor": "the fraction of the commanded speed kept there, in (0, 1]",
 }
 PAD_DOCS = {
     "deadman": "button held for any motion", "estop": "button that latches the e-stop",
@@ -69,10 +72,11 @@ class SettingsError(DpsoError):
 
 
 def _model_of(cls: type, name: str, docs: dict[str, str], skip: tuple[str, ...] = ()) -> type[BaseModel]:
-    """A pydantic model with a frozen dataclass's fields and defaults, refusing unknown keys."""
+    """A pydantic model with a frozen dataclass's fields and defaults, refusing unknown keys
+    (a field added to the dataclass is a setting at once; tests/test_config.py wants its doc)."""
     hints = typing.get_type_hints(cls)
     fields: dict[str, Any] = {
-        f.name: (hints[f.name], Field(f.default, description=docs[f.name]))
+        f.name: (hints[f.name], Field(f.default, description=docs.get(f.name, "")))
         for f in dataclasses.fields(cls) if f.name not in skip}
     return create_model(name, __config__=ConfigDict(extra="forbid", frozen=True), **fields)
 
@@ -134,13 +138,17 @@ class Settings(BaseSettings):
         t, p = self.teleop, self.pad
         for key in ("stale_after", "takeover_after", "default_dt", "max_dt", "solve_budget",
                     "min_solve_budget", "max_branch_jump", "tolerance_position",
-                    "tolerance_orientation"):
+                    "tolerance_orientation", "singularity_stop", "singularity_floor"):
             if not getattr(t, key) > 0:
                 raise ValueError(f"teleop.{key} must be positive")
         if t.takeover_after <= t.stale_after:
             raise ValueError("teleop.takeover_after must be longer than teleop.stale_after")
         if t.min_solve_budget > t.solve_budget:
             raise ValueError("teleop.min_solve_budget must not exceed teleop.solve_budget")
+        if t.singularity_slow <= t.singularity_stop:
+            raise ValueError("teleop.singularity_slow must be above teleop.singularity_stop")
+        if t.singularity_floor > 1:
+            raise ValueError("teleop.singularity_floor must be at most 1")
         for names, limit in ((BUTTONS, MAX_BUTTONS), (AXES, MAX_AXES)):
             used: dict[int, str] = {}
             for key in names:

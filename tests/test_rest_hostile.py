@@ -129,7 +129,7 @@ def test_dpso_keeps_a_candidate_when_every_error_is_infinite(robot):
     """Its best used to stay None (500) when pos + ori overflowed; ik.solve now refuses such
     targets, so the solver is called directly."""
     problem = Problem(robot, Target.build([1e155, 0, 0]), SolveOptions(time_budget=0.01))
-    attempt = solve_dpso(problem, np.random.default_rng(0), time.perf_counter() + 0.01)
+    attempt = solve_dpso(problem, problem.options.random_state(), time.perf_counter() + 0.01)
     assert attempt.joints is not None and np.all(np.isfinite(attempt.joints))
 
 

@@ -183,20 +183,28 @@ class StateMessage(_Out):
     sample_rate: float = Field(description="Position-pad samples/s over the last second.")
     client_time: float | None = Field(description="`t` of the newest sample, echoed back.")
     server_ms: float | None = Field(description="Receipt of the newest sample -> this state.")
+    manipulability: float = Field(description="sqrt(det(J J^T)) at `joints`: 0 at a singularity.")
+    min_singular_value: float = Field(description="The Jacobian's smallest singular value at "
+                                                  "`joints` (rate mode slows down below 0.08).")
 
     @classmethod
     def of(cls, state: TeleopState, server_ms: float | None) -> StateMessage:
-        """From the session's typed record (trusted: built without re-validation)."""
-        return cls.model_construct(
-            seq=state.seq, joints=state.joints.tolist(),
-            target=PoseOut.model_construct(**state.target.as_dict()),
-            pose=PoseOut.model_construct(**pose_dict(state.pose)), reached=state.reached,
-            position_error=state.position_error, orientation_error=state.orientation_error,
-            solve_time_ms=state.solve_time_ms, status=state.status, message=state.message,
-            mode=state.mode, speed=state.speed, deadman=state.deadman, estop=state.estop,
-            estop_reason=state.estop_reason, needs_rearm=state.needs_rearm,
-            operator=state.operator, sample_rate=state.sample_rate,
-            client_time=state.client_time, server_ms=server_ms)
+        """From the session's typed record (validating a dict is faster than constructing)."""
+        return cls.model_validate(state_fields(state, server_ms))
+
+
+def state_fields(state: TeleopState, server_ms: float | None) -> dict:
+    """A state's fields as plain JSON values (what `StateMessage` validates; the scene reads it)."""
+    return {
+        "seq": state.seq, "joints": state.joints.tolist(), "target": state.target.as_dict(),
+        "pose": pose_dict(state.pose), "reached": state.reached,
+        "position_error": state.position_error, "orientation_error": state.orientation_error,
+        "solve_time_ms": state.solve_time_ms, "status": state.status, "message": state.message,
+        "mode": state.mode, "speed": state.speed, "deadman": state.deadman, "estop": state.estop,
+        "estop_reason": state.estop_reason, "needs_rearm": state.needs_rearm,
+        "operator": state.operator, "sample_rate": state.sample_rate,
+        "client_time": state.client_time, "server_ms": server_ms,
+        "manipulability": state.manipulability, "min_singular_value": state.min_singular_value}
 
 
 class StatusInfo(_Out):

@@ -65,10 +65,10 @@ class Station:
     def publish(self, state: TeleopState, received: float | None) -> None:
         """On the control thread: serialise once, fan out on the event loop, draw the scene."""
         server_ms = None if received is None else 1000 * (time.perf_counter() - received)
-        message = protocol.StateMessage.of(state, server_ms)
-        text = message.model_dump_json()
+        fields = protocol.state_fields(state, server_ms)
+        text = protocol.StateMessage.model_validate(fields).model_dump_json()
         self.loop.call_soon_threadsafe(self.hub.publish_state, text)
-        self.scene_feed.offer(message.model_dump(), state.moving)
+        self.scene_feed.offer(fields, state.moving)
         if self.recorder is not None:
             if state.estop_reason != self._estop_reason:
                 latched = state.estop_reason is not None

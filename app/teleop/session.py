@@ -49,6 +49,14 @@ class TeleopConfig:
     max_branch_jump: float = 0.25
     tolerance_position: float = 1e-4
     tolerance_orientation: float = 1e-3
+    # Singularity slow-down (rate mode, MoveIt Servo's idea): while a step would bring the
+    # Jacobian's smallest singular value further down, below `singularity_slow` the commanded
+    # speed is scaled linearly down to `singularity_floor` of itself at `singularity_stop`, and
+    # held there, so the arm creeps through the singular surface instead of lunging (the joint
+    # speed limits then slow it more). A step away from the singularity is never scaled.
+    singularity_slow: float = 0.08
+    singularity_stop: float = 0.02
+    singularity_floor: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -74,6 +82,8 @@ class TeleopState:
     operator: str | None
     sample_rate: float
     client_time: float | None
+    manipulability: float  # at `joints`: 0 at a singularity
+    min_singular_value: float
 
     @property
     def moving(self) -> bool:
@@ -88,6 +98,7 @@ class TeleopSession:
         self.robot = robot
         self.config = c = config or TeleopConfig()
         self.workspace = Workspace.of(robot)
+        self._max_velocity = robot.max_velocity
         saved = saved or SavedState("no saved safety state; started latched", robot.home)
         self.arm = arm or SimulatedArm(robot, np.array(saved.joints))
         self.safety = Safety(c.mapping, SafetyConfig(c.stale_after, c.takeover_after),
@@ -175,6 +186,7 @@ class TeleopSession:
         T = self.robot.fk(joints)
         pos_err, ori_err = self.target.errors(T)
         status, message = s.status() or self._status
+        singularity = self.robot.singularity(joints)
         return TeleopState(
             seq=s.seq, joints=joints, target=self.target, pose=T,
             reached=pos_err <= self.config.tolerance_position
@@ -183,7 +195,8 @@ class TeleopSession:
             status=status, message=message, mode=s.mode, speed=s.speed, deadman=s.deadman,
             estop=s.latched, estop_reason=s.estop_reason, needs_rearm=s.needs_rearm,
             operator=s.operator, sample_rate=round(self._sample_rate(), 1),
-            client_time=self._client_time)
+            client_time=self._client_time, manipulability=singularity.manipulability,
+            min_singular_value=singularity.min_singular_value)
 
     def snapshot(self) -> SavedState:
         """What must survive a restart (persistence.SavedState)."""
@@ -234,22 +247,28 @@ class TeleopSession:
 
     def _move(self, cmd: Command, dt: float) -> None:
         proposed, clamped = self._propose(cmd, dt)
-        moved_target = not (np.allclose(proposed.position, self.target.position, atol=1e-12)
-                            and np.allclose(proposed.rotation, self.target.rotation, atol=1e-12))
+        moved_target = not (np.array_equal(proposed.position, self.target.position)
+                            and np.array_equal(proposed.rotation, self.target.rotation))
         status, message = "holding", ""
         if moved_target:
             joints = self.arm.measured()
             result = self._solve(proposed, joints, dt)
-            jump = float(np.max(np.abs(result.joints - joints) / self.robot.max_velocity))
+            jump = float(np.max(np.abs(result.joints - joints) / self._max_velocity))
             rate = self.safety.mode == "rate"
             if result.reached and (not rate or jump <= self.config.max_branch_jump):
                 status = "workspace_limit" if clamped else "moving"
                 message = "target held at the workspace boundary" if clamped else ""
                 if rate:
+                    proposed, result, scale = self._near_singularity(proposed, result, joints, dt)
+                    if scale < 1.0:
+                        status = "singularity"
+                        message = (f"near a singularity (smallest singular value "
+                                   f"{result.min_singular_value:.3f}): speed scaled to "
+                                   f"{100 * scale:.0f} %")
                     proposed, result, slowed = self._slow_down(proposed, result, joints, dt)
-                    if slowed:
+                    if slowed and scale == 1.0:
                         status = "joint_speed_limit"
-                        message = "slowed down to the joint speed limits (near a singularity?)"
+                        message = "slowed down to the joint speed limits"
                 self.goal, self.target = result.joints, proposed
             elif result.reached:
                 status = "unreachable"
@@ -272,12 +291,31 @@ class TeleopSession:
         self._solve_time_ms += result.solve_time_ms
         return result
 
+    def _near_singularity(self, proposed: Target, result: ik.IKResult, joints: np.ndarray,
+                          dt: float) -> tuple[Target, ik.IKResult, float]:
+        """Rate mode: a step towards a singularity inside the slow-down band is shortened (see
+        TeleopConfig); returns the step taken and the speed scale applied."""
+        c = self.config
+        after = result.min_singular_value
+        if after >= c.singularity_slow:
+            return proposed, result, 1.0
+        now = self.robot.singularity(joints).min_singular_value
+        if now >= c.singularity_slow or after >= now:
+            return proposed, result, 1.0
+        band = (now - c.singularity_stop) / (c.singularity_slow - c.singularity_stop)
+        scale = c.singularity_floor + (1.0 - c.singularity_floor) * min(max(band, 0.0), 1.0)
+        partial = self.target.toward(proposed, scale)
+        slowed = self._solve(partial, joints, dt)
+        if not slowed.reached:
+            return proposed, result, 1.0
+        return partial, slowed, scale
+
     def _slow_down(self, proposed: Target, result: ik.IKResult, joints: np.ndarray, dt: float
                    ) -> tuple[Target, ik.IKResult, bool]:
         """Rate mode: when this step would need joints faster than their limits, take only the
         fraction of the Cartesian step they allow, so the target stays on the commanded path
         and never runs ahead of the arm."""
-        limit = self.robot.max_velocity * max(dt, 1e-3)
+        limit = self._max_velocity * max(dt, 1e-3)
         ratio = float(np.max(np.abs(result.joints - joints) / limit))
         if ratio <= 1.0:
             return proposed, result, False
