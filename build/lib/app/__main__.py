@@ -1,0 +1,234 @@
+"""Command line: `python -m app serve | solve | bench | urdf | replay` (installed: `dpso-teleop`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from app.errors import DpsoError
+from app.robot import Robot, paper_robot
+
+
+class CliError(Exception):
+    """A bad argument: printed as one line on stderr, exit status 2."""
+
+
+def load_robot(path: str | None) -> Robot:
+    return paper_robot() if path is None else Robot.load(path)
+
+
+def _floats(n: int, name: str):
+    return {"nargs": n, "type": float, "metavar": name}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dpso-teleop", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    # Flags left out fall through to DPSO_ variables, then the --config file, then the defaults
+    # (app/config.py; README, Settings).
+    serve = sub.add_parser("serve", help="run the teleoperation station (REST, websocket, viser)")
+    serve.add_argument("--config", metavar="FILE", help="TOML settings file")
+    serve.add_argument("--host", help="default 127.0.0.1")
+    serve.add_argument("--port", type=int, help="default 8000")
+    serve.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
+    serve.add_argument("--operator-token", help="operator token (default: $DPSO_OPERATOR_TOKEN "
+                                                "or a generated one, printed at start)")
+    serve.add_argument("--workers", type=int, help="solver threads (default 2)")
+    serve.add_argument("--state-dir",
+                       help="where the safety state (e-stop, joints, mode) survives restarts and "
+                            "operator sessions are recorded (default: ./dpso-state)")
+    serve.add_argument("--observer-token", help="require this token from observers (default: "
+                                                "$DPSO_OBSERVER_TOKEN, or none)")
+    serve.add_argument("--allowed-origin", action="append", dest="allowed_origins",
+                       metavar="ORIGIN", help="a browser origin allowed besides the station's "
+                                              "own, e.g. https://control-room.example (repeatable)")
+    serve.add_argument("--max-clients", type=int,
+                       help="teleop websocket connections at most (default 256)")
+    serve.add_argument("--api-only", action="store_true", default=None,
+                       help="REST IK only: no teleop session, no viser; stateless, for replicas")
+
+    urdf = sub.add_parser("urdf", help="print the arm's URDF (generated from its DH model)")
+    urdf.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
+    urdf.add_argument("--out", help="write it to this file instead of stdout")
+
+    replay = sub.add_parser("replay", help="play a recorded operator session in a 3D scene")
+    replay.add_argument("file", help="an MCAP recording (GET /recordings/{id})")
+    replay.add_argument("--host", default="127.0.0.1")
+    replay.add_argument("--port", type=int, default=8080, help="viser's port (default 8080)")
+    replay.add_argument("--robot", help="robot JSON file (default: the one in the recording)")
+
+    solve = sub.add_parser("solve", help="solve one target, or a JSON-lines batch")
+    solve.add_argument("--position", **_floats(3, "X"))
+    orient = solve.add_mutually_exclusive_group()
+    orient.add_argument("--rpy", **_floats(3, "A"))
+    orient.add_argument("--quaternion", **_floats(4, "Q"))
+    solve.add_argument("--method", default="dpso")
+    solve.add_argument("--seed-joints", nargs="+", type=float, metavar="Q",
+                       help="warm start: one value per joint of the robot")
+    solve.add_argument("--random-seed", type=int)
+    solve.add_argument("--tolerance", **_floats(2, "TOL"), help="position (m) orientation (rad)")
+    solve.add_argument("--time-budget", type=float)
+    solve.add_argument("--batch", help="JSON lines file of targets ('-' for stdin), solved over "
+                                        "all cores; one JSON result per line, in order")
+    solve.add_argument("--workers", type=int, help="threads for --batch (default: every core)")
+    solve.add_argument("--json", action="store_true", help="print the result as JSON")
+    solve.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
+
+    bench = sub.add_parser("bench", help="benchmarks: paper tables, TRAC-IK protocol, teleop")
+    bench.add_argument("suite", nargs="?", default="ik", choices=("ik", "teleop", "load", "faults"))
+    bench.add_argument("--quick", action="store_true", help="small run, under a minute")
+    bench.add_argument("--out", default="bench-out", help="directory for the report and plots")
+    bench.add_argument("--targets", type=int, help="random targets for the TRAC-IK protocol")
+    bench.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
+    return parser
+
+
+def _request_from_args(args: argparse.Namespace) -> dict:
+    if args.position is None:
+        raise CliError("--position X Y Z is required (or --batch FILE)")
+    req: dict = {"position": args.position, "method": args.method}
+    for key in ("rpy", "quaternion", "seed_joints", "random_seed", "time_budget"):
+        if getattr(args, key) is not None:
+            req[key] = getattr(args, key)
+    if args.tolerance is not None:
+        req["tolerance"] = {"position": args.tolerance[0], "orientation": args.tolerance[1]}
+    return req
+
+
+def _parse(robot: Robot, request: object) -> tuple:
+    """Validate one request as REST does: (target, method, options); raises ValueError naming
+    the problem (including seed_joints of the wrong length for this robot)."""
+    from pydantic import ValidationError
+
+    from app.server.schemas import SolveRequest, describe_validation_error
+
+    try:
+        req = SolveRequest.model_validate(request)
+    except ValidationError as exc:
+        raise ValueError(describe_validation_error(exc)) from exc
+    opts = req.options()
+    if opts.seed_joints is not None:
+        robot.check_joints(opts.seed_joints, "seed_joints")
+    return req.target(), req.method, opts
+
+
+def _solve_one(robot: Robot, request: object) -> dict:
+    from app import ik
+
+    return ik.solve(robot, *_parse(robot, request)).as_dict()
+
+
+def run_solve(args: argparse.Namespace) -> int:
+    robot = load_robot(args.robot)
+    if args.batch is not None:
+        stream = sys.stdin if args.batch == "-" else _open(args.batch)
+        with stream:
+            for row in _solve_batch(robot, stream.readlines(), args.workers):
+                print(json.dumps(row))
+        return 0
+    try:
+        result = _solve_one(robot, _request_from_args(args))
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    if args.json:
+        print(json.dumps(result))
+    else:
+        status = "reached" if result["reached"] else "NOT reached"
+        print(f"{status} by {result['method']} in {result['solve_time_ms']:.3f} ms: "
+              f"joints {[round(v, 6) for v in result['joints']]}, position error "
+              f"{result['position_error']:.3g} m, orientation error "
+              f"{result['orientation_error']:.3g} rad")
+    return 0 if result["reached"] else 1
+
+
+def _solve_batch(robot: Robot, lines: list[str], workers: int | None) -> list[dict]:
+    """One output row per non-empty line, in order: the result, or an error naming the line.
+    The valid lines are solved together by ik.solve_many, spread over the cores."""
+    from app import ik
+
+    rows: list[dict] = []
+    jobs: list[tuple[int, tuple]] = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            jobs.append((len(rows), _parse(robot, json.loads(line))))
+            rows.append({})
+        except json.JSONDecodeError as exc:
+            rows.append({"error": f"line {number}: not JSON ({exc.msg})"})
+        except ValueError as exc:
+            rows.append({"error": f"line {number}: {exc}"})
+    if jobs:
+        targets, methods, opts = zip(*(job for _, job in jobs), strict=True)
+        results = ik.solve_many(robot, targets, methods, opts, workers=workers)
+        for (index, _), result in zip(jobs, results, strict=True):
+            rows[index] = result.as_dict()
+    return rows
+
+
+def _open(path: str):
+    try:
+        return Path(path).open()
+    except OSError as exc:
+        raise CliError(f"cannot read {path}: {exc.strerror}") from exc
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    from app.config import Settings
+    from app.server.run import serve
+
+    flags = {key: getattr(args, key) for key in (
+        "host", "port", "robot", "operator_token", "workers", "state_dir", "observer_token",
+        "allowed_origins", "max_clients", "api_only")}
+    settings = Settings.load(args.config, **flags)
+    return serve(settings, load_robot(None if settings.robot is None else str(settings.robot)))
+
+
+def run_urdf(args: argparse.Namespace) -> int:
+    from app.urdf import robot_urdf
+
+    text = robot_urdf(load_robot(args.robot))
+    if args.out is None:
+        print(text)
+    else:
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from app.recording import replay
+
+    return replay(args.file, args.host, args.port, None if args.robot is None else
+                  load_robot(args.robot))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "urdf":
+            return run_urdf(args)
+        if args.command == "replay":
+            return run_replay(args)
+        if args.command == "solve":
+            return run_solve(args)
+        if args.command == "bench" and args.suite == "faults":
+            from app.bench_faults import run_fault_bench
+
+            return run_fault_bench(args, load_robot(args.robot))
+        if args.command == "bench":
+            from app.bench import run_bench
+
+            return run_bench(args, load_robot(args.robot))
+        return run_serve(args)
+    except (CliError, DpsoError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

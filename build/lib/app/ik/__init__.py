@@ -1,0 +1,148 @@
+"""The IK solvers behind one interface: solve(robot, target, method, options) -> IKResult, and
+solve_many for batches spread over every core."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+from functools import cache
+
+import numpy as np
+
+from app import dh_kernels
+from app.ik.base import MAX_POSITION, Attempt, Cancel, IKResult, Problem, SolveError, SolveOptions
+from app.ik.dpso import solve_dpso
+from app.ik.dpso_paper import solve_dpso_paper
+from app.ik.jacobian import solve_jacobian
+from app.ik.pso import solve_pso
+from app.pose import Target
+from app.robot import Joint, Robot, RobotError
+
+# A method takes the problem, the solve's generator state (SolveOptions.random_state: drawn from
+# inside the kernels) and the deadline (a perf_counter time), and returns its attempt.
+Method = Callable[[Problem, np.ndarray, float], Attempt]
+
+METHODS: dict[str, Method] = {
+    "dpso": solve_dpso,
+    "dpso-paper": solve_dpso_paper,
+    "pso": solve_pso,
+    "jacobian": solve_jacobian,
+}
+DEFAULT_METHOD = "dpso"
+DEFAULT_OPTIONS = SolveOptions()
+NO_SEED = np.empty(0)
+
+__all__ = ["DEFAULT_METHOD", "METHODS", "Cancel", "IKResult", "SolveError", "SolveOptions", "solve",
+           "solve_many", "warm_up"]
+
+
+def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
+          options: SolveOptions | None = None) -> IKResult:
+    """Solve IK with `method`; the result's errors are recomputed from FK of its joints.
+
+    solve_time_ms covers the whole call (what a caller pays), not only the method.
+    """
+    warm_up()
+    start = time.perf_counter()
+    options = options or DEFAULT_OPTIONS
+    run = METHODS.get(method)
+    if run is None:
+        raise SolveError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
+    if not np.all(np.abs(target.position) <= MAX_POSITION):
+        raise SolveError(f"position must be within +-{MAX_POSITION:g} m per coordinate")
+    seed = None
+    if options.seed_joints is not None:
+        try:
+            seed = robot.check_joints(options.seed_joints, "seed_joints")  # a private copy
+        except RobotError as exc:
+            raise SolveError(str(exc)) from exc
+    return _run(Problem(robot, target, options, seed), method, run, start)
+
+
+def _run(problem: Problem, method: str, run: Method, start: float) -> IKResult:
+    options = problem.options
+    attempt = run(problem, options.random_state(), start + options.time_budget)
+    joints = _finite_joints(attempt.joints, problem)
+    pos, ori = dh_kernels.finish(joints, NO_SEED if problem.seed is None else problem.seed,
+                                 problem.robot.model, problem.goal, problem.orient)
+    return IKResult(problem.robot, joints, problem.within(pos, ori), pos, ori, attempt.iterations,
+                    attempt.evaluations, (time.perf_counter() - start) * 1000.0, method,
+                    attempt.branch, attempt.history)
+
+
+def _finite_joints(joints: np.ndarray | None, problem: Problem) -> np.ndarray:
+    """The method's joints, or if it gave none or non-finite ones (eq. 8 diverging at a
+    singularity) the seed, else the middle of every joint range: the caller always gets joints
+    it can command (`finish` clips them to the limits), and `reached` is judged on them."""
+    for q in (joints, problem.seed):
+        if q is not None and np.all(np.isfinite(q)):
+            return q
+    robot = problem.robot
+    return 0.5 * (robot.lower + robot.upper)
+
+
+def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[str] = DEFAULT_METHOD,
+               options: SolveOptions | Sequence[SolveOptions] | None = None, *,
+               workers: int | None = None, chain: bool = False) -> list[IKResult]:
+    """Solve every target (method and options: one for all, or one per target), in order.
+
+    Independent targets are spread over `workers` threads (default: every core): the compiled
+    kernels release the GIL, so the threads really solve in parallel. With chain=True the
+    targets are one trajectory, each warm-started from the previous answer (continuous joints),
+    which is sequential by nature and runs on the calling thread.
+    """
+    n = len(targets)
+    methods = [method] * n if isinstance(method, str) else list(method)
+    opts = [options or DEFAULT_OPTIONS] * n if options is None or isinstance(options, SolveOptions) \
+        else list(options)
+    if not len(methods) == len(opts) == n:
+        raise SolveError(f"{n} targets need as many methods and options, got {len(methods)} "
+                         f"and {len(opts)}")
+    results: list[IKResult | None] = [None] * n
+    if chain:
+        for i in range(n):
+            o = opts[i] if i == 0 else replace(opts[i], seed_joints=results[i - 1].joints)
+            results[i] = solve(robot, targets[i], methods[i], o)
+        return results  # type: ignore[return-value]
+    indices = itertools.count()  # shared: each worker takes the next target (balances the load)
+
+    def work() -> None:
+        for i in iter(lambda: next(indices), None):
+            if i >= n:
+                return
+            results[i] = solve(robot, targets[i], methods[i], opts[i])
+
+    helpers = max(1, min(workers or os.cpu_count() or 1, n)) - 1
+    futures = [_pool(helpers).submit(work) for _ in range(helpers)]
+    work()
+    for future in futures:
+        future.result()  # re-raises a worker's exception here
+    return results  # type: ignore[return-value]
+
+
+@cache
+def _pool(size: int) -> ThreadPoolExecutor:
+    """Threads kept for solve_many (starting threads per batch cost more than small batches)."""
+    return ThreadPoolExecutor(max_workers=max(size, 1), thread_name_prefix="solve-many")
+
+
+@cache
+def warm_up() -> None:
+    """Load (or, on a fresh checkout, compile) every kernel now, so that no solve's clock pays
+    for it: one solve of each method on a two-joint arm, cold, warm and position only, with
+    exactly the argument types real solves use (numba compiles one version per type)."""
+    arm = Robot("warm-up", (Joint("p", "prismatic", 0.0, 0.0, 0.0, 0.5, 0.0, 1.0, flip=True),
+                            Joint("r", "revolute", 0.0, 0.0, 1.0, 0.0, -3.0, 3.0)))
+    q = np.array(arm.home)
+    T = arm.fk(q)
+    options = SolveOptions(time_budget=0.01, random_seed=0)
+    for target in (Target.of_pose(T), Target(T[:3, 3].copy())):
+        for method, run in METHODS.items():
+            for seed in (None, q.copy()):
+                _run(Problem(arm, target, options, seed), method, run, time.perf_counter())
+    arm.singularity(q)
+    arm.jacobian(q)

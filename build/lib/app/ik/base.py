@@ -1,0 +1,210 @@
+"""What every solver shares: the options it accepts and the result record it returns."""
+
+from __future__ import annotations
+
+import math
+import random
+import threading
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from app.errors import DpsoError
+from app.pose import Target, pose_dict
+from app.robot import Robot, Singularity
+
+PAPER_TOLERANCE_POSITION = 0.005  # E_p, m
+PAPER_TOLERANCE_ORIENTATION = 0.008  # E_o, rad
+PAPER_TIME_ALLOWANCE = 0.25  # t_allow, s
+# The bounds of every solve (REST's schema documents the same numbers): past them a request is
+# meaningless for this arm, and the arithmetic would overflow or divide by nearly nothing.
+MIN_TOLERANCE = 1e-12
+MAX_TOLERANCE_POSITION = 1.0  # m: looser would call far-off answers "reached"
+MAX_TOLERANCE_ORIENTATION = math.pi  # rad: the largest geodesic angle there is
+MIN_TIME_BUDGET = 1e-4  # s
+MAX_TIME_BUDGET = 10.0  # s
+MAX_POSITION = 1000.0  # m from the base, per coordinate
+MASK64 = (1 << 64) - 1
+
+
+class SolveError(DpsoError, ValueError):
+    """A solve was asked with bad arguments; the message names the argument."""
+
+
+class Cancel:
+    """Stops a running solve early: its client went away, its batch hit the time cap, or the
+    server is shutting down. The solvers poll it between rounds and swarm steps, so a solve
+    stops within one round and still answers with its best joints so far."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self._lock = threading.Lock()
+        self.reason: str | None = None
+
+    def set(self, reason: str) -> None:
+        """Cancel; the first reason given is the one reported."""
+        with self._lock:
+            if self.reason is None:
+                self.reason = reason
+                self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    """Tolerances (m, rad), time budget (s), random seed and optional warm-start joints."""
+
+    tolerance_position: float = PAPER_TOLERANCE_POSITION
+    tolerance_orientation: float = PAPER_TOLERANCE_ORIENTATION
+    time_budget: float = PAPER_TIME_ALLOWANCE
+    random_seed: int | None = None
+    seed_joints: np.ndarray | None = None
+    record_history: bool = False
+    cancel: Cancel | None = None
+
+    def __post_init__(self) -> None:
+        for name, upper in (("tolerance_position", MAX_TOLERANCE_POSITION),
+                            ("tolerance_orientation", MAX_TOLERANCE_ORIENTATION)):
+            value = getattr(self, name)
+            if not _finite_number(value) or not MIN_TOLERANCE <= value <= upper:
+                raise SolveError(f"{name} must be in [{MIN_TOLERANCE:g}, {upper:g}], got {value!r}")
+        if not _finite_number(self.time_budget) or not (
+                MIN_TIME_BUDGET <= self.time_budget <= MAX_TIME_BUDGET):
+            raise SolveError(f"time_budget must be in [{MIN_TIME_BUDGET:g}, {MAX_TIME_BUDGET:g}] s, "
+                             f"got {self.time_budget!r}")
+        if self.random_seed is not None and (isinstance(self.random_seed, bool)
+                                             or not isinstance(self.random_seed, int)
+                                             or self.random_seed < 0):
+            raise SolveError(f"random_seed must be a non-negative integer, got {self.random_seed!r}")
+
+    def random_state(self) -> np.ndarray:
+        """The kernels' generator state: from random_seed (reproducible) or fresh entropy."""
+        seed = random.getrandbits(64) if self.random_seed is None else self.random_seed
+        return np.array([seed & MASK64], dtype=np.uint64)
+
+
+def _finite_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+class IKResult:
+    """The one result record of every method (DESIGN.md's response fields).
+
+    Cheap to make: the pose, the singularity measures and the wire form are computed on first
+    use (the teleop loop and the benchmark mostly need the joints and errors only).
+    `branch` is "local" when a warm start's local solve from seed_joints answered, "global" when
+    the answer came from a search not tied to the seed (every cold solve, and a warm start whose
+    local solve found nothing within tolerance).
+    """
+
+    __slots__ = ("_pose", "_singularity", "branch", "evaluations", "history", "iterations",
+                 "joints", "method", "orientation_error", "position_error", "reached", "robot",
+                 "solve_time_ms")
+
+    def __init__(self, robot: Robot, joints: np.ndarray, reached: bool, position_error: float,
+                 orientation_error: float, iterations: dict[str, int], evaluations: int,
+                 solve_time_ms: float, method: str, branch: str,
+                 history: list[float] | None = None) -> None:
+        self.robot, self.joints, self.reached = robot, joints, reached
+        self.position_error, self.orientation_error = position_error, orientation_error
+        self.iterations, self.evaluations = iterations, evaluations
+        self.solve_time_ms, self.method, self.branch = solve_time_ms, method, branch
+        self.history = history or []
+        self._pose: np.ndarray | None = None
+        self._singularity: Singularity | None = None
+
+    def __repr__(self) -> str:
+        return (f"IKResult(method={self.method!r}, reached={self.reached}, branch={self.branch!r}, "
+                f"position_error={self.position_error:.3g}, "
+                f"orientation_error={self.orientation_error:.3g}, joints={self.joints.tolist()})")
+
+    @property
+    def pose(self) -> np.ndarray:
+        """Forward kinematics (4, 4) of the joints."""
+        if self._pose is None:
+            self._pose = self.robot.fk(self.joints)
+        return self._pose
+
+    @property
+    def singularity(self) -> Singularity:
+        if self._singularity is None:
+            self._singularity = self.robot.singularity(self.joints)
+        return self._singularity
+
+    @property
+    def manipulability(self) -> float:
+        """Yoshikawa's sqrt(det(J J^T)) at the answer: 0 at a singularity."""
+        return self.singularity.manipulability
+
+    @property
+    def min_singular_value(self) -> float:
+        """The Jacobian's smallest singular value at the answer: 0 at a singularity."""
+        return self.singularity.min_singular_value
+
+    def as_dict(self) -> dict:
+        return {"joints": self.joints.tolist(), "reached": self.reached,
+                "position_error": self.position_error, "orientation_error": self.orientation_error,
+                "iterations": dict(self.iterations), "evaluations": self.evaluations,
+                "solve_time_ms": self.solve_time_ms, "method": self.method,
+                "branch": self.branch, "manipulability": self.manipulability,
+                "min_singular_value": self.min_singular_value, "pose": pose_dict(self.pose)}
+
+
+@dataclass
+class Attempt:
+    """What a method hands back to the dispatcher: joints, how much work they cost, and whether
+    they came from the local solve from seed_joints or from a search (IKResult.branch)."""
+
+    joints: np.ndarray
+    iterations: dict[str, int]
+    evaluations: int
+    history: list[float] = field(default_factory=list)
+    branch: str = "global"
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A validated solve: robot, target, options, and the validated seed joints (or None)."""
+
+    robot: Robot
+    target: Target
+    options: SolveOptions
+    seed: np.ndarray | None = None
+
+    @property
+    def orient(self) -> bool:
+        return self.target.rotation is not None
+
+    @property
+    def goal(self) -> np.ndarray:
+        """The target as the kernels' (4, 4) array."""
+        return self.target.goal
+
+    @property
+    def tolerance_orientation(self) -> float:
+        """Orientation tolerance the kernels test; position-only targets always pass it."""
+        return self.options.tolerance_orientation if self.orient else math.inf
+
+    def within(self, pos_err: float, ori_err: float) -> bool:
+        return pos_err <= self.options.tolerance_position and ori_err <= self.tolerance_orientation
+
+    def out_of_time(self, deadline: float) -> bool:
+        """Past the deadline, or cancelled: the solver stops and answers its best so far."""
+        cancel = self.options.cancel
+        return time.perf_counter() >= deadline or (cancel is not None and cancel.is_set())
+
+    def tolerances(self, margin: float) -> np.ndarray:
+        """[tolerance p, o, then margin * each (never below MIN_TOLERANCE)]: what the kernels
+        count as reached, and the tighter figure a polish aims at (shared: do not modify)."""
+        return _tolerances(self.options.tolerance_position, self.tolerance_orientation, margin)
+
+
+@lru_cache(maxsize=64)
+def _tolerances(position: float, orientation: float, margin: float) -> np.ndarray:
+    """Cached: a handful of tolerances serve every solve, and building the array costs ~2 us."""
+    return np.array([position, orientation, max(position * margin, MIN_TOLERANCE),
+                     max(orientation * margin, MIN_TOLERANCE)])

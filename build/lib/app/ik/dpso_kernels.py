@@ -1,0 +1,97 @@
+"""One compiled dpso round: draw the swarm, run PSO-1 and PSO-2 on their schedule, rank the
+personal bests, polish the candidates and keep the best answer, all without returning to Python
+(measured: Python between these steps cost ~3x the arithmetic of a typical round).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from app.dh_kernels import JIT
+from app.ik.lm import AIM_O, AIM_P, ROTATION_VECTOR, TOL_O, TOL_P, damped_least_squares
+from app.ik.swarm_kernels import around, random_joints, swarm_init, swarm_step
+
+# info: the best answer so far and the work spent, carried from round to round.
+NOT_REACHED, ERROR, EXACT, PSO1_IT, PSO2_IT, POLISH_IT, EVALUATIONS = range(7)
+INFO_SIZE = 7
+# params: the round's settings (DpsoSettings); coefficients: W, W_DAMP, C1, C2, RHO, SIGMA.
+CANDIDATES, POLISH_ITERATIONS, POSITION_SWITCH, PSO2_SPREAD, VMAX_FRACTION, DAMPING, MAX_STEP, \
+    CHECK_AT, GIVE_UP_ABOVE = range(9)
+W, W_DAMP, C1, C2, RHO, SIGMA = range(6)
+
+
+@njit(**JIT)
+def _swarm(X, k, coefficients, switch, vmax_fraction, model, goal, orient, state):
+    """Run k iterations (fewer once the best position error is below `switch`); returns the
+    personal bests ranked best first, their count of iterations and evaluations."""
+    n = X.shape[0]
+    V, P = np.zeros_like(X), np.empty_like(X)
+    Pf, Perr = np.empty(n), np.empty((n, 2))
+    best = swarm_init(X, P, Pf, Perr, model, goal, orient, coefficients[RHO], coefficients[SIGMA])
+    w, it = coefficients[W], 0
+    while it < k and Perr[best, 0] > switch:
+        best = swarm_step(X, V, P, Pf, Perr, best, state, w, coefficients[C1], coefficients[C2],
+                          coefficients[RHO], coefficients[SIGMA], vmax_fraction, model, goal, orient)
+        w *= coefficients[W_DAMP]
+        it += 1
+    return P[np.argsort(Pf)], it, n * (1 + it)
+
+
+@njit(**JIT)
+def _polish(q, model, goal, orient, tol, params, best_q, info):
+    """Polish q toward the aim; keep it if it beats the best; True when it reached the aim."""
+    it, pos, ori, converged = damped_least_squares(
+        q, model, goal, orient, tol[AIM_P], tol[AIM_O], int(params[POLISH_ITERATIONS]),
+        params[DAMPING], params[MAX_STEP], ROTATION_VECTOR, int(params[CHECK_AT]),
+        params[GIVE_UP_ABOVE])
+    info[POLISH_IT] += it
+    info[EVALUATIONS] += it + 1
+    missed = 0.0 if pos <= tol[TOL_P] and ori <= tol[TOL_O] else 1.0
+    error = pos + ori if orient else pos
+    if missed < info[NOT_REACHED] or (missed == info[NOT_REACHED] and error < info[ERROR]):
+        best_q[:] = q
+        info[NOT_REACHED], info[ERROR] = missed, error
+    if converged:
+        info[EXACT] = 1.0
+    return converged
+
+
+@njit(**JIT)
+def dpso_round(model, goal, orient, tol, state, centers, n, spread, k1, k2, pso1, pso2, params,
+               best_q, info):
+    """One PSO-1 -> PSO-2 -> polish round; returns True once an answer reached the aim.
+
+    The swarm has n particles, uniform inside the limits (spread < 0) or drawn within +-spread of each joint's
+    range around centers[0] (the warm start's seed). PSO-2 (orientation targets, k2 > 0) starts
+    around PSO-1's best half, within +-PSO2_SPREAD. Candidates are the best personal bests,
+    taken in turn from each swarm, PSO-2's first.
+    """
+    dof = model.shape[1]
+    X = np.empty((n, dof))
+    if spread < 0.0:
+        random_joints(X, model, state)
+    else:
+        around(X, centers, spread, model, state)
+    ranked1, it, evaluations = _swarm(X, k1, pso1, params[POSITION_SWITCH],
+                                      params[VMAX_FRACTION], model, goal, orient, state)
+    info[PSO1_IT] += it
+    info[EVALUATIONS] += evaluations
+    ranked2 = np.empty((0, dof))
+    if orient and k2 > 0:
+        X2 = np.empty((max(2, n // 2), dof))
+        around(X2, ranked1, params[PSO2_SPREAD], model, state)
+        ranked2, it, evaluations = _swarm(X2, k2, pso2, -1.0, params[VMAX_FRACTION], model,
+                                          goal, orient, state)
+        info[PSO2_IT] += it
+        info[EVALUATIONS] += evaluations
+    count, i = 0, 0
+    wanted = int(params[CANDIDATES])
+    while count < wanted and (i < ranked1.shape[0] or i < ranked2.shape[0]):
+        for ranked in (ranked2, ranked1):
+            if count < wanted and i < ranked.shape[0]:
+                count += 1
+                if _polish(ranked[i].copy(), model, goal, orient, tol, params, best_q, info):
+                    return True
+        i += 1
+    return False

@@ -1,0 +1,234 @@
+"""The arm as data: standard-DH rows, joint types and limits; FK, batched FK and the Jacobian.
+
+T_i = Rz(theta) Tz(d) Tx(a) Rx(alpha). A joint's variable q adds `sign * q` to d (prismatic) or to
+theta (revolute); `flip: true` makes sign = -1, which is how the paper's mast extends downward
+(DESIGN.md: z = -d1; read literally none of Table 3's poses is reachable).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from app import dh_kernels
+from app.errors import DpsoError
+
+JOINT_KINDS = ("prismatic", "revolute")
+LIMIT_SLACK = 1e-9  # joints this far outside a limit still pass (rounding in a caller's arithmetic)
+
+
+class RobotError(DpsoError, ValueError):
+    """A robot description or a joint vector is invalid; the message names the problem."""
+
+
+class Singularity(NamedTuple):
+    """How close a configuration is to a singularity (both 0 at one): Yoshikawa's manipulability
+    sqrt(det(J J^T)) and the Jacobian's smallest singular value (m/s or rad/s per joint unit)."""
+
+    manipulability: float
+    min_singular_value: float
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One DH row with its joint type, limits and speed limit (m/s or rad/s)."""
+
+    name: str
+    kind: str
+    theta: float
+    d: float
+    a: float
+    alpha: float
+    lower: float
+    upper: float
+    flip: bool = False
+    max_velocity: float = 1.0
+
+    def __post_init__(self) -> None:
+        where = f"joint {self.name!r}"
+        if self.kind not in JOINT_KINDS:
+            raise RobotError(f"{where}: unknown joint type {self.kind!r} (use prismatic or revolute)")
+        for key in ("theta", "d", "a", "alpha", "lower", "upper", "max_velocity"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise RobotError(f"{where}: {key} must be a finite number, got {value!r}")
+        if self.lower > self.upper:
+            raise RobotError(f"{where}: lower limit {self.lower} is above upper limit {self.upper}")
+        if self.max_velocity <= 0:
+            raise RobotError(f"{where}: max_velocity must be positive")
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A serial DH arm. Joint vectors are ordered as `joints`."""
+
+    name: str
+    joints: tuple[Joint, ...]
+    home: tuple[float, ...] = ()
+    # The kernels' (MODEL_ROWS, dof) array: DH rows, precomputed cos/sin alpha, signs, limits.
+    model: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not self.joints:
+            raise RobotError("a robot needs at least one joint")
+        names = [j.name for j in self.joints]
+        if len(set(names)) != len(names):
+            raise RobotError(f"joint names must be unique, got {names}")
+        js = self.joints
+        rows = {dh_kernels.IS_PRISMATIC: [float(j.kind == "prismatic") for j in js],
+                dh_kernels.THETA: [j.theta for j in js], dh_kernels.D: [j.d for j in js],
+                dh_kernels.A: [j.a for j in js],
+                dh_kernels.COS_ALPHA: [math.cos(j.alpha) for j in js],
+                dh_kernels.SIN_ALPHA: [math.sin(j.alpha) for j in js],
+                dh_kernels.SIGN: [-1.0 if j.flip else 1.0 for j in js],
+                dh_kernels.LOWER: [j.lower for j in js], dh_kernels.UPPER: [j.upper for j in js]}
+        model = np.empty((dh_kernels.MODEL_ROWS, len(js)))
+        for row, values in rows.items():
+            model[row] = values
+        model.flags.writeable = False
+        object.__setattr__(self, "model", model)
+        home = self.home or tuple(0.5 * (j.lower + j.upper) for j in js)
+        if len(home) != len(js):
+            raise RobotError(f"home must have {len(js)} values, got {len(home)}")
+        object.__setattr__(self, "home", tuple(float(v) for v in home))
+        self.check_joints(self.home, "home")
+
+    @property
+    def dof(self) -> int:
+        return len(self.joints)
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower joint limits (a read-only view: no copy on the hot path)."""
+        return self.model[dh_kernels.LOWER]
+
+    @property
+    def upper(self) -> np.ndarray:
+        return self.model[dh_kernels.UPPER]
+
+    @property
+    def revolute(self) -> np.ndarray:
+        """True for each revolute joint (whose angles are equal up to 2 pi)."""
+        return self.model[dh_kernels.IS_PRISMATIC] < 0.5
+
+    @property
+    def max_velocity(self) -> np.ndarray:
+        return np.array([j.max_velocity for j in self.joints])
+
+    def check_joints(self, q: object, field_name: str = "joints", within_limits: bool = True
+                     ) -> np.ndarray:
+        """Return q as a new float vector, or raise naming the field (length, finiteness, limits).
+
+        One compiled pass (~1 us): it runs on every warm-started solve and teleop sample.
+        """
+        try:
+            arr = np.array(q, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise RobotError(f"{field_name} must be {self.dof} numbers") from exc
+        if arr.shape != (self.dof,):
+            raise RobotError(f"{field_name} must have {self.dof} numbers, got shape {arr.shape}")
+        bad = dh_kernels.first_bad_joint(arr, self.model, LIMIT_SLACK if within_limits else math.inf)
+        if bad < 0:
+            return arr
+        if not np.all(np.isfinite(arr)):
+            raise RobotError(f"{field_name} must be finite (no NaN or inf)")
+        j = self.joints[bad]
+        raise RobotError(f"{field_name}[{bad}] = {arr[bad]:.6g} is outside "
+                         f"{j.name}'s limits [{j.lower:.6g}, {j.upper:.6g}]")
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """Homogeneous end-effector pose (4, 4) of one joint vector."""
+        return self.fk_batch(np.asarray(q, dtype=float).reshape(1, -1))[0]
+
+    def fk_batch(self, Q: np.ndarray) -> np.ndarray:
+        """End-effector poses (n, 4, 4) of an (n, dof) array, in one compiled pass."""
+        # A private C-ordered writable copy: numba compiles one version per array type.
+        Q = np.array(Q, dtype=float, order="C")
+        return dh_kernels.fk_batch(Q, self.model, np.empty((Q.shape[0], 4, 4)))
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Geometric Jacobian (6, dof): rows vx, vy, vz, wx, wy, wz in the base frame."""
+        J = np.empty((6, self.dof))
+        dh_kernels.jacobian(np.array(q, dtype=float), self.model, J)
+        return J
+
+    def singularity(self, q: np.ndarray) -> Singularity:
+        """Manipulability and smallest singular value at q (compiled, ~2 us): what the teleop
+        session slows down on near a singularity, and what every IK result reports."""
+        return Singularity(*dh_kernels.singularity(np.array(q, dtype=float), self.model))
+
+    def frames(self, q: np.ndarray) -> np.ndarray:
+        """Poses (dof + 1, 4, 4) of every DH frame, base first: what the scene draws."""
+        out = [np.eye(4)]
+        T = np.eye(4)
+        for j, qj in zip(self.joints, np.asarray(q, dtype=float), strict=True):
+            sign = -1.0 if j.flip else 1.0
+            th = j.theta + (0.0 if j.kind == "prismatic" else sign * qj)
+            d = j.d + (sign * qj if j.kind == "prismatic" else 0.0)
+            ct, st, ca, sa = math.cos(th), math.sin(th), math.cos(j.alpha), math.sin(j.alpha)
+            T = T @ np.array([[ct, -st * ca, st * sa, j.a * ct], [st, ct * ca, -ct * sa, j.a * st],
+                              [0.0, sa, ca, d], [0.0, 0.0, 0.0, 1.0]])
+            out.append(T)
+        return np.array(out)
+
+    def random_joints(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """n joint vectors drawn uniformly inside the limits."""
+        return rng.uniform(self.lower, self.upper, size=(n, self.dof))
+
+    def as_dict(self) -> dict:
+        """The JSON form, the same fields `from_dict` reads."""
+        return {"name": self.name, "joints": [asdict(j) for j in self.joints],
+                "home": list(self.home)}
+
+    @classmethod
+    def from_dict(cls, data: object) -> Robot:
+        """Build and validate a robot from its JSON form; errors name the joint and field."""
+        if not isinstance(data, dict):
+            raise RobotError("a robot file must hold a JSON object")
+        rows = data.get("joints")
+        if not isinstance(rows, list) or not rows:
+            raise RobotError("'joints' must be a non-empty list")
+        allowed = {f for f in Joint.__dataclass_fields__}
+        joints = []
+        for i, row in enumerate(rows):
+            if not isinstance(row, dict):
+                raise RobotError(f"joints[{i}] must be an object")
+            unknown = set(row) - allowed
+            missing = {"kind", "d", "a", "alpha", "theta", "lower", "upper"} - set(row)
+            if unknown or missing:
+                raise RobotError(f"joints[{i}]: unknown fields {sorted(unknown)}, "
+                                 f"missing fields {sorted(missing)}")
+            joints.append(Joint(**{"name": f"joint{i + 1}", **row}))
+        home = data.get("home") or ()
+        if not isinstance(home, list | tuple):
+            raise RobotError("'home' must be a list of joint values")
+        return cls(name=str(data.get("name", "robot")), joints=tuple(joints), home=tuple(home))
+
+    @classmethod
+    def load(cls, path: str | Path) -> Robot:
+        """Read a robot JSON file (same fields as `as_dict`)."""
+        try:
+            data = json.loads(Path(path).read_text())
+        except OSError as exc:
+            raise RobotError(f"cannot read robot file {path}: {exc.strerror}") from exc
+        except json.JSONDecodeError as exc:
+            raise RobotError(f"robot file {path} is not valid JSON: {exc}") from exc
+        return cls.from_dict(data)
+
+
+def paper_robot() -> Robot:
+    """The paper's 6-DOF arm (Tables 1 and 2) with the downward telescopic mast."""
+    pi = math.pi
+    return Robot(name="dpso-paper-arm", joints=(
+        Joint("mast", "prismatic", 0.0, 0.0, 0.0, 0.0, 2.5, 10.0, flip=True, max_velocity=0.5),
+        Joint("shoulder", "revolute", 0.0, 0.0, 0.0, -pi / 2, -2 * pi, 2 * pi, max_velocity=1.0),
+        Joint("upper_arm", "revolute", 0.0, 0.75, 0.0, pi / 2, -2 * pi, 2 * pi, max_velocity=1.0),
+        Joint("elbow", "revolute", 0.0, 0.0, 0.82, 0.0, -3 * pi / 4, 3 * pi / 4, max_velocity=1.2),
+        Joint("wrist", "revolute", 0.0, 0.0, 0.0, pi / 2, -3 * pi / 4, 3 * pi / 4, max_velocity=1.5),
+        Joint("tool", "revolute", 0.0, 0.73, 0.0, 0.0, -2 * pi, 2 * pi, max_velocity=2.0),
+    ), home=(5.0, 0.0, 0.0, 0.5, 0.5, 0.0))

@@ -1,0 +1,400 @@
+"""The live viser scene of the arm, shared by every viewer.
+
+The arm is a viser kinematic tree: node /arm/f0/f1/.../f6 holds DH frame i relative to frame i-1,
+so a state update writes just six relative transforms (plus the mast's length), all inside
+`server.atomic()`, and a viewer never sees a half-moved arm. Each joint's link is drawn the DH
+way: along z_{i-1} by d_i (attached to frame i-1), then along x_i by a_i (attached to frame i).
+Beside the arm: the target (red, large, thin axes) and the actual (blue, small, thick axes)
+end-effector frames, each labelled; trails of the desired (red) and actual (blue) points like the
+paper's Fig. 7, drawn per viewer so that "Clear trail" clears only that viewer's; uPlot charts
+of the position (mm) and orientation (mrad) error like Figs. 5-6, their y axes scaled to what
+they show; and a panel with the status as every channel shows it (level colour, label, the
+server's message; the table is app/teleop/statuses.py).
+
+Cost control. The server side: viser's property setters cost ~25 us each, so only values that
+changed are written. The viewer side matters more: the 3D client renders on demand, one frame
+per batch of changes, and in a page that embeds it (the console) those frames share the page's
+main thread with the gamepad loop. So the arm is redrawn at most ARM_REFRESH_HZ times a second
+and the charts, trails and panel at most SLOW_REFRESH_HZ (the newest state waits and `flush()`
+writes it), and shadows are off. The control panel starts minimised: the view is for
+the arm; a viewer opens the panel with its button.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+import viser.uplot
+
+from app.pose import matrix_to_quaternion
+from app.robot import Robot
+from app.teleop.statuses import STATUSES
+
+TRAIL_POINTS = 2000
+TRAIL_STEP = 0.003  # m: a new trail point only this far from the last one
+TRAIL_PIXELS = 4.0  # line width on screen
+PLOT_POINTS = 600
+SLOW_REFRESH_HZ = 5.0
+ARM_REFRESH_HZ = 30.0
+FOV = math.radians(50.0)
+STEEL, JOINT, MAST, BASE = (150, 160, 175), (240, 140, 40), (200, 200, 205), (70, 75, 85)
+DESIRED, ACTUAL = (235, 50, 45), (45, 120, 245)
+LINK_RADIUS, JOINT_RADIUS = 0.07, 0.1
+LEVEL_COLOURS = {"stop": "#e5484d", "warn": "#f0b429", "ok": "#2fbf71", "idle": "#8b95a5"}
+# The three views: direction the camera looks along, its up vector.
+VIEWS = {"default": ((-1.0, 1.0, -0.45), (0.0, 0.0, 1.0)),
+         "side": ((0.0, 1.0, -0.08), (0.0, 0.0, 1.0)),
+         "top": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0))}
+
+
+def _z_to(direction: np.ndarray) -> np.ndarray:
+    """Quaternion (w, x, y, z) turning +z onto `direction` (cylinders stand along +z)."""
+    d = direction / np.linalg.norm(direction)
+    axis = np.cross([0.0, 0.0, 1.0], d)
+    s, c = float(np.linalg.norm(axis)), float(d[2])
+    if s < 1e-12:
+        return np.array([1.0, 0, 0, 0]) if c > 0 else np.array([0.0, 1.0, 0, 0])
+    half = math.atan2(s, c) / 2
+    return np.r_[math.cos(half), axis / s * math.sin(half)]
+
+
+def _dh_local(frames: np.ndarray) -> list[np.ndarray]:
+    """Each joint's DH transform relative to the previous frame."""
+    return [np.linalg.inv(frames[i]) @ frames[i + 1] for i in range(len(frames) - 1)]
+
+
+def frame_points(points: np.ndarray, look: tuple[float, float, float], up: tuple[float, float, float],
+                 fov: float, aspect: float, fill: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+    """(camera position, look-at point) that shows every point, looking along `look`, with the
+    points' extent filling `fill` of the view's height or width (a pinhole camera of vertical
+    field of view `fov` and width / height `aspect`)."""
+    f = np.asarray(look, float) / np.linalg.norm(look)
+    r = np.cross(f, up)
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    rel = points - centre
+    ty = math.tan(fov / 2) * fill
+    tx = ty * aspect
+    # A point at depth z = rel.f + d shows at |rel.u| / z <= ty (and likewise across).
+    depth = rel @ f
+    d = max(float(np.max(np.abs(rel @ u) / ty - depth)), float(np.max(np.abs(rel @ r) / tx - depth)), 1.0)
+    return centre - d * f, centre
+
+
+def nice_ceiling(x: float, floor: float) -> float:
+    """The smallest 1-2-5 step at or above x (at least `floor`): a y-axis top that reads well."""
+    if x <= floor:
+        return floor
+    p = 10.0 ** math.floor(math.log10(x))
+    return next(m * p for m in (1, 2, 5, 10) if m * p >= x)
+
+
+def _axis_labels(top: float) -> tuple[str, ...]:
+    digits = 0 if top >= 10 else 1 if top >= 1 else 2 if top >= 0.1 else 3
+    return tuple(f"{v:.{digits}f}" for v in (0.0, top / 2, top))
+
+
+@dataclass
+class _Viewer:
+    """One viewer's own part of the scene: its trails and where it last cleared them."""
+
+    desired: viser.LineSegmentsHandle | None = None
+    actual: viser.LineSegmentsHandle | None = None
+    cleared_at: int = 0
+    drawn: int = -1
+
+
+class ArmScene:
+    """Draws one robot in a viser server and mirrors teleop / solve states into it."""
+
+    def __init__(self, server: viser.ViserServer, robot: Robot, reach: float,
+                 z_range: tuple[float, float]) -> None:
+        self.server, self.robot = server, robot
+        self._lock = threading.Lock()
+        self._t0 = time.monotonic()
+        self._last_slow = -math.inf
+        self._last_arm = -math.inf
+        self._pending: dict | None = None  # the newest state the arm has not shown yet
+        self._pending_slow: dict | None = None  # ... that the trails, plots and panel have not
+        self._written: dict[tuple[int, str], tuple] = {}
+        self._desired: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
+        self._actual: deque[np.ndarray] = deque(maxlen=TRAIL_POINTS)
+        self._trail_count = 0  # points ever appended: a viewer's clear remembers this count
+        self._viewers: dict[int, _Viewer] = {}
+        self._plot: deque[tuple[float, float, float]] = deque(maxlen=PLOT_POINTS)
+        self._reach = reach
+        self._joints = np.array(robot.home)
+        server.gui.configure_theme(show_share_button=False, dark_mode=True, control_width="medium")
+        server.gui.main_panel.minimize()
+        server.scene.set_up_direction("+z")
+        server.scene.configure_default_lights(cast_shadow=False)
+        position, look_at = self.camera_for("default", aspect=1.6)
+        server.initial_camera.fov = FOV
+        server.initial_camera.position = tuple(position)
+        server.initial_camera.look_at = tuple(look_at)
+        self._build_static(z_range)
+        self._build_arm()
+        self._build_gui()
+        server.on_client_connect(self._connect)
+        server.on_client_disconnect(lambda client: self._viewers.pop(client.client_id, None))
+        home = robot.fk(np.array(robot.home))
+        self.update_arm(np.array(robot.home), {"position": home[:3, 3],
+                                               "quaternion": matrix_to_quaternion(home[:3, :3])})
+
+    # ----- construction ------------------------------------------------------------------------
+    def _build_static(self, z_range: tuple[float, float]) -> None:
+        scene = self.server.scene
+        scene.add_grid("/floor", width=2 * self._reach + 2, height=2 * self._reach + 2,
+                       position=(0.0, 0.0, z_range[0] - 0.2), cell_size=0.5, shadow_opacity=0.0)
+        # See-through, so the top view (Fig. 7) shows the arm and its trails under the gantry.
+        scene.add_box("/gantry", color=BASE, dimensions=(1.4, 1.4, 0.25), position=(0, 0, 0.2),
+                      opacity=0.35, cast_shadow=False)
+        self.target_frame = scene.add_frame("/target", axes_length=0.45, axes_radius=0.012,
+                                            origin_radius=0.07, origin_color=DESIRED)
+        scene.add_label("/target/label", "target", position=(0.0, 0.0, 0.22))
+        self.ee_frame = scene.add_frame("/ee", axes_length=0.22, axes_radius=0.035,
+                                        origin_radius=0.045, origin_color=ACTUAL)
+        scene.add_label("/ee/label", "actual", position=(0.0, 0.0, -0.22))
+
+    def _build_arm(self) -> None:
+        scene, robot = self.server.scene, self.robot
+        local = _dh_local(robot.frames(np.array(robot.home)))
+        self.frames: list[viser.FrameHandle] = []
+        self.axial: list[viser.CylinderHandle] = []
+        path = "/arm/f0"
+        scene.add_frame(path, show_axes=False)
+        for j, (joint, T) in enumerate(zip(robot.joints, local, strict=True)):
+            parent = path
+            path = f"{path}/f{j + 1}"
+            frame = scene.add_frame(path, show_axes=False, position=T[:3, 3],
+                                    wxyz=matrix_to_quaternion(T[:3, :3]))
+            self.frames.append(frame)
+            radius = JOINT_RADIUS * (1.6 if joint.kind == "prismatic" else 1.0)
+            color = MAST if joint.kind == "prismatic" else STEEL
+            # Along z_{j-1} by d (length varies for a prismatic joint: scaled on update).
+            self.axial.append(scene.add_cylinder(f"{parent}/axial{j + 1}", radius=radius * 0.7,
+                                                 height=1.0, color=color))
+            scene.add_icosphere(f"{parent}/joint{j + 1}", radius=radius, color=JOINT)
+            if abs(joint.a) > 1e-9:  # along x_j by a, fixed in frame j
+                scene.add_cylinder(f"{path}/link{j + 1}", radius=LINK_RADIUS, height=abs(joint.a),
+                                   color=STEEL, position=(-joint.a / 2, 0.0, 0.0),
+                                   wxyz=_z_to(np.array([1.0, 0.0, 0.0])))
+        scene.add_box(f"{path}/tool", color=JOINT, dimensions=(0.12, 0.12, 0.12))
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        self.status_panel = gui.add_html(status_html({"status": "no_operator", "message": "waiting"}))
+        self.telemetry = gui.add_markdown("")
+        top = gui.add_button("Top view (Fig. 7)")
+        side = gui.add_button("Side view")
+        default = gui.add_button("Frame the arm")
+        clear = gui.add_button("Clear my trail")
+        top.on_click(lambda event: self.point_camera(event.client, "top"))
+        side.on_click(lambda event: self.point_camera(event.client, "side"))
+        default.on_click(lambda event: self.point_camera(event.client, "default"))
+        clear.on_click(lambda event: self.clear_trail(event.client))
+        self.plots = {"position": self._add_plot("Position error", "mm", "#e6492d"),
+                      "orientation": self._add_plot("Orientation error", "mrad", "#2d7be6")}
+
+    def _add_plot(self, title: str, unit: str, stroke: str) -> viser.GuiUplotHandle:
+        empty = (np.zeros(0), np.zeros(0))
+        return self.server.gui.add_uplot(
+            empty, (viser.uplot.Series(label="t (s)"),
+                    viser.uplot.Series(label=f"{title.lower()} ({unit})", stroke=stroke, width=2)),
+            title=f"{title} ({unit})", scales=_plot_scales(nice_ceiling(0, 0.01)),
+            axes=_plot_axes(nice_ceiling(0, 0.01), unit), legend=viser.uplot.Legend(show=False),
+            aspect=2.0)
+
+    # ----- viewers and their cameras -----------------------------------------------------------
+    def _connect(self, client: viser.ClientHandle) -> None:
+        self._viewers[client.client_id] = _Viewer()
+        self.point_camera(client, "default")
+
+    def camera_for(self, view: str, aspect: float, fov: float = FOV) -> tuple[np.ndarray, np.ndarray]:
+        """Where the camera goes for a view: the whole arm (and, from the top, its trail) in frame."""
+        frames = self.robot.frames(self._joints)[:, :3, 3]
+        points = np.vstack([frames, [(0.7, 0.7, 0.35), (-0.7, -0.7, 0.35)]])
+        if view == "top":
+            with self._lock:
+                trail = np.array(self._desired, dtype=float).reshape(-1, 3)
+            points = np.vstack([frames, trail])
+        look, up = VIEWS[view]
+        return frame_points(points, look, up, fov, aspect, fill=0.7 if view == "top" else 0.8)
+
+    def point_camera(self, client: viser.ClientHandle | None, view: str) -> None:
+        if client is None:
+            return
+        camera = client.camera
+        aspect = camera.aspect if camera.aspect and camera.aspect > 0 else 1.6
+        position, look_at = self.camera_for(view, aspect, camera.fov or FOV)
+        with client.atomic():
+            camera.up_direction = VIEWS[view][1]
+            camera.position = tuple(position)
+            camera.look_at = tuple(look_at)
+
+    # ----- updates -----------------------------------------------------------------------------
+    def _set(self, handle: object, attr: str, value: object) -> None:
+        """Write a handle property only when it changed (caller holds the lock)."""
+        key = (id(handle), attr)
+        flat = tuple(np.ravel(value).tolist()) if not isinstance(value, bool) else (value,)
+        if self._written.get(key) != flat:
+            self._written[key] = flat
+            setattr(handle, attr, value)
+
+    def update_arm(self, q: np.ndarray, target_pose: dict | None) -> None:
+        """Move the arm (and the target frame) to joints q in one atomic group."""
+        frames = self.robot.frames(q)
+        local = _dh_local(frames)
+        T = frames[-1]
+        with self._lock, self.server.atomic():
+            self._joints = np.array(q, dtype=float)
+            for frame, Tl in zip(self.frames, local, strict=True):
+                self._set(frame, "position", Tl[:3, 3])
+                self._set(frame, "wxyz", matrix_to_quaternion(Tl[:3, :3]))
+            for cyl, Tl in zip(self.axial, local, strict=True):
+                d = float(Tl[2, 3])  # the offset along z_{j-1}
+                visible = abs(d) > 1e-9
+                self._set(cyl, "visible", visible)
+                if visible:
+                    self._set(cyl, "scale", (1.0, 1.0, abs(d)))
+                    self._set(cyl, "position", (0.0, 0.0, d / 2))
+            self._set(self.ee_frame, "position", T[:3, 3])
+            self._set(self.ee_frame, "wxyz", matrix_to_quaternion(T[:3, :3]))
+            if target_pose is not None:
+                self._set(self.target_frame, "position", np.asarray(target_pose["position"]))
+                self._set(self.target_frame, "wxyz", np.asarray(target_pose["quaternion"]))
+
+    def show_state(self, state: dict, moving: bool) -> None:
+        """Mirror a teleop state: the arm at most ARM_REFRESH_HZ times a second, the trails, plots
+        and panel at most SLOW_REFRESH_HZ; a state held back waits for `flush`. It runs on the
+        scene feed's own thread (`server.scene_feed`), never on the control loop's."""
+        now = time.monotonic()
+        with self._lock:
+            if moving:
+                self._add_trail_point(state)
+            self._plot.append((now - self._t0, 1000 * state["position_error"],
+                               1000 * state["orientation_error"]))
+            self._pending = self._pending_slow = state
+        self.flush(now)
+
+    def _add_trail_point(self, state: dict) -> None:
+        desired = np.asarray(state["target"]["position"], dtype=np.float32)
+        if self._desired and np.linalg.norm(desired - self._desired[-1]) < TRAIL_STEP:
+            return
+        self._desired.append(desired)
+        self._actual.append(np.asarray(state["pose"]["position"], dtype=np.float32))
+        self._trail_count += 1
+
+    @property
+    def has_pending(self) -> bool:
+        return self._pending is not None or self._pending_slow is not None
+
+    def flush(self, now: float | None = None) -> None:
+        """Draw what is held back and due (also called by the station's ticker, so the scene
+        always ends on the last state)."""
+        now = time.monotonic() if now is None else now
+        state = self._pending
+        if state is not None and now - self._last_arm >= 1.0 / ARM_REFRESH_HZ:
+            self._pending, self._last_arm = None, now
+            self.update_arm(np.asarray(state["joints"]), state["target"])
+        state = self._pending_slow
+        if state is not None and now - self._last_slow >= 1.0 / SLOW_REFRESH_HZ:
+            self._pending_slow, self._last_slow = None, now
+            self._refresh_slow(state)
+
+    def _refresh_slow(self, state: dict) -> None:
+        with self._lock, self.server.atomic():
+            shown = np.array(self._plot).reshape(-1, 3)
+            for key, column, unit in (("position", 1, "mm"), ("orientation", 2, "mrad")):
+                top = nice_ceiling(1.1 * float(shown[:, column].max(initial=0.0)), 0.01)
+                plot_handle = self.plots[key]
+                plot_handle.data = (shown[:, 0], shown[:, column])
+                self._set(plot_handle, "title", f"{key.capitalize()} error: {shown[-1, column]:.3f} {unit}")
+                if self._written.get((id(plot_handle), "top")) != (top,):
+                    self._written[(id(plot_handle), "top")] = (top,)
+                    plot_handle.scales = _plot_scales(top)
+                    plot_handle.axes = _plot_axes(top, unit)
+            self._set(self.status_panel, "content", status_html(state))
+            self._set(self.telemetry, "content", telemetry_markdown(state))
+        for client in self.server.get_clients().values():
+            self._draw_trails(client)
+
+    def _draw_trails(self, client: viser.ClientHandle) -> None:
+        """This viewer's trails: the points since it last cleared them, as thick lines."""
+        viewer = self._viewers.get(client.client_id)
+        if viewer is None or viewer.drawn == self._trail_count:
+            return
+        with self._lock:
+            n = min(self._trail_count - viewer.cleared_at, len(self._desired))
+            desired = np.array(self._desired, dtype=np.float32)[len(self._desired) - n:]
+            actual = np.array(self._actual, dtype=np.float32)[len(self._actual) - n:]
+            viewer.drawn = self._trail_count
+        with client.atomic():
+            viewer.desired = _draw_polyline(client, viewer.desired, "/trail/desired", desired, DESIRED)
+            viewer.actual = _draw_polyline(client, viewer.actual, "/trail/actual", actual, ACTUAL)
+
+    def clear_trail(self, client: viser.ClientHandle | None) -> None:
+        """Clear one viewer's trails; everyone else keeps theirs."""
+        viewer = self._viewers.get(client.client_id) if client is not None else None
+        if viewer is None:
+            return
+        viewer.cleared_at, viewer.drawn = self._trail_count, -1
+        self._draw_trails(client)
+
+
+def _draw_polyline(client: viser.ClientHandle, handle: viser.LineSegmentsHandle | None, name: str,
+                   points: np.ndarray, colour: tuple[int, int, int]) -> viser.LineSegmentsHandle | None:
+    """Points joined by line segments; created on the first two points (the client refuses an
+    empty colour buffer), hidden while fewer than two."""
+    if len(points) < 2:
+        if handle is not None:
+            handle.visible = False
+        return handle
+    segments = np.stack([points[:-1], points[1:]], axis=1)
+    colours = np.broadcast_to(np.array(colour, np.uint8), segments.shape).copy()
+    if handle is None:
+        return client.scene.add_line_segments(name, segments, colours, thickness=TRAIL_PIXELS,
+                                              thickness_units="screen")
+    handle.points, handle.colors, handle.visible = segments, colours, True
+    return handle
+
+
+def _plot_scales(top: float) -> dict[str, viser.uplot.Scale]:
+    return {"x": viser.uplot.Scale(time=False, auto=True),
+            "y": viser.uplot.Scale(auto=False, range=(0.0, top))}
+
+
+def _plot_axes(top: float, unit: str) -> tuple[viser.uplot.Axis, viser.uplot.Axis]:
+    return (viser.uplot.Axis(label="t (s)"),
+            viser.uplot.Axis(label=unit, splits=(0.0, top / 2, top), values=_axis_labels(top),
+                             size=56))
+
+
+def status_html(state: dict) -> str:
+    """The status as every channel shows it: level colour, label, the server's message."""
+    level, label = STATUSES.get(state["status"], ("warn", state["status"].replace("_", " ").upper()))
+    colour = LEVEL_COLOURS[level]
+    reason = state.get("estop_reason") if state.get("estop") else None
+    extra = f"<br><small>reason: {html.escape(reason)}</small>" if reason else ""
+    return (f'<div style="border-left:6px solid {colour};padding:4px 8px;margin:4px 0;'
+            f'background:{colour}22;border-radius:4px">'
+            f'<b style="color:{colour};font-size:1.1em">{html.escape(label)}</b><br>'
+            f"{html.escape(state.get('message') or '')}{extra}</div>")
+
+
+def telemetry_markdown(state: dict) -> str:
+    operator = state.get("operator") or "nobody (no operator)"
+    return (f"**operator** {operator} · **mode** {state.get('mode', '-')} · "
+            f"**speed** {state.get('speed', '-')}  \n"
+            f"**solve** {state.get('solve_time_ms', 0.0):.3f} ms · "
+            f"**samples** {state.get('sample_rate', 0):.0f}/s  \n"
+            f"**error** {1000 * state['position_error']:.3f} mm · "
+            f"{1000 * state['orientation_error']:.3f} mrad")

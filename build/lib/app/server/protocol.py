@@ -1,0 +1,251 @@
+"""The teleop websocket protocol (DESIGN.md) as pydantic models: what clients send (parsed here),
+the error codes, and what the server sends (serialised here); `json_schema` publishes both.
+
+Parsing is pydantic's (its Rust JSON parser bounds nesting and number sizes), so a hostile frame
+becomes a `ProtocolError` with a code and a one-line message, never an exception in the server.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+from app.pose import pose_dict
+from app.teleop.mapping import MAX_AXES, MAX_BUTTONS, Sample
+from app.teleop.session import TeleopState
+
+MAX_MESSAGE = 16384  # bytes of one text frame
+MAX_TOKEN = 256
+MAX_ERROR_TEXT = 300  # characters: an error never echoes a hostile frame back at length
+
+
+class ErrorCode(StrEnum):
+    bad_hello = "bad_hello"  # the first message was not a valid hello
+    hello_timeout = "hello_timeout"
+    bad_token = "bad_token"  # wrong or missing token (the socket closes after a few)
+    too_many_attempts = "too_many_attempts"  # wrong tokens from this address: back off
+    origin_not_allowed = "origin_not_allowed"
+    too_many_clients = "too_many_clients"
+    control_held = "control_held"  # another operator holds control with a live link
+    control_taken = "control_taken"  # your stale link lost control to another operator
+    read_only = "read_only"  # observers cannot drive, reset, home or change the mode
+    estop_held = "estop_held"  # reset refused while the e-stop button is held
+    bad_json = "bad_json"
+    bad_message = "bad_message"  # not a protocol message (binary, unknown type, wrong shape)
+    too_large = "too_large"
+    bad_sample = "bad_sample"
+    bad_command = "bad_command"
+    rate_limited = "rate_limited"  # too many bad frames: the socket closes
+    internal = "internal"
+
+
+class ProtocolError(Exception):
+    def __init__(self, code: ErrorCode, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Token = Annotated[str, Field(max_length=MAX_TOKEN)]
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Hello(_Message):
+    type: Literal["hello"]
+    role: Literal["operator", "observer"]
+    token: Token | None = None
+
+
+class Button(BaseModel):
+    """The browser's GamepadButton; `touched` and other extras are ignored."""
+
+    model_config = ConfigDict(extra="ignore")
+    pressed: Annotated[bool, Field(strict=True)] | None = None
+    value: Number | None = None
+
+    def is_pressed(self) -> bool:
+        if self.pressed is not None:
+            return self.pressed
+        return self.value is not None and self.value > 0.5
+
+
+class Gamepad(_Message):
+    type: Literal["gamepad"]
+    seq: Annotated[int, Field(strict=True, ge=0, le=2**53)]
+    axes: list[Number] = Field(max_length=MAX_AXES)
+    buttons: list[Button | Annotated[bool, Field(strict=True)] | Number] = Field(
+        max_length=MAX_BUTTONS)
+    pad: Literal[0, 1] = 0
+    t: Number | None = None  # the client's clock, ms: echoed back as client_time
+
+    def sample(self) -> Sample:
+        pressed = tuple(b.is_pressed() if isinstance(b, Button) else
+                        (b if isinstance(b, bool) else b > 0.5) for b in self.buttons)
+        axes = tuple(min(1.0, max(-1.0, a)) for a in self.axes)
+        return Sample(self.seq, axes, pressed, self.pad, self.t)
+
+
+class Command(_Message):
+    type: Literal["command"]
+    action: Literal["home", "estop", "reset", "mode", "speed", "release", "take"]
+    value: Literal["rate", "absolute", "slow", "normal", "fast"] | None = None  # mode, speed
+    token: Token | None = None  # for take
+
+
+class Ping(_Message):
+    type: Literal["ping"]
+    t: Number | None = None
+
+
+ClientMessage = Gamepad | Command | Ping | Hello
+_client_message = TypeAdapter(Annotated[ClientMessage, Field(discriminator="type")])
+_hello = TypeAdapter(Hello)
+_CODE_OF_TYPE = {"gamepad": ErrorCode.bad_sample, "command": ErrorCode.bad_command}
+
+
+def _describe(exc: ValidationError, skip_tag: bool) -> str:
+    parts = []
+    for err in exc.errors(include_url=False, include_input=False)[:3]:
+        loc = err.get("loc", ())[1 if skip_tag else 0:]
+        where = ".".join(str(p)[:40] for p in loc)
+        parts.append(f"{where}: {err.get('msg', 'invalid')}" if where else err.get("msg", ""))
+    return "; ".join(parts)[:MAX_ERROR_TEXT]
+
+
+def parse_hello(text: str | None) -> Hello:
+    if text is None:
+        raise ProtocolError(ErrorCode.bad_hello, "binary frame: the protocol is JSON text")
+    try:
+        return _hello.validate_json(text)
+    except ValidationError as exc:
+        raise ProtocolError(ErrorCode.bad_hello, 'first message must be {"type": "hello", "role": '
+                            '"operator" | "observer", "token": ...}: '
+                            + _describe(exc, skip_tag=False)) from None
+
+
+def parse_message(text: str) -> Gamepad | Command | Ping | Hello:
+    """One client frame after the handshake; raises ProtocolError naming what is wrong."""
+    if len(text) > MAX_MESSAGE:
+        raise ProtocolError(ErrorCode.too_large, f"messages are limited to {MAX_MESSAGE} bytes")
+    try:
+        return _client_message.validate_json(text)
+    except ValidationError as exc:
+        first = exc.errors(include_url=False, include_input=False)[0]
+        kind = first["type"]
+        if kind == "json_invalid":
+            raise ProtocolError(ErrorCode.bad_json, f"not JSON: {first['msg']}"[:MAX_ERROR_TEXT]
+                                ) from None
+        if kind in ("union_tag_invalid", "union_tag_not_found", "model_attributes_type"):
+            raise ProtocolError(ErrorCode.bad_message, "a message is a JSON object whose type is "
+                                "gamepad, command or ping") from None
+        loc = first.get("loc") or ("",)
+        code = _CODE_OF_TYPE.get(str(loc[0]), ErrorCode.bad_message)
+        raise ProtocolError(code, _describe(exc, skip_tag=True)) from None
+
+
+# ----- what the server sends ---------------------------------------------------------------------
+class _Out(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class PoseOut(_Out):
+    position: list[float] = Field(description="[x, y, z], metres, base frame.")
+    rpy: list[float] | None = Field(None, description="Intrinsic X-Y-Z roll, pitch, yaw, rad.")
+    quaternion: list[float] | None = Field(None, description="[w, x, y, z], w >= 0.")
+
+
+class StateMessage(_Out):
+    """One state of the session, sent to every client."""
+
+    type: Literal["state"] = "state"
+    seq: int = Field(description="The newest sample applied (-1: none since control changed).")
+    joints: list[float] = Field(description="[d1 (m), th2..th6 (rad)], where the arm is.")
+    target: PoseOut = Field(description="What was asked (position only: no rpy / quaternion).")
+    pose: PoseOut = Field(description="Forward kinematics of `joints`: what the arm does.")
+    reached: bool
+    position_error: float = Field(description="|target - pose|, metres.")
+    orientation_error: float = Field(description="Geodesic angle target -> pose, radians.")
+    solve_time_ms: float = Field(description="IK time spent in this step.")
+    status: str = Field(description="Why the arm moves or not (`statuses` in the welcome).")
+    message: str = Field(description="What the status means and what to do.")
+    mode: Literal["rate", "absolute"]
+    speed: Literal["slow", "normal", "fast"]
+    deadman: bool = Field(description="The deadman as the server last saw it.")
+    estop: bool = Field(description="The e-stop is latched.")
+    estop_reason: str | None = Field(description="Why it latched (null when not latched).")
+    needs_rearm: bool = Field(description="The deadman must be released and pressed again.")
+    operator: str | None = Field(description="client_id of the operator, null for nobody.")
+    sample_rate: float = Field(description="Position-pad samples/s over the last second.")
+    client_time: float | None = Field(description="`t` of the newest sample, echoed back.")
+    server_ms: float | None = Field(description="Receipt of the newest sample -> this state.")
+    manipulability: float = Field(description="sqrt(det(J J^T)) at `joints`: 0 at a singularity.")
+    min_singular_value: float = Field(description="The Jacobian's smallest singular value at "
+                                                  "`joints` (rate mode slows down below 0.08).")
+
+    @classmethod
+    def of(cls, state: TeleopState, server_ms: float | None) -> StateMessage:
+        """From the session's typed record (validating a dict is faster than constructing)."""
+        return cls.model_validate(state_fields(state, server_ms))
+
+
+def state_fields(state: TeleopState, server_ms: float | None) -> dict:
+    """A state's fields as plain JSON values (what `StateMessage` validates; the scene reads it)."""
+    return {
+        "seq": state.seq, "joints": state.joints.tolist(), "target": state.target.as_dict(),
+        "pose": pose_dict(state.pose), "reached": state.reached,
+        "position_error": state.position_error, "orientation_error": state.orientation_error,
+        "solve_time_ms": state.solve_time_ms, "status": state.status, "message": state.message,
+        "mode": state.mode, "speed": state.speed, "deadman": state.deadman, "estop": state.estop,
+        "estop_reason": state.estop_reason, "needs_rearm": state.needs_rearm,
+        "operator": state.operator, "sample_rate": state.sample_rate,
+        "client_time": state.client_time, "server_ms": server_ms,
+        "manipulability": state.manipulability, "min_singular_value": state.min_singular_value}
+
+
+class StatusInfo(_Out):
+    level: Literal["stop", "warn", "ok", "idle"]
+    label: str
+
+
+class Welcome(_Out):
+    type: Literal["welcome"] = "welcome"
+    role: Literal["operator", "observer"]
+    client_id: str
+    robot: dict = Field(description="The robot model (the fields of GET /robot).")
+    mapping: dict = Field(description="The pad mapping: which button and axis does what.")
+    stale_after_ms: float = Field(description="Silence after which the link is stale.")
+    takeover_after_ms: float = Field(description="Staleness after which control may be taken.")
+    observer_rate_hz: float = Field(description="States per second an observer gets at most.")
+    statuses: dict[str, StatusInfo] = Field(description="Every status in precedence order.")
+    state: StateMessage
+
+
+class ErrorMessage(_Out):
+    type: Literal["error"] = "error"
+    code: ErrorCode
+    message: str = Field(max_length=MAX_ERROR_TEXT)
+
+
+class Pong(_Out):
+    type: Literal["pong"] = "pong"
+    t: float | None = Field(description="The ping's `t`, echoed back.")
+    server_time: float = Field(description="The server's clock (Unix seconds).")
+
+
+ServerMessage = Welcome | StateMessage | ErrorMessage | Pong
+
+
+def error(code: ErrorCode, message: str) -> str:
+    return ErrorMessage(code=code, message=message[:MAX_ERROR_TEXT]).model_dump_json()
+
+
+def json_schema() -> dict:
+    """The protocol as JSON Schema (GET /schema/teleop): what clients send and receive."""
+    client = TypeAdapter(Annotated[ClientMessage, Field(discriminator="type")])
+    server = TypeAdapter(Annotated[ServerMessage, Field(discriminator="type")])
+    return {"client_to_server": client.json_schema(), "server_to_client": server.json_schema()}

@@ -1,0 +1,226 @@
+"""REST routes (DESIGN.md's contract). Solves run in the worker pool, never on the event loop,
+and stop early when the client hangs up, when a batch reaches BATCH_TIME_CAP, or when the server
+shuts down."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from fastapi import APIRouter, HTTPException, Request
+from fastapi.responses import PlainTextResponse, Response
+from prometheus_client import CONTENT_TYPE_LATEST
+
+from app import ik, urdf
+from app.config import Settings
+from app.errors import DpsoError
+from app.pose import pose_dict
+from app.robot import Robot
+from app.server.metrics import Metrics
+from app.server.pool import SHUTDOWN, PoolFull, SolverPool
+from app.server.schemas import MAX_BATCH, BatchRequest, BatchResponse, FKRequest, SolveRequest, SolveResponse
+from app.teleop.workspace import Workspace
+
+BATCH_CHUNK = 64  # targets solved between two looks at the batch's cancel flag
+BATCH_TIME_CAP = 30.0  # s a /solve/batch request may take in all, its wait for a thread included
+POLL_INTERVAL = 0.1  # s between checks that the client is still connected
+
+router = APIRouter()
+ERRORS = {413: {"description": "Body over 1 MiB"},
+          422: {"description": "Invalid input; `detail` names the field"},
+          503: {"description": "Solver queue full or server shutting down; retry after the "
+                               "Retry-After seconds"}}
+
+
+@dataclass
+class Api:
+    """What the REST routes need; the same in a station and in an `--api-only` replica, which
+    holds nothing else (no teleop session, no viser), so replicas are interchangeable."""
+
+    robot: Robot
+    settings: Settings
+    workspace: Workspace
+    pool: SolverPool
+    metrics: Metrics
+    started: float = field(default_factory=time.monotonic)
+
+
+def api(request: Request) -> Api:
+    return request.app.state.api
+
+
+def _solve(st: Api, req: SolveRequest, cancel: ik.Cancel) -> dict:
+    return _answer(st, ik.solve(st.robot, req.target(), req.method, req.options(None, cancel)))
+
+
+def _answer(st: Api, result: ik.IKResult) -> dict:
+    st.metrics.solve_seconds.labels(method=result.method, source="rest").observe(
+        result.solve_time_ms / 1000)
+    # ik.solve promises finite joints; checked again here because JSON cannot carry NaN or inf.
+    if not (np.all(np.isfinite(result.joints)) and np.all(np.isfinite(result.pose))
+            and math.isfinite(result.position_error) and math.isfinite(result.orientation_error)):
+        raise ik.SolveError("the solver found no finite answer for this target")
+    return result.as_dict()
+
+
+def _solve_batch(st: Api, batch: BatchRequest, cancel: ik.Cancel) -> dict:
+    """Every core solves (ik.solve_many), BATCH_CHUNK targets at a time so that a cancel stops
+    the batch between chunks; a chained batch runs in order, each chunk seeded by the last."""
+    start = time.perf_counter()
+    targets, methods, options = [], [], []
+    for i, req in enumerate(batch.targets):
+        try:
+            targets.append(req.target())
+            options.append(req.options(None, cancel))
+            if req.seed_joints is not None:
+                st.robot.check_joints(req.seed_joints, "seed_joints")
+        except DpsoError as exc:
+            raise DpsoError(f"targets[{i}]: {exc}") from exc
+        methods.append(req.method)
+    results: list[dict] = []
+    last: ik.IKResult | None = None
+    for lo in range(0, len(targets), BATCH_CHUNK):
+        if cancel.is_set():
+            break
+        hi = min(lo + BATCH_CHUNK, len(targets))
+        chunk_options = options[lo:hi]
+        if batch.chain and last is not None:
+            chunk_options[0] = replace(chunk_options[0], seed_joints=last.joints)
+        chunk = ik.solve_many(st.robot, targets[lo:hi], methods[lo:hi], chunk_options,
+                              chain=batch.chain)
+        if cancel.is_set():  # answers after the first unreached one may be cut short: a prefix
+            chunk = list(itertools.takewhile(lambda r: r.reached, chunk))
+        results += [_answer(st, r) for r in chunk]
+        last = chunk[-1] if chunk else last
+    answer = {"results": results, "reached": sum(r["reached"] for r in results),
+              "solve_time_ms": 1000 * (time.perf_counter() - start), "complete": not cancel.is_set()}
+    if cancel.is_set():
+        answer["detail"] = (f"stopped with {len(results)} of {len(batch.targets)} targets "
+                            f"answered: {cancel.reason}")
+    return answer
+
+
+async def _in_pool(request: Request, fn: Callable[..., dict], *args: object, batch: bool = False,
+                   time_cap: float | None = None) -> dict:
+    """Run fn(station, *args, cancel) in the pool and wait for it, cancelling it when the client
+    disconnects, when time_cap seconds have passed, or when the server shuts down.
+
+    A batch stopped by its time cap answers what it has (`complete: false`); a single solve
+    stopped early (its answer may be cut short) and any request still open at shutdown answer
+    503 with Retry-After.
+    """
+    st = api(request)
+    cancel = ik.Cancel()
+    try:
+        future = st.pool.submit(fn, st, *args, cancel, cancel=cancel, batch=batch)
+    except PoolFull:
+        st.metrics.rejected.inc()
+        raise _unavailable("solver queue full, retry shortly") from None
+    cap_at = None if time_cap is None else time.monotonic() + time_cap
+    try:
+        # After a cancel, keep waiting: the job stops within a solver round, and its thread is
+        # only free (and counted free) once it has.
+        while not future.done():
+            await asyncio.wait([future], timeout=POLL_INTERVAL)
+            if future.done():
+                break
+            if await request.is_disconnected():
+                cancel.set("the client disconnected")
+            elif cap_at is not None and time.monotonic() >= cap_at:
+                cancel.set(f"the batch time cap of {time_cap:g} s was reached")
+    except asyncio.CancelledError:
+        # uvicorn cancels the requests still open when its graceful-shutdown timeout ends, and
+        # exits right after: answer 503 at once (the job stops by itself within a solver
+        # round), rather than leave uvicorn to send a bare 500.
+        cancel.set(SHUTDOWN)
+        raise _unavailable(f"{SHUTDOWN}, retry shortly") from None
+    if future.cancelled() or (cancel.is_set() and not batch):
+        raise _unavailable(f"{cancel.reason or SHUTDOWN}, retry shortly")
+    return future.result()
+
+
+def _unavailable(detail: str) -> HTTPException:
+    return HTTPException(503, detail, headers={"Retry-After": "1"})
+
+
+@router.post("/solve", response_model=SolveResponse, responses=ERRORS, tags=["ik"],
+             summary="Solve IK for one target")
+async def solve(req: SolveRequest, request: Request) -> dict:
+    """Unreachable targets answer 200 with `reached: false` and the best joints found."""
+    return await _in_pool(request, _solve, req)
+
+
+@router.post("/solve/batch", response_model=BatchResponse, responses=ERRORS, tags=["ik"],
+             summary=f"Solve up to {MAX_BATCH} targets, optionally as a chained trajectory",
+             description=(
+                 "With `chain: true` each target is warm-started from the previous answer, so the "
+                 "joints of a trajectory stay continuous (no jumps between IK branches).\n\n"
+                 f"A batch may take {BATCH_TIME_CAP:g} s in all, its wait for a thread included: "
+                 "then it answers 200 with the results so far, `complete: false` and a `detail` "
+                 "saying why. Batches run on threads of their own, so `/solve` keeps answering "
+                 "while they run."))
+async def solve_batch(batch: BatchRequest, request: Request) -> dict:
+    return await _in_pool(request, _solve_batch, batch, batch=True, time_cap=BATCH_TIME_CAP)
+
+
+@router.post("/fk", tags=["kinematics"], responses=ERRORS, summary="Forward kinematics")
+async def fk(req: FKRequest, request: Request) -> dict:
+    robot = api(request).robot
+    q = robot.check_joints(req.joints, "joints", within_limits=False)
+    inside = bool(((q >= robot.lower) & (q <= robot.upper)).all())
+    return {"joints": q.tolist(), "pose": pose_dict(robot.fk(q)), "within_limits": inside}
+
+
+@router.get("/robot", tags=["kinematics"], summary="The robot model and its conventions")
+async def robot(request: Request) -> dict:
+    st = api(request)
+    return {**st.robot.as_dict(), "dof": st.robot.dof,
+            "workspace": st.workspace.as_dict(),
+            "conventions": {
+                "dh": "standard (distal): T_i = Rz(theta) Tz(d) Tx(a) Rx(alpha)",
+                "joint_variable": "adds sign*q to d (prismatic) or theta (revolute); "
+                                  "flip: true means sign = -1 (the mast extends downward)",
+                "rpy": "intrinsic X-Y-Z: R = Rx(roll) Ry(pitch) Rz(yaw)",
+                "quaternion": "[w, x, y, z]",
+                "units": "metres and radians",
+                "orientation_error": "geodesic angle of R_target^T R_actual (rad)",
+                "position_error": "Euclidean distance (m)"},
+            "methods": sorted(ik.METHODS), "max_batch": MAX_BATCH,
+            "pad_mapping": st.settings.teleop_config().mapping.as_dict()}
+
+
+@router.get("/robot.urdf", tags=["kinematics"], summary="The robot as URDF",
+            response_class=Response, responses={200: {"content": {"application/xml": {}}}})
+async def robot_urdf(request: Request) -> Response:
+    """Generated from the DH model this process runs (app/urdf.py): the API's joint order, the
+    model's limits and velocities; its FK equals /fk's."""
+    return Response(urdf.robot_urdf(api(request).robot), media_type="application/xml")
+
+
+@router.get("/settings", tags=["ops"], summary="The effective settings, tokens masked")
+async def settings(request: Request) -> dict:
+    """Defaults, the TOML file, DPSO_ variables and flags, merged as this process runs them."""
+    return api(request).settings.public()
+
+
+@router.get("/healthz", tags=["ops"])
+async def healthz(request: Request) -> dict:
+    """Liveness; a station adds its teleop side, an api-only replica has none."""
+    st = api(request)
+    body = {"status": "ok", "role": "api" if st.settings.api_only else "station",
+            "uptime_s": round(time.monotonic() - st.started, 3), "solver_queue": st.pool.pending}
+    station = getattr(request.app.state, "station", None)
+    if station is not None:
+        body |= {"viser_port": station.viser_port, "operator": station.session.operator,
+                 "clients": len(station.hub.clients)}
+    return body
+
+
+@router.get("/metrics", tags=["ops"], response_class=PlainTextResponse)
+async def metrics(request: Request) -> PlainTextResponse:
+    return PlainTextResponse(api(request).metrics.render(), media_type=CONTENT_TYPE_LATEST)

@@ -1,0 +1,309 @@
+"""The teleop websocket `/ws/teleop`: the edge between the network and the control loop.
+
+Protocol (DESIGN.md, kept as a contract; codes in `protocol.ErrorCode`): the first message is
+{"type": "hello", "role": "operator" | "observer", "token": str}; the answer is a welcome or an
+error, and nothing else reaches the client before it (it joins the state fan-out only after).
+Then gamepad samples and commands flow in and states flow out. A refused operator (control held
+by a live link) stays connected as an observer and may retry with "take"; a holder whose link has
+been stale for more than `takeover_after` s is displaced by a take (or an operator hello) with the
+operator token. Observers cannot drive; anyone may press e-stop; only the operator may reset,
+home or change the mode or speed.
+
+Nothing here waits on the control loop for a sample: each is parsed and handed over at once, so
+the socket is read as fast as frames come and a backlog never forms (see `teleop.control`).
+Hostile input: the Origin is checked before the handshake; every bad frame gets an error with a
+code and the socket stays open until its bad-frame budget runs out; wrong tokens close the
+socket after a few and back off per address (`access`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import secrets
+import time
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+from app.recording import COMMAND, ERROR, SAMPLE, CommandRecord, ControlEvent, ErrorRecord, SampleRecord
+from app.server import protocol
+from app.server.access import SOCKET_FAILURES
+from app.server.hub import OBSERVER_RATE, Client
+from app.server.protocol import Command, ErrorCode, Gamepad, Ping, ProtocolError
+from app.server.station import Station
+from app.teleop.safety import Claim, Refused
+from app.teleop.session import TeleopSession
+from app.teleop.statuses import status_table
+
+router = APIRouter()
+log = logging.getLogger(__name__)
+HELLO_TIMEOUT = 5.0  # s
+POLICY_VIOLATION = 1008
+FAILURE_LOG_PERIOD = 10.0  # s
+
+
+class Closing(Exception):
+    """Close the socket after this error (the client has used up its chances)."""
+
+    def __init__(self, code: ErrorCode, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+_error = protocol.error
+
+
+def _fail(st: Station, client: Client, code: ErrorCode, message: str) -> str:
+    """An error for `client`, recorded in the open session."""
+    st.record(ERROR, ErrorRecord.model_construct(
+        client=client.id, error=protocol.ErrorMessage.model_construct(code=code, message=message)))
+    return _error(code, message)
+
+
+def _welcome(st: Station, client_id: str, role: str, session: TeleopSession) -> str:
+    """Built on the control thread, so its state is in order with the published ones."""
+    c = session.config
+    return protocol.Welcome(
+        role=role, client_id=client_id, robot=st.robot.as_dict(), mapping=c.mapping.as_dict(),
+        stale_after_ms=1000 * c.stale_after, takeover_after_ms=1000 * c.takeover_after,
+        observer_rate_hz=OBSERVER_RATE, statuses=status_table(),
+        state=protocol.StateMessage.of(session.state(), None)).model_dump_json()
+
+
+def _count_clients(st: Station) -> None:
+    for role in ("operator", "observer"):
+        st.metrics.active_clients.labels(role=role).set(st.hub.count(role))
+
+
+@router.get("/schema/teleop", tags=["teleop"], summary="The teleop websocket protocol as JSON Schema")
+async def teleop_schema() -> dict:
+    """Every message a client may send and every message the server sends on /ws/teleop."""
+    return protocol.json_schema()
+
+
+@router.websocket("/ws/teleop")
+async def teleop(websocket: WebSocket) -> None:
+    st: Station = websocket.app.state.station
+    origin = websocket.headers.get("origin")
+    if not st.access.origins.allows(origin, websocket.headers.get("host"),
+                                    websocket.url.scheme):
+        await _refuse(websocket, ErrorCode.origin_not_allowed,
+                      f"origin {origin[:100]!r} may not connect: open the console from this "
+                      "station, or start it with --allowed-origin")
+        return
+    if len(st.hub.connected) >= st.access.max_clients:
+        await _refuse(websocket, ErrorCode.too_many_clients,
+                      f"the station serves at most {st.access.max_clients} clients: try later")
+        return
+    await websocket.accept()
+    client = st.hub.connect(websocket)
+    try:
+        if await _handshake(st, client):
+            await _serve(st, client)
+    except Closing as exc:
+        await client.close(_fail(st, client, exc.code, str(exc)), POLICY_VIOLATION)
+    except WebSocketDisconnect:
+        pass
+    finally:
+        st.hub.leave(client)
+        if client.role == "operator":
+            def disconnect(session: TeleopSession) -> None:
+                if session.release(client.id):
+                    st.control_changed(ControlEvent(event="disconnect", client=client.id,
+                                                    address=client.address))
+            with contextlib.suppress(RuntimeError):  # the control loop stopped: shutting down
+                await st.run(disconnect, publish=True)
+        _count_clients(st)
+
+
+async def _refuse(websocket: WebSocket, code: ErrorCode, message: str) -> None:
+    """Refuse before the handshake: say why, then close."""
+    await websocket.accept()
+    with contextlib.suppress(Exception):
+        await websocket.send_text(_error(code, message))
+        await websocket.close(code=POLICY_VIOLATION)
+
+
+async def _receive_text(ws: WebSocket) -> str | None:
+    """The next text frame; None for a binary one (the protocol is JSON text only)."""
+    message = await ws.receive()
+    if message["type"] == "websocket.disconnect":
+        raise WebSocketDisconnect(message.get("code", 1000))
+    return message.get("text")
+
+
+# ----- the handshake ---------------------------------------------------------------------------
+async def _handshake(st: Station, client: Client) -> bool:
+    try:
+        raw = await asyncio.wait_for(_receive_text(client.websocket), HELLO_TIMEOUT)
+    except TimeoutError:
+        raise Closing(ErrorCode.hello_timeout, f"send hello within {HELLO_TIMEOUT:.0f} s") from None
+    try:
+        hello = protocol.parse_hello(raw)
+    except ProtocolError as exc:
+        raise Closing(exc.code, str(exc)) from None
+    if hello.role == "observer":
+        if st.access.observer_token is not None:
+            _check_token(st, client, hello.token, observer=True)
+        await st.run(lambda s: _admit_observer(st, client, s))
+    else:
+        _check_token(st, client, hello.token, observer=False)
+        await _claim(st, client, hello.token, in_handshake=True)
+    _count_clients(st)
+    return True
+
+
+def _check_token(st: Station, client: Client, token: str | None, observer: bool) -> None:
+    """Raise Closing unless `token` is right (the observer token or the operator's)."""
+    access, now = st.access, time.monotonic()
+    wait = access.limiter.retry_after(client.address, now)
+    if wait > 0:
+        raise Closing(ErrorCode.too_many_attempts,
+                      f"too many wrong tokens from {client.address}: retry in {wait:.0f} s")
+    accepted = [access.operator_token] + ([access.observer_token] if observer else [])
+    if token is not None and any(secrets.compare_digest(token.encode(), t.encode())
+                                 for t in accepted if t):
+        access.limiter.succeeded(client.address)
+        return
+    access.limiter.failed(client.address, now)
+    client.bad_tokens += 1
+    which = "observer or operator" if observer else "operator"
+    raise Closing(ErrorCode.bad_token, f"{which} token missing or wrong")
+
+
+def _admit_observer(st: Station, client: Client, session: TeleopSession) -> None:
+    welcome = _welcome(st, client.id, "observer", session)
+    st.loop.call_soon_threadsafe(st.hub.admit, client, "observer", [welcome])
+
+
+async def _claim(st: Station, client: Client, token: str | None, in_handshake: bool) -> None:
+    """Take control (hello as operator, or take); the answers are ordered on the control thread."""
+
+    def claim(session: TeleopSession) -> None:
+        outcome, other = session.claim(client.id, time.monotonic())
+        hub, call = st.hub, st.loop.call_soon_threadsafe
+        if outcome is Claim.HELD:
+            st.control_changed(ControlEvent(event="refused", client=client.id,
+                                            address=client.address, other=other))
+            held = _error(ErrorCode.control_held,
+                          f"control is held by {other}; you are an observer until they release "
+                          "it, disconnect, or their link has been stale for "
+                          f"{session.config.takeover_after:.0f} s (then take it)")
+            messages = [held, _welcome(st, client.id, "observer", session)]
+            if in_handshake:
+                call(hub.admit, client, "observer", messages)
+            else:
+                call(hub.change_role, client.id, "observer", messages)
+            return
+        if outcome is not Claim.ALREADY:
+            displaced = hub.clients.get(other) if other is not None else None
+            st.control_changed(ControlEvent(
+                event="claim" if in_handshake else "take", client=client.id,
+                address=client.address, other=other,
+                other_address=None if displaced is None else displaced.address))
+        if outcome is Claim.DISPLACED and other is not None:
+            taken = _error(ErrorCode.control_taken, f"your link was stale: {client.id} took "
+                                                    "control; you are now an observer")
+            call(hub.change_role, other, "observer",
+                 [taken, _welcome(st, other, "observer", session)])
+        welcome = _welcome(st, client.id, "operator", session)
+        if in_handshake:
+            call(hub.admit, client, "operator", [welcome])
+        else:
+            call(hub.change_role, client.id, "operator", [welcome])
+
+    client.token = token
+    await st.run(claim, publish=True)
+
+
+# ----- after the handshake ---------------------------------------------------------------------
+async def _serve(st: Station, client: Client) -> None:
+    ws = client.websocket
+    while True:
+        raw = await _receive_text(ws)
+        received = time.perf_counter()
+        try:
+            if raw is None:
+                raise ProtocolError(ErrorCode.bad_message, "binary frames are not part of the "
+                                                           "protocol: send JSON text")
+            msg = protocol.parse_message(raw)
+            if isinstance(msg, Gamepad):
+                _on_gamepad(st, client, msg, received)
+            elif isinstance(msg, Command):
+                await _on_command(st, client, msg)
+            elif isinstance(msg, Ping):
+                client.send(protocol.Pong(t=msg.t, server_time=time.time()).model_dump_json())
+            else:
+                raise ProtocolError(ErrorCode.bad_message, "hello was already done")
+        except ProtocolError as exc:
+            _bad_frame(st, client, exc.code, str(exc))
+        except Refused as exc:
+            client.send(_fail(st, client, ErrorCode(exc.code), str(exc)))
+        except (Closing, WebSocketDisconnect):
+            raise
+        except Exception:  # a bug must not drop the socket, nor let a client flood the log
+            _log_failure(client)
+            client.send(_fail(st, client, ErrorCode.internal,
+                              "the server could not handle this message"))
+
+
+_last_failure_log = [0.0]
+
+
+def _log_failure(client: Client) -> None:
+    """Log a handling failure with its traceback, at most once per FAILURE_LOG_PERIOD s."""
+    now = time.monotonic()
+    if now - _last_failure_log[0] >= FAILURE_LOG_PERIOD:
+        _last_failure_log[0] = now
+        log.exception("teleop message from %s failed (further failures for %.0f s are not "
+                      "logged)", client.id, FAILURE_LOG_PERIOD)
+
+
+def _bad_frame(st: Station, client: Client, code: ErrorCode, message: str) -> None:
+    st.metrics.teleop_bad_frames.labels(code=str(code)).inc()
+    if not client.frames.spend(time.monotonic()):
+        raise Closing(ErrorCode.rate_limited, "too many bad frames: closing")
+    client.send(_fail(st, client, code, message))
+
+
+def _on_gamepad(st: Station, client: Client, msg: Gamepad, received: float) -> None:
+    if client.role != "operator":
+        st.metrics.teleop_samples.labels(outcome="refused").inc()
+        raise ProtocolError(ErrorCode.read_only, "observers cannot drive: take control with the "
+                                                 "operator token first")
+    st.metrics.teleop_samples.labels(outcome="received").inc()
+    st.control.submit(client.id, msg.sample(), received)
+    st.record(SAMPLE, SampleRecord.model_construct(client=client.id, sample=msg))
+
+
+async def _on_command(st: Station, client: Client, msg: Command) -> None:
+    action = msg.action
+    st.record(COMMAND, CommandRecord.model_construct(
+        client=client.id, address=client.address, command=msg.model_copy(update={"token": None})))
+    if action == "take":
+        if client.role != "operator":
+            token = msg.token if msg.token is not None else client.token
+            try:
+                _check_token(st, client, token, observer=False)
+            except Closing as exc:
+                if exc.code is ErrorCode.bad_token and client.bad_tokens < SOCKET_FAILURES:
+                    raise ProtocolError(exc.code, str(exc)) from None
+                raise
+            await _claim(st, client, token, in_handshake=False)
+            _count_clients(st)
+        return
+    if action == "release":
+        if client.role == "operator":
+            def release(session: TeleopSession) -> None:
+                if session.release(client.id):
+                    st.control_changed(ControlEvent(event="release", client=client.id,
+                                                    address=client.address))
+                    st.loop.call_soon_threadsafe(st.hub.change_role, client.id, "observer",
+                                                 [_welcome(st, client.id, "observer", session)])
+            await st.run(release, publish=True)
+            _count_clients(st)
+        return
+    if action in ("mode", "speed") and msg.value is None:
+        raise ProtocolError(ErrorCode.bad_command, f"{action} needs a value")
+    await st.run(lambda s: s.command(client.id, action, msg.value), publish=True)

@@ -1,0 +1,263 @@
+/* Operator console: reads the gamepad(s) (or the keyboard) on a fixed 60 Hz timer and streams
+ * the samples to the teleop websocket; shows what the server says the arm is doing. Every safety
+ * decision (deadman, re-arm, watchdog, e-stop, limits) is the server's: this page reports the
+ * inputs faithfully, keeps sending while an input is active so the watchdog stays fed, and shows
+ * the server's status as the server states it. */
+import { showConnection } from "./js/connection.js";
+import { $, $$, fmt, setText } from "./js/dom.js";
+import { wireEstop } from "./js/estop.js";
+import { EventLog } from "./js/event-log.js";
+import { DEFAULT_MAPPING, DRIVE_KEYS, pressed, readInputs } from "./js/gamepad.js";
+import { FixedRateLoop } from "./js/input-loop.js";
+import { TeleopLink } from "./js/link.js";
+import { PadView } from "./js/pad-view.js";
+import { deadmanView, StatusBanner } from "./js/status-banner.js";
+import { Telemetry } from "./js/telemetry.js";
+import { store, takeTokenFromUrl } from "./js/token.js";
+import { loadViewer } from "./js/viewer-frame.js";
+
+const TOKEN_KEY = "dpso-teleop.operator-token";
+const SEND_HZ = 60;
+const UI_HZ = 10; // the input panel, the deadman box and the link line
+const MAX_BUFFERED = 64 * 1024; // bytes queued in the socket: skip a sample rather than pile up
+
+const ui = {
+  token: $("#token"),
+  control: $("#btn-control"),
+  controlHint: $("#control-hint"),
+  source: $("#source"),
+  deadman: $("#deadman"),
+  deadmanServer: $("#deadman-server"),
+  deadmanNote: $("#deadman-note"),
+  deadmanLocal: $("#deadman-local"),
+  loopWarning: $("#loop-warning"),
+  linkAge: $("#link-age"),
+  inputActive: $("#input-active"),
+  inputPanel: $("#input-panel"),
+  reset: $("#btn-reset"),
+  home: $("#btn-home"),
+};
+const log = new EventLog($("#log"), $("#errorbox"));
+const telemetry = new Telemetry(document);
+const banner = new StatusBanner($("#status"));
+const padView = new PadView({ pads: $("#pads"), svg: $("#padsvg"), mapping: $("#mapping tbody") });
+const keys = new Set();
+const sentAt = new Set(); // client times of samples in flight, for the round trip
+let mapping = { ...DEFAULT_MAPPING };
+let staleAfterMs = 250;
+let seq = 0;
+let inputs = [];
+let rtt = null;
+let operatorSince = Infinity;
+let controlsKey = "";
+let homeAsked = false;
+
+const link = new TeleopLink({
+  onConn(phase, detail) {
+    showConnection(phase, detail, { link, log, banner, pill: $("#conn") });
+    refreshControls(true);
+  },
+  onWelcome(msg) {
+    dbg.welcome = msg;
+    mapping = { ...DEFAULT_MAPPING, ...(msg.mapping || {}) };
+    if (msg.stale_after_ms) staleAfterMs = msg.stale_after_ms;
+    banner.setTable(msg.statuses);
+    padView.buildMapping(mapping);
+    telemetry.setRobot(msg.robot);
+    const wasOperator = dbg.lastRole === "operator";
+    if (msg.role === "operator") {
+      if (!wasOperator) operatorSince = performance.now();
+      log.add("info", `you are the operator (${msg.client_id}): release, then hold the deadman to move`);
+    } else {
+      operatorSince = Infinity;
+      log.add(wasOperator ? "warn" : "info", `watching as ${msg.role} (${msg.client_id})`);
+    }
+    dbg.lastRole = msg.role;
+    refreshControls(true);
+  },
+  onState(s) {
+    dbg.state = s;
+    telemetry.update(s);
+    banner.showState(s);
+    if (sentAt.delete(s.client_time)) {
+      const r = performance.now() - s.client_time;
+      rtt = rtt === null ? r : 0.8 * rtt + 0.2 * r;
+    }
+    if (homeAsked && s.status === "homing" && s.deadman && !s.needs_rearm) homeAsked = false;
+    refreshControls(false);
+  },
+  onError(msg) {
+    dbg.errors.push(msg);
+    log.add("error", msg.message || msg.code);
+    // A site that wants a token from observers too: watch with the token in the field.
+    if (msg.code === "bad_token" && link.refusedAs === "observer" && !link.token && ui.token.value) {
+      link.connect("observer", ui.token.value.trim());
+    }
+  },
+  onPong(ms) {
+    telemetry.metric("ping", ms, 1);
+  },
+});
+
+const dbg = (window.__teleop = {
+  state: null, welcome: null, errors: [], sent: 0, lastRole: null, link, telemetry,
+  get role() { return link.role; },
+  get clientId() { return link.clientId; },
+  get inputs() { return inputs; },
+  get loop() { return loop.health(); },
+});
+
+// ----- the input loop: 60 Hz, on its own timer ------------------------------------------------
+const loop = new FixedRateLoop(SEND_HZ, (now) => {
+  inputs = readInputs(ui.source.value, keys, mapping);
+  if (!link.isOperator() || !inputs.length || document.visibilityState !== "visible") return;
+  if (link.buffered() > MAX_BUFFERED) return;
+  // Pad 1 first: the server keeps it, then applies pad 0 with the fresh orientation pad.
+  for (const inp of inputs.slice().reverse()) {
+    seq += 1;
+    link.send({ type: "gamepad", seq, axes: inp.axes, buttons: inp.buttons, t: now, pad: inp.pad });
+  }
+  sentAt.add(now);
+  if (sentAt.size > 600) sentAt.delete(sentAt.values().next().value);
+  dbg.sent += 1;
+});
+
+// ----- the page's own views, a few times a second ---------------------------------------------
+function drawInputs(now) {
+  const s = dbg.state;
+  const operator = link.isOperator();
+  const view = deadmanView(link.isOpen() ? s : null, s && banner.levelOf(s.status));
+  ui.deadman.dataset.tone = view.tone;
+  setText(ui.deadmanServer, view.text);
+  setText(ui.deadmanNote, view.note);
+  const p0 = inputs.find((i) => i.pad === 0);
+  setText(ui.deadmanLocal, !p0 ? "your pad: none" : `your pad: LB ${pressed(p0, mapping.deadman) ? "pressed" : "up"}`);
+
+  const health = loop.health(now);
+  const slow = operator && now - operatorSince > 1500 && loop.isSlow(staleAfterMs, now);
+  ui.loopWarning.hidden = !slow;
+  if (slow) setText(ui.loopWarning, `input loop slow: ${health.hz} Hz`);
+  telemetry.metric("sent", operator ? health.hz : NaN, 0);
+  telemetry.metric("latency", operator ? rtt : NaN, 1);
+
+  const src = inputs.length ? inputs[0].kind : "none";
+  setText(ui.inputActive, inputs.length ? `${src} · ${operator ? "streaming" : "not operator"}` : "no input");
+  if (ui.inputPanel.getBoundingClientRect().bottom > 0) {
+    const why = ui.source.value === "gamepad" ? "no gamepad: plug one in and press a button" : "no input";
+    padView.draw(inputs, why);
+  }
+  const pong = link.lastPongAt ? (now - link.lastPongAt) / 1000 : NaN;
+  setText(ui.linkAge, link.isOpen() ? `link alive · last pong ${fmt(pong, 1)} s ago` : "no link");
+}
+
+/** Buttons and hints follow the role and the server's state; redrawn when either changes. */
+function refreshControls(force) {
+  const s = dbg.state;
+  const open = link.isOpen();
+  const op = link.isOperator();
+  const key = JSON.stringify([open, op, s && s.estop, s && s.operator, s && s.mode, s && s.speed,
+    s && s.deadman, s && s.needs_rearm, homeAsked]);
+  if (!force && key === controlsKey) return;
+  controlsKey = key;
+  ui.control.textContent = op ? "Release control" : "Take control";
+  ui.control.classList.toggle("primary", !op);
+  ui.home.disabled = !op || !!(s && s.estop);
+  ui.reset.disabled = !op || !(s && s.estop);
+  ui.reset.classList.toggle("attention", op && !!(s && s.estop));
+  for (const b of $$("#seg-mode button, #seg-speed button")) {
+    b.disabled = !op;
+    const current = b.parentElement.id === "seg-mode" ? s && s.mode : s && s.speed;
+    b.classList.toggle("on", !!current && b.dataset.value === current);
+  }
+  setText(ui.controlHint, controlHint(s, open, op));
+  ui.controlHint.classList.toggle("warn", open && (!op || !!(s && s.estop) || homeAsked));
+}
+
+function controlHint(s, open, op) {
+  if (!open) return "Not connected: the page reconnects by itself.";
+  if (!op) {
+    const who = s && s.operator ? `${s.operator} is the operator` : "nobody is the operator";
+    return `Watching (read only): ${who}. Take control with the operator token; it displaces an ` +
+      "operator only if their link has been stale for more than 2 s.";
+  }
+  if (s && s.estop) return "E-stop latched: 1. release the e-stop (pad B, Esc), 2. press Reset.";
+  if (homeAsked) return "Home: release and press the deadman (LB / Space), then hold it: the arm drives home.";
+  return "You are the operator: hold the deadman (LB / Space) to move; release it to stop.";
+}
+
+// ----- controls --------------------------------------------------------------------------------
+ui.control.addEventListener("click", () => {
+  if (link.isOperator()) {
+    link.command("release");
+    return;
+  }
+  const token = ui.token.value.trim();
+  if (!token) {
+    log.showError("enter the operator token first");
+    ui.token.focus();
+    return;
+  }
+  store(TOKEN_KEY, token);
+  log.clearBox();
+  if (link.isOpen()) {
+    link.token = token;
+    link.command("take", { token });
+  } else {
+    link.connect("operator", token);
+  }
+});
+$("#connect-form").addEventListener("submit", (ev) => {
+  ev.preventDefault();
+  ui.control.click();
+});
+ui.home.addEventListener("click", () => {
+  link.command("home");
+  homeAsked = true;
+  log.add("info", "home requested: release and press the deadman, then hold it");
+  refreshControls(true);
+});
+ui.reset.addEventListener("click", () => link.command("reset"));
+for (const b of $$("#seg-mode button")) b.addEventListener("click", () => link.command("mode", { value: b.dataset.value }));
+for (const b of $$("#seg-speed button")) b.addEventListener("click", () => link.command("speed", { value: b.dataset.value }));
+$("#btn-clear-log").addEventListener("click", () => log.clear());
+// Buttons must not keep the focus: Space would "click" them instead of holding the deadman.
+for (const b of $$("button")) b.addEventListener("mouseup", () => b.blur());
+wireEstop($("#btn-estop"), link, log);
+
+// ----- keyboard ------------------------------------------------------------------------------
+const typing = (ev) => {
+  const t = ev.target;
+  return t && (t.tagName === "INPUT" || t.tagName === "SELECT" || t.tagName === "TEXTAREA" || t.isContentEditable);
+};
+window.addEventListener("keydown", (ev) => {
+  if (ev.code === "Escape") keys.add("Escape"); // the e-stop itself is sent by wireEstop
+  if (ev.code === "Escape" || typing(ev) || ev.ctrlKey || ev.metaKey || ev.altKey || !DRIVE_KEYS.has(ev.code)) return;
+  keys.add(ev.code);
+  ev.preventDefault(); // no page scroll on arrows/space, no button click on space
+}, true);
+window.addEventListener("keyup", (ev) => {
+  if (keys.delete(ev.code) && !typing(ev)) ev.preventDefault();
+}, true);
+// Keys held when the focus leaves (3D view clicked, window switched) would never see their
+// keyup: drop them all, which releases the deadman.
+window.addEventListener("blur", () => keys.clear());
+document.addEventListener("visibilitychange", () => {
+  if (document.visibilityState !== "visible") keys.clear();
+});
+window.addEventListener("gamepadconnected", (ev) => {
+  const g = ev.gamepad;
+  log.add("info", `gamepad connected: ${g ? g.id : "?"}${g && g.mapping !== "standard" ? " (non-standard mapping)" : ""}`);
+});
+window.addEventListener("gamepaddisconnected", (ev) => log.add("warn", `gamepad disconnected: ${ev.gamepad ? ev.gamepad.id : "?"}`));
+
+// ----- start -----------------------------------------------------------------------------------
+const { token, fromUrl } = takeTokenFromUrl(TOKEN_KEY);
+ui.token.value = token;
+padView.buildMapping(mapping);
+banner.showOffline("connecting to the station…");
+loadViewer($("#viewport"));
+refreshControls(true);
+loop.start();
+setInterval(() => drawInputs(performance.now()), 1000 / UI_HZ);
+// A token in the address (the URL `serve` prints) means "I am the operator": take control.
+link.connect(fromUrl ? "operator" : "observer", fromUrl ? token : "");

@@ -1,0 +1,68 @@
+/* The status banner and the deadman box: what the server says, never a status of this page's
+ * own. The level and label of each status come from the welcome's "statuses" table (the server's
+ * app/teleop/statuses.py); the message is the server's, verbatim. */
+import { $, setText } from "./dom.js";
+
+/** A status the table does not know (an older or newer server) still shows, in amber. */
+function describe(table, status) {
+  const known = table && table[status];
+  if (known) return known;
+  return { level: "warn", label: String(status || "unknown").replace(/_/g, " ").toUpperCase() };
+}
+
+export class StatusBanner {
+  constructor(box) {
+    this.box = box;
+    this.table = null;
+    this.shown = "";
+  }
+
+  setTable(statuses) {
+    this.table = statuses || null;
+    this.shown = "";
+  }
+
+  levelOf(status) {
+    return describe(this.table, status).level;
+  }
+
+  /** The server's state: status -> level colour and label, its message, the e-stop's reason. */
+  showState(s) {
+    const { level, label } = describe(this.table, s.status);
+    const reason = s.estop && s.estop_reason ? `reason: ${s.estop_reason}` : "";
+    this._show(s.status, level, label, s.message || "", reason);
+  }
+
+  /** No link to the station: nothing is known about the arm, so no status is shown. */
+  showOffline(text) {
+    this._show("offline", "idle", "NO CONNECTION", text, "the arm's status is unknown here");
+  }
+
+  _show(status, level, label, message, note) {
+    const key = [status, level, label, message, note].join("\u0000");
+    if (key === this.shown) return;
+    this.shown = key;
+    this.box.dataset.status = status;
+    this.box.dataset.level = level;
+    setText($(".label", this.box), label);
+    setText($(".text", this.box), message);
+    $(".text", this.box).title = message;
+    setText($(".note", this.box), note);
+  }
+}
+
+/**
+ * The deadman box shows the server's `deadman` (what the arm obeys) and, labelled apart, this
+ * page's pad. Its colour never says more than the banner: green only while the server follows
+ * the deadman (held, armed, no e-stop) and the banner is not red.
+ */
+export function deadmanView(s, bannerLevel) {
+  if (!s || !s.operator) return { tone: "idle", text: "—", note: "no operator" };
+  if (s.estop) return { tone: "stop", text: s.deadman ? "HELD" : "RELEASED", note: "e-stop latched: no motion" };
+  // An older server has no needs_rearm: its status says the same ("deadman_released" while held).
+  const rearm = s.needs_rearm ?? (s.deadman && s.status === "deadman_released");
+  if (s.deadman && rearm) return { tone: "warn", text: "RE-ARM", note: "release it, then press again" };
+  if (bannerLevel === "stop") return { tone: "stop", text: s.deadman ? "HELD" : "RELEASED", note: "the arm holds" };
+  if (s.deadman) return { tone: "ok", text: "HELD", note: "the arm follows the pad" };
+  return { tone: "warn", text: "RELEASED", note: "hold it to move" };
+}

@@ -1,0 +1,252 @@
+"""The teleop safety rules as one small state machine: no IK, no I/O, no clock of its own.
+
+Callers pass events (samples, commands, claims, ticks) with a monotonic `now`; the machine answers
+whether the arm may move this step and, when it may not, which status and message every channel
+shows. Rules (tests/test_safety.py checks them under random interleavings of events):
+
+R1 E-stop latches when an e-stop button is seen pressed in any sample, on an `estop` command from
+   any client, and at start-up when the saved state was latched, corrupt or missing. Only a
+   `reset` from the operator clears it, and only while the newest sample has the e-stop button up.
+   Nothing else clears it: not a restart, a new operator, a release or a timeout.
+R2 The arm may move only when ALL hold: not latched; an operator holds control; its link is fresh;
+   the newest sample holds the deadman; the deadman is armed; and nothing since the last step
+   asked to hold.
+R3 The deadman is armed by being seen released. Taking control, a stale link, an e-stop reset, a
+   mode, speed or home change and start-up disarm it: motion then needs a fresh press.
+R4 Watchdog: while an operator holds control, no position-pad sample for `stale_after` s makes the
+   link stale (hold). The next sample clears stale; the deadman stays disarmed (R3).
+R5 Only the operator's samples count; one whose seq is not above the last is dropped; seq restarts
+   when control changes hands. Of a batch every sample's buttons are read (a release, an e-stop or
+   an edge in any of them takes effect), but only the newest drives the arm.
+R6 One operator. Taking control succeeds when nobody holds it or when the holder's link has been
+   stale for more than `takeover_after` s (the holder is displaced). Releasing or disconnecting
+   leaves nobody in control. Reset, home, mode and speed are the operator's alone.
+R7 What `status` reports: estop > stale > no_operator > deadman_released > the motion layer's.
+R8 Every hold event (R1 latch, R3 disarm, R4 stale, R6 change of hands) stops the arm where it
+   is: the step after it does not move, and the motion layer drops its goal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+from app.teleop.mapping import MODES, SPEEDS, PadMapping, Sample, button_edges
+
+
+class Refused(Exception):
+    """A command that the rules refuse; `code` is the protocol's error code."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+class Claim(Enum):
+    GRANTED = "granted"  # the client now holds control
+    ALREADY = "already"  # it held control already
+    HELD = "held"  # someone else holds it, with a live link
+    DISPLACED = "displaced"  # granted, and the stale holder lost control
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    stale_after: float = 0.25  # s without a position-pad sample -> stale
+    takeover_after: float = 2.0  # s of staleness after which another client may take control
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What the motion layer may do this step: move, or hold with this status and message."""
+
+    go: bool
+    status: str = ""
+    message: str = ""
+
+
+@dataclass
+class Safety:
+    mapping: PadMapping = field(default_factory=PadMapping)
+    config: SafetyConfig = field(default_factory=SafetyConfig)
+    estop_reason: str | None = None  # None: not latched
+    mode: str = "rate"
+    speed: str = "normal"
+    operator: str | None = None
+    armed: bool = False
+    deadman: bool = False
+    estop_button: bool = False
+    stale: bool = False
+    homing: bool = False
+    seq: int = -1
+    last_sample_at: float | None = None
+    hold_pending: bool = True  # R8: a hold event since the last step
+    previous: Sample | None = None  # the operator's newest position-pad sample
+
+    @property
+    def latched(self) -> bool:
+        return self.estop_reason is not None
+
+    # ----- events ------------------------------------------------------------------------------
+    def claim(self, client: str, now: float) -> tuple[Claim, str | None]:
+        """R6: take control; returns the outcome and the displaced holder, if any."""
+        if self.operator == client:
+            return Claim.ALREADY, None
+        holder = self.operator
+        if holder is not None and not self._displaceable(now):
+            return Claim.HELD, holder
+        self.operator, self.seq, self.previous = client, -1, None
+        self.last_sample_at, self.stale, self.deadman = now, False, False
+        self.homing = False
+        self._disarm()
+        return (Claim.GRANTED, None) if holder is None else (Claim.DISPLACED, holder)
+
+    def release(self, client: str) -> bool:
+        """R6: the operator gives up control or disconnects; False when it did not hold it."""
+        if self.operator != client:
+            return False
+        self.operator, self.previous, self.deadman, self.homing = None, None, False, False
+        self.stale = False
+        self._disarm()
+        return True
+
+    def sample(self, client: str, sample: Sample, now: float) -> bool:
+        """R1, R3, R4, R5: read one sample's safety content; False when it is dropped."""
+        if client != self.operator or sample.seq <= self.seq:
+            return False
+        self.seq = sample.seq
+        if sample.button(self.mapping.estop):
+            self.latch("e-stop button pressed on the pad")
+        if sample.pad != 0:
+            return True
+        self.estop_button = sample.button(self.mapping.estop)
+        self.stale = False  # the tick that set it disarmed the deadman (R4)
+        self.last_sample_at = now
+        edges = button_edges(self.mapping, sample, self.previous)
+        self.previous = sample
+        if "reset" in edges and not self.estop_button:  # with it held, status() says why not
+            self._reset()
+        if "mode" in edges:
+            self._mode("absolute" if self.mode == "rate" else "rate")
+        if "slower" in edges or "faster" in edges:
+            i = SPEEDS.index(self.speed) + ("faster" in edges) - ("slower" in edges)
+            self._speed(SPEEDS[min(max(i, 0), len(SPEEDS) - 1)])
+        if "home" in edges:
+            self._home()
+        held = sample.button(self.mapping.deadman)
+        if not held:
+            if self.deadman:
+                self.hold_pending = True
+            self.armed = True
+        self.deadman = held
+        return True
+
+    def tick(self, now: float) -> bool:
+        """R4: the watchdog; True when the link has just gone stale."""
+        if self.operator is None or self.stale or self.last_sample_at is None:
+            return False
+        if now - self.last_sample_at <= self.config.stale_after:
+            return False
+        self.stale, self.deadman, self.homing = True, False, False
+        self._disarm()
+        return True
+
+    def latch(self, reason: str) -> None:
+        """R1: latch the e-stop (the first reason is kept until a reset)."""
+        if self.estop_reason is None:
+            self.estop_reason = reason
+        self.homing = False
+        self.hold_pending = True
+
+    def reset(self, client: str) -> None:
+        """R1: clear a latched e-stop; refused unless the operator asks with the button up."""
+        self._only_operator(client, "reset the e-stop")
+        if self.latched and self.estop_button:
+            raise Refused("estop_held", "release the e-stop button before resetting")
+        self._reset()
+
+    def set_mode(self, client: str, mode: str) -> None:
+        self._only_operator(client, "change the mode")
+        if mode not in MODES:
+            raise Refused("bad_command", f"mode must be one of {list(MODES)}")
+        self._mode(mode)
+
+    def set_speed(self, client: str, speed: str) -> None:
+        self._only_operator(client, "change the speed")
+        if speed not in SPEEDS:
+            raise Refused("bad_command", f"speed must be one of {list(SPEEDS)}")
+        self._speed(speed)
+
+    def home(self, client: str) -> None:
+        self._only_operator(client, "home the arm")
+        self._home()
+
+    def homed(self) -> None:
+        """The motion layer reached home."""
+        self.homing = False
+
+    # ----- answers -----------------------------------------------------------------------------
+    def verdict(self) -> Verdict:
+        """R2 for this step; a step that is not allowed to move is a hold (R8)."""
+        status = self.status()
+        if status is not None:
+            self.hold_pending = False
+            return Verdict(False, *status)
+        if self.hold_pending:
+            self.hold_pending = False
+            return Verdict(False, "holding", "held for one step: press the deadman to go on")
+        return Verdict(True)
+
+    def status(self) -> tuple[str, str] | None:
+        """R7: the status that overrides the motion layer's, with its message; None: none does."""
+        if self.latched:
+            action = ("release the e-stop button, then reset (Start)" if self.estop_button
+                      else "reset (Start) to resume")
+            return "estop", f"e-stop latched: {self.estop_reason}. Check the arm, then {action}"
+        if self.stale:
+            return "stale", (f"no gamepad sample for {1000 * self.config.stale_after:.0f} ms: "
+                             "holding; release and press the deadman to resume")
+        if self.operator is None:
+            return "no_operator", "nobody is operating: the arm holds"
+        goal = "go home" if self.homing else "move"
+        if not self.deadman:
+            return "deadman_released", f"hold the deadman (LB) to {goal}"
+        if not self.armed:
+            return "deadman_released", f"release and press the deadman (LB) again to {goal}"
+        return None
+
+    @property
+    def needs_rearm(self) -> bool:
+        return not self.armed
+
+    # ----- rules' helpers ----------------------------------------------------------------------
+    def _displaceable(self, now: float) -> bool:
+        last = self.last_sample_at
+        return last is not None and now - last > self.config.stale_after + self.config.takeover_after
+
+    def _only_operator(self, client: str, what: str) -> None:
+        if client != self.operator:
+            raise Refused("read_only", f"only the operator may {what}")
+
+    def _reset(self) -> None:
+        if self.latched:
+            self.estop_reason = None
+            self._disarm()
+
+    def _mode(self, mode: str) -> None:
+        if mode != self.mode:
+            self.mode, self.homing = mode, False
+            self._disarm()
+
+    def _speed(self, speed: str) -> None:
+        if speed != self.speed:
+            self.speed = speed
+            self._disarm()
+
+    def _home(self) -> None:
+        if not self.homing:
+            self.homing = True
+            self._disarm()
+
+    def _disarm(self) -> None:
+        self.armed = False
+        self.hold_pending = True

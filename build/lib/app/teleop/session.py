@@ -1,0 +1,353 @@
+"""The teleop session: what the operator asks, turned into bounded joint steps under the safety rules.
+
+Layers, each knowing nothing of the ones above it:
+- `safety.Safety` decides whether the arm may move this step (e-stop, deadman, watchdog, control);
+- `mapping` turns the newest pad sample into a command (velocities, or an absolute pose);
+- here: the target pose and its workspace clamp, the IK (dpso warm-started from the measured
+  joints), continuity (in rate mode an answer on another IK branch is refused like an unreachable
+  target, and a step needing joints faster than their limits is shortened along the commanded
+  path), and one bounded step of the arm (`arm.Arm`) per control step;
+- a step the safety rules do not allow drops the goal: the arm holds where it is, and the target
+  becomes its actual pose (so a new mode or a fresh deadman press starts from there).
+Not thread-safe, by design: the control loop (`teleop.control`) is the one thread that calls it.
+Nothing here knows HTTP or websockets; callers pass parsed samples and a monotonic `now`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app import ik
+from app.ik import SolveOptions
+from app.pose import Target, matrix_to_rpy, rotation_exp, rpy_to_matrix
+from app.robot import Robot
+from app.teleop.arm import Arm, SimulatedArm
+from app.teleop.mapping import Command, PadMapping, Sample, absolute_command, rate_command
+from app.teleop.persistence import SavedState
+from app.teleop.safety import Claim, Safety, SafetyConfig
+from app.teleop.workspace import Workspace
+
+ACTIONS = ("home", "estop", "reset", "mode", "speed", "release", "take")
+MOVING = ("moving", "joint_speed_limit", "workspace_limit", "homing")
+
+
+@dataclass(frozen=True)
+class TeleopConfig:
+    mapping: PadMapping = field(default_factory=PadMapping)
+    stale_after: float = 0.25  # s without a fresh sample -> hold, "stale"
+    takeover_after: float = 2.0  # s of staleness after which another client may take control
+    default_dt: float = 1 / 60  # s, the first step's length
+    max_dt: float = 0.05  # s: one step never carries more than this much motion
+    solve_budget: float = 0.004  # s per step at most: a 60 Hz loop has 16 ms in all
+    min_solve_budget: float = 0.001  # s: and at least this, however fast samples come
+    # Rate mode moves the target a little per step, so an IK answer further than this (in
+    # seconds of motion at joint speed limits) is a jump to another branch and is refused.
+    max_branch_jump: float = 0.25
+    tolerance_position: float = 1e-4
+    tolerance_orientation: float = 1e-3
+    # Singularity slow-down (rate mode, MoveIt Servo's idea): while a step would bring the
+    # Jacobian's smallest singular value further down, below `singularity_slow` the commanded
+    # speed is scaled linearly down to `singularity_floor` of itself at `singularity_stop`, and
+    # held there, so the arm creeps through the singular surface instead of lunging (the joint
+    # speed limits then slow it more). A step away from the singularity is never scaled.
+    singularity_slow: float = 0.08
+    singularity_stop: float = 0.02
+    singularity_floor: float = 0.2
+
+
+@dataclass(frozen=True)
+class TeleopState:
+    """One snapshot of the session: what every client is told (the wire form is the server's)."""
+
+    seq: int
+    joints: np.ndarray
+    target: Target
+    pose: np.ndarray  # forward kinematics of `joints`, (4, 4)
+    reached: bool
+    position_error: float
+    orientation_error: float
+    solve_time_ms: float
+    status: str
+    message: str
+    mode: str
+    speed: str
+    deadman: bool
+    estop: bool
+    estop_reason: str | None
+    needs_rearm: bool
+    operator: str | None
+    sample_rate: float
+    client_time: float | None
+    manipulability: float  # at `joints`: 0 at a singularity
+    min_singular_value: float
+
+    @property
+    def moving(self) -> bool:
+        return self.status in MOVING
+
+
+class TeleopSession:
+    """One arm, one operator at a time."""
+
+    def __init__(self, robot: Robot, config: TeleopConfig | None = None,
+                 saved: SavedState | None = None, arm: Arm | None = None) -> None:
+        self.robot = robot
+        self.config = c = config or TeleopConfig()
+        self.workspace = Workspace.of(robot)
+        self._max_velocity = robot.max_velocity
+        saved = saved or SavedState("no saved safety state; started latched", robot.home)
+        self.arm = arm or SimulatedArm(robot, np.array(saved.joints))
+        self.safety = Safety(c.mapping, SafetyConfig(c.stale_after, c.takeover_after),
+                             estop_reason=saved.estop_reason, mode=saved.mode, speed=saved.speed)
+        joints = self.arm.measured()
+        self.goal = joints  # the IK answer the arm is stepping towards
+        self.target = Target.of_pose(robot.fk(joints))
+        self._status = ("holding", "")  # the motion layer's, when safety has nothing to say
+        self._held = True
+        self._last_step_at: float | None = None
+        self._pad1: Sample | None = None
+        self._pad1_at = -math.inf
+        self._sample_times: deque[float] = deque(maxlen=4096)
+        self._solve_time_ms = 0.0
+        self._client_time: float | None = None
+
+    # ----- events (each returns whether a new state should be published) -----------------------
+    def claim(self, client: str, now: float) -> tuple[Claim, str | None]:
+        outcome = self.safety.claim(client, now)
+        if outcome[0] is not Claim.ALREADY:
+            self._pad1, self._last_step_at = None, None
+            self._hold()
+        return outcome
+
+    def release(self, client: str) -> bool:
+        if not self.safety.release(client):
+            return False
+        self._hold()
+        return True
+
+    def samples(self, client: str, batch: list[Sample], now: float) -> bool:
+        """Read every sample of a batch (R5: their safety content all counts); step once."""
+        was_latched = self.safety.latched
+        accepted = [s for s in batch if self.safety.sample(client, s, now)]
+        if not accepted:
+            return False
+        position = [s for s in accepted if s.pad == 0]
+        for s in accepted:
+            if s.pad == 1:
+                self._pad1, self._pad1_at = s, now
+        self._client_time = accepted[-1].client_time
+        self._sample_times.extend([now] * len(position))
+        if position or self.safety.latched != was_latched:
+            self._step(position[-1] if position else None, now)
+            return True
+        return False
+
+    def command(self, client: str, action: str, value: object = None) -> None:
+        """Console buttons; raises safety.Refused (read_only, estop_held, bad_command)."""
+        s = self.safety
+        if action == "estop":
+            s.latch(f"e-stop pressed by {client}")
+        elif action == "reset":
+            s.reset(client)
+        elif action == "home":
+            s.home(client)
+        elif action == "mode":
+            s.set_mode(client, str(value))
+        elif action == "speed":
+            s.set_speed(client, str(value))
+        else:
+            raise ValueError(f"unknown action {action!r}")
+        if s.status() is not None:
+            self._hold()
+
+    def tick(self, now: float) -> bool:
+        """The watchdog (R4); True when the link has just gone stale."""
+        if self.safety.tick(now):
+            self._hold()
+            return True
+        return False
+
+    # ----- what the session reports ------------------------------------------------------------
+    @property
+    def joints(self) -> np.ndarray:
+        return self.arm.measured()
+
+    @property
+    def operator(self) -> str | None:
+        return self.safety.operator
+
+    def state(self) -> TeleopState:
+        s = self.safety
+        joints = self.arm.measured()
+        T = self.robot.fk(joints)
+        pos_err, ori_err = self.target.errors(T)
+        status, message = s.status() or self._status
+        singularity = self.robot.singularity(joints)
+        return TeleopState(
+            seq=s.seq, joints=joints, target=self.target, pose=T,
+            reached=pos_err <= self.config.tolerance_position
+            and ori_err <= self.config.tolerance_orientation,
+            position_error=pos_err, orientation_error=ori_err, solve_time_ms=self._solve_time_ms,
+            status=status, message=message, mode=s.mode, speed=s.speed, deadman=s.deadman,
+            estop=s.latched, estop_reason=s.estop_reason, needs_rearm=s.needs_rearm,
+            operator=s.operator, sample_rate=round(self._sample_rate(), 1),
+            client_time=self._client_time, manipulability=singularity.manipulability,
+            min_singular_value=singularity.min_singular_value)
+
+    def snapshot(self) -> SavedState:
+        """What must survive a restart (persistence.SavedState)."""
+        s = self.safety
+        return SavedState(s.estop_reason, tuple(self.arm.measured().tolist()), s.mode, s.speed)
+
+    # ----- the control step --------------------------------------------------------------------
+    def _step(self, sample: Sample | None, now: float) -> None:
+        c = self.config
+        dt = c.default_dt if self._last_step_at is None else \
+            min(max(now - self._last_step_at, 0.0), c.max_dt)
+        self._last_step_at = now
+        self._solve_time_ms = 0.0
+        verdict = self.safety.verdict()
+        if sample is None or not verdict.go:
+            self._hold()
+            self._status = (verdict.status, verdict.message) if not verdict.go else self._status
+            return
+        self._held = False
+        pad1 = self._pad1 if now - self._pad1_at <= c.stale_after else None
+        if self.safety.homing:
+            self._home_step(dt)
+        elif self.safety.mode == "rate":
+            self._move(rate_command(c.mapping, sample, pad1, self.safety.speed), dt)
+        else:
+            self._move(absolute_command(c.mapping, sample, pad1), dt)
+
+    def _hold(self) -> None:
+        """R8: stop where the arm is: the goal becomes its joints, and the target its pose
+        unless the arm is already on the target (then the operator's target stays exact)."""
+        if not self._held:
+            self._held = True
+            self.goal = self.arm.measured()
+            T = self.robot.fk(self.goal)
+            pos_err, ori_err = self.target.errors(T)
+            if pos_err > self.config.tolerance_position \
+                    or ori_err > self.config.tolerance_orientation:
+                self.target = Target.of_pose(T)
+
+    def _home_step(self, dt: float) -> None:
+        self.goal = np.array(self.robot.home)
+        self.target = Target.of_pose(self.robot.fk(self.goal))
+        if self.arm.step(self.goal, dt):
+            self._status = ("homing", "homing at the joint speed limits")
+        else:
+            self.safety.homed()
+            self._status = ("holding", "at home")
+
+    def _move(self, cmd: Command, dt: float) -> None:
+        proposed, clamped = self._propose(cmd, dt)
+        moved_target = not (np.array_equal(proposed.position, self.target.position)
+                            and np.array_equal(proposed.rotation, self.target.rotation))
+        status, message = "holding", ""
+        if moved_target:
+            joints = self.arm.measured()
+            result = self._solve(proposed, joints, dt)
+            jump = float(np.max(np.abs(result.joints - joints) / self._max_velocity))
+            rate = self.safety.mode == "rate"
+            if result.reached and (not rate or jump <= self.config.max_branch_jump):
+                status = "workspace_limit" if clamped else "moving"
+                message = "target held at the workspace boundary" if clamped else ""
+                if rate:
+                    proposed, result, scale = self._near_singularity(proposed, result, joints, dt)
+                    if scale < 1.0:
+                        status = "singularity"
+                        message = (f"near a singularity (smallest singular value "
+                                   f"{result.min_singular_value:.3f}): speed scaled to "
+                                   f"{100 * scale:.0f} %")
+                    proposed, result, slowed = self._slow_down(proposed, result, joints, dt)
+                    if slowed and scale == 1.0:
+                        status = "joint_speed_limit"
+                        message = "slowed down to the joint speed limits"
+                self.goal, self.target = result.joints, proposed
+            elif result.reached:
+                status = "unreachable"
+                message = (f"the next IK solution is on another branch ({jump:.1f} s away at joint "
+                           "speed limits): target held, back off or switch to absolute mode")
+            else:
+                status = "unreachable"
+                message = "target outside the reachable workspace: held at the last reachable pose"
+        if self.arm.step(self.goal, dt):
+            status, message = "joint_speed_limit", "approaching the IK answer at joint speed limits"
+        self._status = (status, message)
+
+    def _solve(self, target: Target, joints: np.ndarray, dt: float) -> ik.IKResult:
+        """Warm-started dpso from the measured joints; the step's solve time sums its solves."""
+        result = ik.solve(self.robot, target, "dpso", SolveOptions(
+            tolerance_position=self.config.tolerance_position,
+            tolerance_orientation=self.config.tolerance_orientation,
+            time_budget=self._solve_budget(dt), random_seed=max(self.safety.seq, 0),
+            seed_joints=joints))
+        self._solve_time_ms += result.solve_time_ms
+        return result
+
+    def _near_singularity(self, proposed: Target, result: ik.IKResult, joints: np.ndarray,
+                          dt: float) -> tuple[Target, ik.IKResult, float]:
+        """Rate mode: a step towards a singularity inside the slow-down band is shortened (see
+        TeleopConfig); returns the step taken and the speed scale applied."""
+        c = self.config
+        after = result.min_singular_value
+        if after >= c.singularity_slow:
+            return proposed, result, 1.0
+        now = self.robot.singularity(joints).min_singular_value
+        if now >= c.singularity_slow or after >= now:
+            return proposed, result, 1.0
+        band = (now - c.singularity_stop) / (c.singularity_slow - c.singularity_stop)
+        scale = c.singularity_floor + (1.0 - c.singularity_floor) * min(max(band, 0.0), 1.0)
+        partial = self.target.toward(proposed, scale)
+        slowed = self._solve(partial, joints, dt)
+        if not slowed.reached:
+            return proposed, result, 1.0
+        return partial, slowed, scale
+
+    def _slow_down(self, proposed: Target, result: ik.IKResult, joints: np.ndarray, dt: float
+                   ) -> tuple[Target, ik.IKResult, bool]:
+        """Rate mode: when this step would need joints faster than their limits, take only the
+        fraction of the Cartesian step they allow, so the target stays on the commanded path
+        and never runs ahead of the arm."""
+        limit = self._max_velocity * max(dt, 1e-3)
+        ratio = float(np.max(np.abs(result.joints - joints) / limit))
+        if ratio <= 1.0:
+            return proposed, result, False
+        partial = self.target.toward(proposed, 1.0 / ratio)
+        slowed = self._solve(partial, joints, dt)
+        if not slowed.reached:
+            return proposed, result, True
+        return partial, slowed, True
+
+    def _solve_budget(self, dt: float) -> float:
+        """Half the step, within [min_solve_budget, solve_budget]: an unreachable target must
+        not make the session fall behind a fast sample stream."""
+        return min(max(0.5 * dt, self.config.min_solve_budget), self.config.solve_budget)
+
+    def _propose(self, cmd: Command, dt: float) -> tuple[Target, bool]:
+        """The target this command asks for, clamped into the workspace's bounding shape."""
+        R = self.target.rotation
+        if cmd.absolute_xy is not None and cmd.absolute_rpy is not None:
+            position = self.workspace.absolute_point(cmd.absolute_xy, self.target.position[2])
+            roll = matrix_to_rpy(R)[0]
+            pitch, yaw = cmd.absolute_rpy
+            rotation = rpy_to_matrix([roll, pitch * math.pi / 2 * 0.99, yaw * math.pi])
+        else:
+            position = self.target.position + cmd.linear * dt
+            rotation = rotation_exp(cmd.angular * dt) @ R
+        position, clamped = self.workspace.clamp(position)
+        return Target(position, rotation), clamped
+
+    def _sample_rate(self) -> float:
+        """Position-pad samples per second over the last second (times are in order)."""
+        times = self._sample_times
+        while times and times[-1] - times[0] > 1.0:
+            times.popleft()
+        span = times[-1] - times[0] if len(times) > 1 else 0.0
+        return (len(times) - 1) / span if span > 0 else 0.0

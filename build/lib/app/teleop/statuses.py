@@ -1,0 +1,30 @@
+"""Every teleop status, in precedence order, with the level and label every channel shows.
+
+One table so that the console, the observer dashboard and the viser panel cannot disagree: the
+server sends it in the welcome message and the scene reads it here. Levels: "stop" (red: the arm
+is stopped by a safety function), "warn" (amber: holding or limited, the operator must act or
+knows why), "ok" (green: following the operator), "idle" (grey: nobody is driving).
+"""
+
+from __future__ import annotations
+
+# Precedence (DESIGN.md): estop > stale > no_operator > the deadman and motion statuses.
+STATUSES: dict[str, tuple[str, str]] = {
+    "estop": ("stop", "E-STOP LATCHED"),
+    "stale": ("stop", "LINK STALE"),
+    "no_operator": ("idle", "NO OPERATOR"),
+    "deadman_released": ("warn", "DEADMAN RELEASED"),
+    "holding": ("warn", "HOLDING"),
+    "unreachable": ("warn", "TARGET UNREACHABLE"),
+    "workspace_limit": ("warn", "WORKSPACE LIMIT"),
+    "singularity": ("warn", "NEAR SINGULARITY"),
+    "orientation_limited": ("warn", "ORIENTATION LIMITED"),
+    "joint_speed_limit": ("ok", "JOINT SPEED LIMIT"),
+    "homing": ("ok", "HOMING"),
+    "moving": ("ok", "MOVING"),
+}
+
+
+def status_table() -> dict[str, dict[str, str]]:
+    """The wire form, sent in every welcome."""
+    return {name: {"level": level, "label": label} for name, (level, label) in STATUSES.items()}
