@@ -215,11 +215,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "solve":
             return run_solve(args)
         if args.command == "bench" and args.suite == "faults":
-            from app.bench_faults import run_fault_bench
+            from app.bench.faults import run_fault_bench
 
             return run_fault_bench(args, load_robot(args.robot))
         if args.command == "bench":
-            from app.bench import run_bench
+            from app.bench.ik import run_bench
 
             return run_bench(args, load_robot(args.robot))
         return run_serve(args)

@@ -207,8 +207,8 @@ class _Frames:
     seq = 0
 
     def _sample(self, axes: Iterable[float], pressed: Iterable[int], pad: int,
-                t: float | None) -> str:
-        self.seq += 1
+                t: float | None, seq: int | None) -> str:
+        self.seq = self.seq + 1 if seq is None else seq
         return gamepad_frame(self.seq, axes, pressed, pad, t)
 
 
@@ -224,9 +224,9 @@ class TeleopClient(_Frames):
         self.first = self.recv()
 
     def send_sample(self, axes: Iterable[float] = (0, 0, 0, 0), pressed: Iterable[int] = (),
-                    pad: int = 0, t: float | None = None) -> int:
-        """Send one gamepad sample; returns its seq."""
-        self.ws.send(self._sample(axes, pressed, pad, t))
+                    pad: int = 0, t: float | None = None, seq: int | None = None) -> int:
+        """Send one gamepad sample (seq: the last one's + 1 unless given); returns its seq."""
+        self.ws.send(self._sample(axes, pressed, pad, t, seq))
         return self.seq
 
     def command(self, action: str, value: str | None = None, token: str | None = None) -> None:
@@ -289,14 +289,26 @@ class AsyncTeleopClient(_Frames):
         return cls(ws, parse(await ws.recv()))
 
     async def send_sample(self, axes: Iterable[float] = (0, 0, 0, 0),
-                          pressed: Iterable[int] = (), pad: int = 0, t: float | None = None
-                          ) -> int:
-        await self.ws.send(self._sample(axes, pressed, pad, t))
+                          pressed: Iterable[int] = (), pad: int = 0, t: float | None = None,
+                          seq: int | None = None) -> int:
+        await self.ws.send(self._sample(axes, pressed, pad, t, seq))
         return self.seq
 
     async def command(self, action: str, value: str | None = None, token: str | None = None
                       ) -> None:
         await self.ws.send(command_frame(action, value, token))
+
+    async def ping(self, t: float | None = None) -> None:
+        await self.ws.send(protocol.Ping(type="ping", t=t).model_dump_json())
+
+    async def send_raw(self, text: str) -> None:
+        """A frame as it is, valid or not (the fault benchmark's hostile input)."""
+        await self.ws.send(text)
+
+    async def recv_json(self, timeout: float | None = 5.0) -> dict:
+        """The next message as the JSON object that came over the wire (no model: cheaper at
+        benchmark rates)."""
+        return json.loads(await asyncio.wait_for(self.ws.recv(), timeout))
 
     async def recv(self, timeout: float | None = 5.0) -> Any:
         return parse(await asyncio.wait_for(self.ws.recv(), timeout))

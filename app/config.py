@@ -119,9 +119,12 @@ class Settings(BaseSettings):
         default_factory=list, description="browser origins allowed besides the station's own")
     max_clients: int = Field(256, ge=1, description="teleop websocket connections at most")
     api_only: bool = Field(False, description="REST IK only: no teleop, no viser, stateless")
-    teleop: TeleopLimits = Field(default_factory=TeleopLimits)  # type: ignore[valid-type]
-    pad: PadSettings = Field(default_factory=PadSettings)  # type: ignore[valid-type]
-    recording: RecordingSettings = Field(default_factory=RecordingSettings)
+    teleop: TeleopLimits = Field(default_factory=TeleopLimits,  # type: ignore[valid-type]
+                                 description="the teleop session's limits (TeleopConfig)")
+    pad: PadSettings = Field(default_factory=PadSettings,  # type: ignore[valid-type]
+                             description="the pad mapping (PadMapping)")
+    recording: RecordingSettings = Field(default_factory=RecordingSettings,
+                                         description="recording of operator sessions")
 
     @classmethod
     def settings_customise_sources(cls, settings_cls: type[BaseSettings],

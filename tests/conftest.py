@@ -34,3 +34,11 @@ def server():
 
     with live_server() as live:
         yield live
+
+
+def pytest_collection_modifyitems(items):
+    """A test that uses the live `server` is end to end too (`-m "not e2e"`: the in-process
+    tests alone)."""
+    for item in items:
+        if "server" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.e2e)

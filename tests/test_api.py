@@ -1,4 +1,5 @@
-"""REST API through the real app on a real uvicorn server; IK answers checked by independent FK."""
+"""REST API end to end, through the real app on a real uvicorn server; IK answers checked by
+independent FK. (Input validation: tests/test_validation.py, in process.)"""
 
 import concurrent.futures
 import json
@@ -9,8 +10,11 @@ import pytest
 from conftest import TABLE3
 from live_server import live_server
 from oracle import oracle_errors, oracle_fk
+from teleop_client import Pad
 
 from app.pose import quaternion_to_matrix, rpy_to_matrix
+
+pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 
 
 def post(server, path, body):
@@ -77,44 +81,6 @@ def test_seed_joints_keeps_the_answer_near(server, robot, rng):
 GOOD = {"position": [1.62, 1.62, -5.0], "rpy": [-1.57, 0.78, 0.78]}
 
 
-@pytest.mark.parametrize("patch, field", [
-    ({"position": [1, 2]}, "position"),
-    ({"position": [1, 2, 3, 4]}, "position"),
-    ({"position": "here"}, "position"),
-    ({"rpy": [0, 0]}, "rpy"),
-    ({"quaternion": [1, 0, 0, 0]}, "not both"),
-    ({"method": "simplex"}, "method"),
-    ({"tolerance": {"position": -1}}, "tolerance.position"),
-    ({"tolerance": {"orientation": 0}}, "tolerance.orientation"),
-    ({"time_budget": 0}, "time_budget"),
-    ({"time_budget": 1000}, "time_budget"),
-    ({"seed_joints": [1, 2, 3]}, "seed_joints"),
-    ({"seed_joints": [0, 0, 0, 0, 0, 0]}, "seed_joints"),
-    ({"random_seed": -1}, "random_seed"),
-    ({"colour": "red"}, "colour"),
-])
-def test_bad_solve_input_is_422_naming_the_field(server, patch, field):
-    r = post(server, "/solve", {**GOOD, **patch})
-    assert r.status_code == 422, r.text
-    assert field in r.json()["detail"]
-
-
-@pytest.mark.parametrize("raw, field", [
-    (b'{"position": [NaN, 0, -5]}', "position"),
-    (b'{"position": [Infinity, 0, -5]}', "position"),
-    (b'{"position": [0, 0.8, -5], "rpy": [0, -Infinity, 0]}', "rpy"),
-    (b'{"position": [0, 0.8, -5], "seed_joints": [5, 0, 0, 0, NaN, 0]}', "seed_joints"),
-    (b'{"position": ', "request"),
-    (b'[1, 2, 3]', "request"),
-    (b'', "request"),
-])
-def test_non_finite_and_malformed_bodies_are_422(server, raw, field):
-    r = httpx.post(server.url + "/solve", content=raw,
-                   headers={"content-type": "application/json"}, timeout=10)
-    assert r.status_code == 422, r.text
-    assert field in r.json()["detail"] or field == "request"
-
-
 def test_batch_chain_is_continuous(server, robot):
     """A reachable trajectory (FK of a joint-space line): chained answers never jump branch."""
     start = np.array([5.0, 0.3, -0.4, 0.8, 0.6, 0.2])
@@ -138,16 +104,6 @@ def _rpy(T):
     return Rotation.from_matrix(T[:3, :3]).as_euler("XYZ")
 
 
-def test_batch_limits_and_errors(server):
-    assert post(server, "/solve/batch", {"targets": []}).status_code == 422
-    r = post(server, "/solve/batch", {"targets": [GOOD] * 1001})
-    assert r.status_code == 422 and "targets" in r.json()["detail"]
-    r = post(server, "/solve/batch", {"targets": [GOOD, GOOD, GOOD, {"position": [1]}]})
-    assert r.status_code == 422 and "targets.3.position" in r.json()["detail"]
-    r = post(server, "/solve/batch", {"targets": [GOOD, {**GOOD, "seed_joints": [0] * 6}]})
-    assert r.status_code == 422 and "targets[1]" in r.json()["detail"]
-
-
 def test_fk(server, robot, rng):
     q = robot.random_joints(rng, 1)[0]
     body = post(server, "/fk", {"joints": q.tolist()}).json()
@@ -157,9 +113,6 @@ def test_fk(server, robot, rng):
     assert body["within_limits"] is True
     body = post(server, "/fk", {"joints": [1.0, 0, 0, 0, 0, 0]}).json()
     assert body["within_limits"] is False
-    for bad in ([1, 2], [1, 2, 3, 4, 5, "x"]):
-        r = post(server, "/fk", {"joints": bad})
-        assert r.status_code == 422 and "joints" in r.json()["detail"]
 
 
 def test_robot_health_docs(server, robot):
@@ -173,13 +126,31 @@ def test_robot_health_docs(server, robot):
     assert httpx.get(server.url + "/docs").status_code == 200
 
 
-def test_metrics_count_solves_and_requests(server):
+def _metric(server, line_start: str) -> float:
+    """The value of the sample whose line starts with `line_start` (0 when absent)."""
+    for line in httpx.get(server.url + "/metrics").text.splitlines():
+        if line.startswith(line_start + " "):
+            return float(line.split()[-1])
+    return 0.0
+
+
+def test_metrics_count_solves_requests_and_samples(server):
+    solves = 'dpso_solve_seconds_count{method="dpso",source="rest"}'
+    requests = 'dpso_http_requests_total{route="/solve",status="200"}'
+    samples = 'dpso_teleop_samples_total{outcome="received"}'
+    before = {name: _metric(server, name) for name in (solves, requests, samples)}
     post(server, "/solve", GOOD)
-    text = httpx.get(server.url + "/metrics").text
-    assert 'dpso_solve_seconds_count{method="dpso",source="rest"}' in text
-    assert 'dpso_http_requests_total{route="/solve",status="200"}' in text
-    assert 'dpso_active_clients{role="operator"}' in text
-    assert "dpso_teleop_samples_total" in text or "# HELP dpso_teleop_samples_total" in text
+    post(server, "/solve", GOOD)
+    pad = Pad(server)
+    try:
+        for _ in range(3):
+            pad.sample()
+    finally:
+        pad.close()
+    assert _metric(server, solves) == before[solves] + 2
+    assert _metric(server, requests) == before[requests] + 2
+    assert _metric(server, samples) == before[samples] + 3
+    assert _metric(server, 'dpso_active_clients{role="operator"}') == 0  # the pad has left
 
 
 def test_full_queue_answers_503_with_retry_after():
@@ -195,14 +166,3 @@ def test_full_queue_answers_503_with_retry_after():
         assert set(codes) <= {200, 503}
         assert all(r.headers.get("retry-after") == "1" for r in responses if r.status_code == 503)
         assert 'dpso_solver_queue_rejected_total' in httpx.get(srv.url + "/metrics").text
-
-
-def test_garbage_never_500(server, rng):
-    values = [None, True, "x", -1, 0, 1e308, [], {}, [1, 2, 3], [float("1e400")]]
-    fields = ["position", "rpy", "quaternion", "method", "seed_joints", "tolerance",
-              "time_budget", "random_seed"]
-    for _ in range(60):
-        body = {f: values[rng.integers(len(values))] for f in fields if rng.random() < 0.5}
-        r = httpx.post(server.url + "/solve", content=json.dumps(body), timeout=30,
-                       headers={"content-type": "application/json"})
-        assert r.status_code in (200, 422), (body, r.text)

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from app.baselines import available_baselines, check_same_fk
+from app.bench.baselines import available_baselines, check_same_fk
 from app.pose import geodesic_angle
 from app.robot import Joint, Robot, paper_robot
 

@@ -5,7 +5,7 @@ import json
 import subprocess
 import sys
 
-from app.baselines import RTB_MODELS
+from app.bench.baselines import RTB_MODELS
 from app.robot import Robot
 
 

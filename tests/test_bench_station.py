@@ -5,6 +5,10 @@ import json
 import subprocess
 import sys
 
+import pytest
+
+pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
+
 
 def _bench(suite, out, timeout=600):
     return subprocess.run([sys.executable, "-m", "app", "bench", suite, "--quick", "--out",

@@ -3,10 +3,13 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from conftest import TABLE3
 from oracle import oracle_errors, oracle_fk
 
 from app.pose import matrix_to_quaternion, rpy_to_matrix
+
+pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 
 
 def run_cli(*args, stdin=None):

@@ -77,9 +77,12 @@ def test_every_method_reports_honestly_and_respects_limits(robot, method, rng):
         assert result.evaluations > 0 and result.iterations
 
 
-@pytest.mark.parametrize("method", sorted(ik.METHODS))
+@pytest.mark.parametrize("method", ["dpso", "jacobian"])
 def test_warm_start_converges_near_the_seed(robot, method, rng):
-    """A target 5 mm from the seed's pose: every method reaches it with joints near the seed."""
+    """A target 5 mm from the seed's pose: the methods that solve locally from a seed (dpso's
+    warm start, the inverse-Jacobian iteration) reach it with joints near the seed. pso and
+    dpso-paper only start their swarms around the seed and promise no more than every method
+    does (test_every_method_reports_honestly_and_respects_limits)."""
     for seed in robot.random_joints(rng, 5):
         T = oracle_fk(robot, seed)
         step = rng.normal(size=3)
@@ -87,9 +90,8 @@ def test_warm_start_converges_near_the_seed(robot, method, rng):
         opts = SolveOptions(seed_joints=seed, random_seed=2, tolerance_position=1e-4,
                             tolerance_orientation=1e-3)
         result = ik.solve(robot, target, method, opts)
-        if method in ("dpso", "jacobian"):
-            _assert_answer(robot, target, result, 1e-4, 1e-3)
-            assert np.max(np.abs(result.joints - seed)) < 0.05
+        _assert_answer(robot, target, result, 1e-4, 1e-3)
+        assert np.max(np.abs(result.joints - seed)) < 0.05
 
 
 def test_unreachable_target_reports_best_effort(robot):

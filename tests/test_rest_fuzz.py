@@ -26,6 +26,8 @@ from app.robot import paper_robot
 from app.server import rest
 from app.server.app import create_app
 
+pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
+
 FUZZ_BUDGET = 0.01  # s: most generated targets are unreachable and would spend their whole budget
 FUZZ_SETTINGS = settings(max_examples=80, deadline=None, database=None,
                          suppress_health_check=[HealthCheck.too_slow])

@@ -29,6 +29,8 @@ from app.ik.dpso_paper import MAX_PARTICLES, particle_count
 from app.pose import Target
 from app.server import guards, rest
 
+pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
+
 GOOD = {"position": [1.62, 1.62, -5.0], "rpy": [-1.57, 0.78, 0.78]}
 UNREACHABLE = {"position": [40.0, 0.0, -5.0], "rpy": [0.0, 0.0, 0.0], "time_budget": 10.0}
 REPO = Path(__file__).resolve().parents[1]

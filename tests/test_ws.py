@@ -10,6 +10,8 @@ from scipy.spatial.transform import Rotation
 from teleop_client import DEADMAN, ESTOP, FASTER, PERIOD, TOKEN, Pad, operator_pad
 from websockets.sync.client import connect
 
+pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
+
 
 @pytest.fixture
 def operator(server):

@@ -17,10 +17,12 @@ from teleop_client import DEADMAN, ESTOP, Pad, operator_pad
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
-from app.netfaults import SilentLink
+from app.bench.netfaults import SilentLink
 from app.server.access import AttemptLimiter, OriginPolicy
 from app.server.station import Access
 from app.teleop.persistence import FILE_NAME
+
+pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 
 MOVING = {"moving", "joint_speed_limit", "workspace_limit", "homing"}
 

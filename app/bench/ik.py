@@ -1,0 +1,244 @@
+"""`python -m app bench`: the paper's tables, the TRAC-IK protocol and the speed targets.
+
+Every error in the report is recomputed from FK of the returned joints (never the solver's own
+figure), times include failures, and each figure is a median (or a percentile) over many runs,
+because this machine is shared and noisy: compare ratios measured in the same run. Everything
+runs on one core in this process, except the batch throughput figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from app import dh_kernels, ik
+from app.bench.arms import other_arms
+from app.bench.common import (
+    LOOSE,
+    RUN_HEADER,
+    TIGHT,
+    TOLERANCES,
+    Run,
+    options,
+    random_targets,
+    run_baseline,
+    run_method,
+    table,
+    within,
+)
+from app.bench.paper import convergence_plot, paper_comparisons, table5, verdict
+from app.bench.warm import warm_start
+from app.ik.base import Problem
+from app.ik.dpso import DEFAULT_SETTINGS, DpsoSettings, solve_dpso
+from app.ik.lm import ROTATION_VECTOR, damped_least_squares
+from app.pose import Target
+from app.robot import Robot
+
+KERNEL_SAMPLES = 2000
+
+
+def protocol(robot: Robot, targets: list[Target], starts: np.ndarray) -> tuple[str, dict]:
+    """The TRAC-IK protocol for every method and every installed baseline."""
+    from app.bench.baselines import available_baselines
+
+    rows, figures = [], {}
+    for tol_name, tol in TOLERANCES.items():
+        baselines = [run_baseline(robot, b, targets, starts, tol)
+                     for b in available_baselines(robot, *tol)]
+        rtb = next((b for b in baselines if "ik_LM" in b.label), None)
+        tracik = next((b for b in baselines if "trac" in b.label), None)
+        for run in [run_method(robot, m, targets, starts, tol) for m in sorted(ik.METHODS)] + baselines:
+            rows.append([tol_name, *run.row(rtb, tracik)])
+            figures[f"{run.label}@{tol_name}"] = run.figures()
+    header = ["tolerance", *RUN_HEADER, "time / rtb ik_LM", "time / TRAC-IK"]
+    return table(header, rows), figures
+
+
+def arithmetic_floor(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
+    """How far dpso at 1e-6 is from the arithmetic it does: each solve's FK evaluations and LM
+    steps priced at the compiled kernels' own cost per unit, measured here in the same run."""
+    fk_us, lm_us = _kernel_costs(robot, targets[0])
+    spent, floor = [], []
+    for i, target in enumerate(targets):
+        res = ik.solve(robot, target, "dpso", options(TIGHT, i))
+        steps = res.iterations.get("polish", 0) + res.iterations.get("local", 0)
+        spent.append(res.solve_time_ms * 1000.0)
+        floor.append((res.evaluations - steps) * fk_us + steps * lm_us)
+    f = {"fk_us": fk_us, "lm_step_us": lm_us, "median_floor_us": float(np.median(floor)),
+         "median_solve_us": float(np.median(spent)),
+         "median_ratio_to_floor": float(np.median(np.array(spent) / np.array(floor)))}
+    text = (f"Compiled costs here: {fk_us:.3f} us per FK evaluation, {lm_us:.3f} us per LM step. "
+            f"dpso at 1e-6: median solve {f['median_solve_us']:.1f} us against a median "
+            f"{f['median_floor_us']:.1f} us of that arithmetic (its evaluations and steps at those "
+            f"prices): {f['median_ratio_to_floor']:.2f}x the floor, the rest being Python "
+            "around the kernels, their calls and allocations.")
+    return text, f
+
+
+def _kernel_costs(robot: Robot, target: Target) -> tuple[float, float]:
+    """Median us per FK evaluation (48-particle batches, position error only, as PSO-1 ranks)
+    and per LM step (20-step runs)."""
+    rng = np.random.default_rng(11)
+    X = robot.random_joints(rng, 48)
+    pos, ori = np.empty(48), np.empty(48)
+    goal, model = target.goal, robot.model
+    fk, lm = [], []
+    for q in robot.random_joints(rng, KERNEL_SAMPLES // 48 + 5):
+        t0 = time.perf_counter()
+        dh_kernels.evaluate(X, model, goal, False, pos, ori)
+        fk.append((time.perf_counter() - t0) / 48)
+        t0 = time.perf_counter()
+        damped_least_squares(q, model, goal, True, 0.0, 0.0, 20, 0.1, 1.0, ROTATION_VECTOR, -1,
+                             math.inf)
+        lm.append((time.perf_counter() - t0) / 20)
+    return 1e6 * float(np.median(fk)), 1e6 * float(np.median(lm))
+
+
+def batch_throughput(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
+    """ik.solve_many over every core against a plain loop of ik.solve (medians of 3 runs), with
+    the CPU time the process got per wall second: on a shared machine it says how many cores
+    were really free for the threads."""
+    opts = [options(TIGHT, i) for i in range(len(targets))]
+    loop, many, cpu = [], [], []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for target, o in zip(targets, opts, strict=True):
+            ik.solve(robot, target, "dpso", o)
+        loop.append(time.perf_counter() - t0)
+        c0, t0 = time.process_time(), time.perf_counter()
+        ik.solve_many(robot, targets, "dpso", opts)
+        many.append(time.perf_counter() - t0)
+        cpu.append((time.process_time() - c0) / many[-1])
+    n, cores = len(targets), os.cpu_count() or 1
+    f = {"loop_targets_per_s": n / float(np.median(loop)),
+         "solve_many_targets_per_s": n / float(np.median(many)), "threads": cores,
+         "solve_many_cpu_per_wall": float(np.median(cpu))}
+    f["speedup"] = f["solve_many_targets_per_s"] / f["loop_targets_per_s"]
+    text = (f"{n} targets at 1e-6: plain loop {f['loop_targets_per_s']:.0f} targets/s, "
+            f"`ik.solve_many` on {cores} threads {f['solve_many_targets_per_s']:.0f} targets/s "
+            f"({f['speedup']:.2f}x), using {f['solve_many_cpu_per_wall']:.2f} cores' worth of CPU "
+            f"per wall second ({cores} would mean every core was free for it; the machine is "
+            "shared)")
+    return text, f
+
+
+def ablation(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
+    """What each addition to the paper buys (the measurement dpso's docstring cites)."""
+    variants = {
+        "paper steps only: swarms, no polish": DpsoSettings(polish_iterations=0,
+                                                            pso1_schedule=(100,),
+                                                            pso2_schedule=(50,)),
+        "one polish of PSO-1's best, no restarts": DpsoSettings(candidates=1, polish_check_at=-1),
+        "before: 3 candidates, no give-up, swarm every round": DpsoSettings(
+            candidates=3, polish_check_at=-1, pso1_schedule=(0, 2, 4, 8),
+            pso2_schedule=(0, 1, 2, 4)),
+        "default without the give-up": DpsoSettings(polish_check_at=-1),
+        "polish, no swarm iterations": DpsoSettings(pso1_schedule=(0,), pso2_schedule=(0,)),
+        "dpso default": DEFAULT_SETTINGS,
+    }
+    rows, figures = [], {}
+    for label, settings in variants.items():
+        for tol in (LOOSE, TIGHT):
+            single_round = label.startswith("one polish") or label.startswith("paper")
+            run = _run_settings(robot, targets, tol, settings, 0.0 if single_round else 0.25,
+                                label)
+            rows.append([f"{tol[0]:g} m / {tol[1]:g} rad", *run.row()[:5]])
+            figures[f"{label}@{tol[0]:g}"] = run.figures()
+    return table(["tolerance", "variant", "success %", "median ms", "p95 ms", "p99 ms"],
+                 rows), figures
+
+
+def _run_settings(robot: Robot, targets: list[Target], tol: tuple[float, float],
+                  settings: DpsoSettings, budget: float, label: str) -> Run:
+    """dpso with other settings; budget 0 means exactly one round (no restarts)."""
+    ok, ms = [], []
+    for i, target in enumerate(targets):
+        opts = options(tol, i)
+        problem = Problem(robot, target, opts)
+        t0 = time.perf_counter()
+        attempt = solve_dpso(problem, opts.random_state(), t0 + budget, settings)
+        ms.append(1000 * (time.perf_counter() - t0))
+        ok.append(within(robot, attempt.joints, target, tol))
+    return Run(label, np.array(ok), np.array(ms))
+
+
+def batched_fk(robot: Robot) -> tuple[str, dict]:
+    rng = np.random.default_rng(3)
+    out = {}
+    for batch in (1, 48, 1000):
+        Q = robot.random_joints(rng, batch)
+        robot.fk_batch(Q)
+        reps = max(20, 20000 // batch)
+        samples = []
+        for _ in range(15):
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                robot.fk_batch(Q)
+            samples.append((time.perf_counter() - t0) / reps / batch * 1e6)
+        out[batch] = float(np.median(samples))
+    text = ", ".join(f"batch {b}: {us:.3f} us per configuration" for b, us in out.items())
+    return text, {f"fk_us_per_config_batch_{b}": us for b, us in out.items()}
+
+
+def _timed(label: str, fn: Callable, *args):
+    t0 = time.perf_counter()
+    result = fn(*args)
+    print(f"  [{label}: {time.perf_counter() - t0:.1f} s]", flush=True)
+    return result
+
+
+def run_ik_bench(args: argparse.Namespace, robot: Robot) -> int:
+    n = args.targets or (60 if args.quick else 1000)
+    runs = 3 if args.quick else 10
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ik.warm_up()
+    targets, starts = random_targets(robot, n)
+    print(f"# DPSO IK benchmark ({robot.name}, {n} random targets, one core)\n", flush=True)
+    t5, f5 = _timed("table 5", table5, robot, runs)
+    comp, fcomp, histories = _timed("comparisons", paper_comparisons, robot, runs,
+                                    targets[: min(n, 300)], starts)
+    plot = convergence_plot(histories, out / "convergence.png")
+    prot, fprot = _timed("protocol", protocol, robot, targets, starts)
+    floor, ffloor = _timed("floor", arithmetic_floor, robot, targets)
+    abl, fabl = _timed("ablation", ablation, robot, targets[: min(n, 300)])
+    warm, fwarm = _timed("warm start", warm_start, robot, min(n, 500))
+    batch, fbatch = _timed("batch", batch_throughput, robot, targets)
+    arms, farms = _timed("other arms", other_arms, 10 if args.quick else 100, out)
+    fk, ffk = batched_fk(robot)
+    report = "\n\n".join([
+        f"# DPSO IK benchmark: {robot.name}, {n} random reachable targets",
+        "## Table 5 on Table 3's poses (medians over "
+        f"{runs} seeds; paper: MATLAB, one run)", t5,
+        "## The paper's comparisons", comp, plot, verdict(f5, fcomp),
+        "## TRAC-IK protocol (random reachable targets, random seeds, errors checked by FK; "
+        "times are whole calls and include failures)", prot,
+        "## Distance from the arithmetic floor", floor,
+        "## dpso ablation (why each addition to the paper)", abl,
+        "## Warm start (target 5 mm / 0.005 rad from the seed's pose)", warm,
+        "## Batch throughput (all cores)", batch,
+        "## Other arms (roboticstoolbox's DH models, loaded from JSON)", arms,
+        "## Batched forward kinematics", fk])
+    print(report)
+    (out / "report.md").write_text(report + "\n")
+    (out / "figures.json").write_text(json.dumps(
+        {"table5": f5, "comparisons": fcomp, "protocol": fprot, "floor": ffloor,
+         "ablation": fabl, "warm_start": fwarm, "batch": fbatch, "other_arms": farms, "fk": ffk},
+        indent=2))
+    print(f"\n(report and plot written to {out}/)")
+    return 0
+
+
+def run_bench(args: argparse.Namespace, robot: Robot) -> int:
+    if args.suite == "ik":
+        return run_ik_bench(args, robot)
+    from app.bench.teleop import run_teleop_bench
+
+    return run_teleop_bench(args, robot)
