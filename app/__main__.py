@@ -201,6 +201,8 @@ def run_urdf(args: argparse.Namespace) -> int:
 def run_replay(args: argparse.Namespace) -> int:
     from app.recording import replay
 
+    if not Path(args.file).is_file():
+        raise CliError(f"no recording {args.file}")
     return replay(args.file, args.host, args.port, None if args.robot is None else
                   load_robot(args.robot))
 

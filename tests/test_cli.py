@@ -60,7 +60,9 @@ def test_bad_arguments_give_one_line_and_nonzero_exit():
                   "0"],
                  ["solve", "--batch", "/nonexistent.jsonl"],
                  ["solve"],
-                 ["bench", "--robot", "/nonexistent.json"]):
+                 ["bench", "--robot", "/nonexistent.json"],
+                 ["urdf", "--robot", "/nonexistent.json"], ["replay", "/nonexistent.mcap"],
+                 ["serve", "--workers", "0"]):
         out = run_cli(*args)
         assert out.returncode != 0, args
         assert "Traceback" not in out.stderr

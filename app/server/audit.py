@@ -13,7 +13,8 @@ from fastapi.responses import FileResponse
 from app import recording
 from app.server.station import Station
 
-router = APIRouter(tags=["recordings"])
+router = APIRouter(tags=["recordings"], responses={
+    401: {"description": "The station wants an observer token and this request has none"}})
 
 
 def _recordings_dir(request: Request):
@@ -37,7 +38,9 @@ async def list_recordings(request: Request) -> list[dict]:
 
 
 @router.get("/recordings/{recording_id}", summary="Download one recording (MCAP)",
-            response_class=FileResponse)
+            response_class=FileResponse, responses={
+                200: {"content": {"application/octet-stream": {}}},
+                404: {"description": "No recording with this id"}})
 async def download(recording_id: str, request: Request) -> FileResponse:
     path = recording.recording_path(_recordings_dir(request), recording_id)
     if path is None:
