@@ -405,10 +405,11 @@ class Replay:
         gui = server.gui
         gui.main_panel.expand()
         duration = float(self.times[-1])
+        # Above the scene's own panel (its status, views and plots): negative orders come first.
         self.slider = gui.add_slider("time (s)", min=0.0, max=max(duration, 0.01), step=0.01,
-                                     initial_value=0.0)
-        self.playing = gui.add_checkbox("play", initial_value=False)
-        self.speed = gui.add_dropdown("speed", SPEEDS, initial_value="1")
+                                     initial_value=0.0, order=-3)
+        self.playing = gui.add_checkbox("play", initial_value=False, order=-2)
+        self.speed = gui.add_dropdown("speed", SPEEDS, initial_value="1", order=-1)
         self.slider.on_update(lambda _: self.seek(float(self.slider.value)))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._play, name="replay", daemon=True)
