@@ -13,10 +13,12 @@ from functools import cached_property
 
 import numpy as np
 
+from app.errors import DpsoError
+
 GIMBAL_EPS = 1e-9
 
 
-class PoseError(ValueError):
+class PoseError(DpsoError, ValueError):
     """A pose argument is malformed; the message names the field."""
 
 

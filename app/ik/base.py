@@ -11,6 +11,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from app.errors import DpsoError
 from app.pose import Target, pose_dict
 from app.robot import Robot, Singularity
 
@@ -28,7 +29,7 @@ MAX_POSITION = 1000.0  # m from the base, per coordinate
 MASK64 = (1 << 64) - 1
 
 
-class SolveError(ValueError):
+class SolveError(DpsoError, ValueError):
     """A solve was asked with bad arguments; the message names the argument."""
 
 

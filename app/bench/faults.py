@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from app.bench_teleop import TOKEN, _pad, operator, recv_json, station_process
-from app.netfaults import SilentLink
+from app.bench.netfaults import SilentLink
+from app.bench.teleop import TOKEN, operator, send_pad, station_process
+from app.client import AsyncStationClient, AsyncTeleopClient, StationClient, StationError
 from app.pose import matrix_to_quaternion
 from app.robot import Robot
 
@@ -42,10 +43,6 @@ HOSTILE_FRAMES = (
 )
 
 
-def _ws_url(url: str) -> str:
-    return url.replace("http", "ws", 1) + "/ws/teleop"
-
-
 def _percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else math.nan
 
@@ -61,7 +58,7 @@ async def _flood_then_stop(url: str, stop: str, rate: float, seconds: float) -> 
 
         async def receive() -> None:
             while True:
-                msg = await recv_json(ws, timeout=20)
+                msg = await ws.recv_json(timeout=20)
                 if msg.get("type") == "state":
                     states.append((time.perf_counter(), msg))
                     if msg["seq"] >= last_seq[0]:
@@ -83,13 +80,13 @@ async def _flood_then_stop(url: str, stop: str, rate: float, seconds: float) -> 
                 if stop_seq is None and time.perf_counter() - start >= seconds:
                     stop_seq, stop_at = seq, time.perf_counter()
                     held = stop == "estop"
-                await ws.send(_pad(seq, (0.8, 0.4, 0.0, 0.0), held, estop=estop))
+                await send_pad(ws, seq, (0.8, 0.4, 0.0, 0.0), held, estop=estop)
             await asyncio.sleep(0.001)
         last_seq[0] = seq
         await asyncio.wait_for(receiver, timeout=20)
         if stop == "estop":
-            await ws.send(_pad(seq + 1, (0, 0, 0, 0), False))
-            await ws.send(json.dumps({"type": "command", "action": "reset"}))
+            await send_pad(ws, seq + 1, (0, 0, 0, 0), False)
+            await ws.command("reset")
     assert stop_at is not None and stop_seq is not None
     stopped = [(t, s) for t, s in states if s["seq"] >= stop_seq]
     first = next(((t, s) for t, s in stopped if s["status"] not in MOVING), None)
@@ -102,18 +99,21 @@ async def _flood_then_stop(url: str, stop: str, rate: float, seconds: float) -> 
 
 # ----- steady stream with REST load ----------------------------------------------------------------
 def _rest_load_process(url: str, targets: list[dict], clients: int, seconds: float) -> dict:
-    """In its own process: `clients` httpx clients posting /solve for `seconds`."""
-    import httpx
+    """In its own process: `clients` REST clients posting /solve for `seconds`."""
 
     async def run() -> dict:
         codes: dict[int, int] = {}
         stop_at = time.perf_counter() + seconds
 
         async def worker(k: int) -> None:
-            async with httpx.AsyncClient(base_url=url, timeout=30) as c:
+            async with AsyncStationClient(url) as c:
                 while time.perf_counter() < stop_at:
-                    r = await c.post("/solve", json=targets[k % len(targets)])
-                    codes[r.status_code] = codes.get(r.status_code, 0) + 1
+                    try:
+                        await c.solve(**targets[k % len(targets)])
+                        status = 200
+                    except StationError as exc:
+                        status = exc.status
+                    codes[status] = codes.get(status, 0) + 1
                     k += clients
 
         await asyncio.gather(*(worker(i) for i in range(clients)))
@@ -131,7 +131,7 @@ async def _stream_rtt(url: str, rate: float, seconds: float, window: float = 5.0
 
         async def receive() -> None:
             while True:
-                msg = await recv_json(ws, timeout=10)
+                msg = await ws.recv_json(timeout=10)
                 if msg.get("type") == "state" and msg["seq"] in sent_at:
                     now = time.perf_counter()
                     rtts.append((now, 1000 * (now - sent_at[msg["seq"]])))
@@ -143,8 +143,8 @@ async def _stream_rtt(url: str, rate: float, seconds: float, window: float = 5.0
         for k in range(1, total + 1):
             phase = 2 * math.pi * k / (rate * 6.0)
             sent_at[seq0 + k] = time.perf_counter()
-            await ws.send(_pad(seq0 + k, (0.4 * math.sin(phase), 0.4 * math.cos(phase), 0, 0),
-                               True))
+            await send_pad(ws, seq0 + k, (0.4 * math.sin(phase), 0.4 * math.cos(phase), 0, 0),
+                           True)
             delay = start + k / rate - time.perf_counter()
             if delay > 0:
                 await asyncio.sleep(delay)
@@ -177,15 +177,14 @@ def _with_rest_load(url: str, robot: Robot, seconds: float) -> dict:
 # ----- observers -------------------------------------------------------------------------------------
 def _observer_process(url: str, n: int, silent: int, seconds: float, ready) -> dict:
     """In its own process: n observers, `silent` of which never read after their welcome."""
-    import websockets
 
     async def run() -> dict:
         received = [0] * n
 
         async def observer(i: int) -> None:
-            async with websockets.connect(_ws_url(url), max_size=None, max_queue=4) as ws:
-                await ws.send(json.dumps({"type": "hello", "role": "observer"}))
-                await recv_json(ws, timeout=30)
+            async with await AsyncTeleopClient.connect(url, "observer", max_size=None,
+                                                       max_queue=4, open_timeout=30) as client:
+                ws = client.ws
                 ready.put(i)
                 if i < silent:
                     await asyncio.sleep(seconds)
@@ -211,11 +210,11 @@ async def _stale_delay(url: str) -> float:
     """ms from the last sample of a 60 Hz stream to the `stale` state the operator receives."""
     async with operator(url) as ws:
         for k in range(30):
-            await ws.send(_pad(10 + k, (0.2, 0, 0, 0), True))
+            await send_pad(ws, 10 + k, (0.2, 0, 0, 0), True)
             await asyncio.sleep(1 / 60)
         last = time.perf_counter()
         while True:
-            msg = await recv_json(ws, timeout=5)
+            msg = await ws.recv_json(timeout=5)
             if msg.get("type") == "state" and msg["status"] == "stale":
                 return 1000 * (time.perf_counter() - last)
 
@@ -241,21 +240,18 @@ def _observer_swarm(url: str, n: int, silent: int, seconds: float) -> dict:
 async def _latch_and_read(url: str) -> list[float]:
     async with operator(url) as ws:
         for k in range(40):
-            await ws.send(_pad(10 + k, (0.6, 0.3, 0, 0), True))
+            await send_pad(ws, 10 + k, (0.6, 0.3, 0, 0), True)
             await asyncio.sleep(1 / 60)
-        await ws.send(_pad(60, (0, 0, 0, 0), True, estop=True))
+        await send_pad(ws, 60, (0, 0, 0, 0), True, estop=True)
         while True:
-            msg = await recv_json(ws)
+            msg = await ws.recv_json()
             if msg.get("type") == "state" and msg["seq"] == 60:
                 return msg["joints"]
 
 
 async def _first_state(url: str) -> dict:
-    import websockets
-
-    async with websockets.connect(_ws_url(url), max_size=None) as ws:
-        await ws.send(json.dumps({"type": "hello", "role": "observer"}))
-        return (await recv_json(ws))["state"]
+    async with await AsyncTeleopClient.connect(url, "observer", max_size=None) as ws:
+        return ws.first.state.model_dump()
 
 
 def _restart(robot_file: str | None) -> dict:
@@ -280,34 +276,30 @@ def _restart(robot_file: str | None) -> dict:
 
 # ----- silent link loss ------------------------------------------------------------------------------
 async def _silent_link_takeover(url: str, port: int) -> dict:
-    import websockets
-
     link = SilentLink(port)
     try:
-        lost = await websockets.connect(f"ws://127.0.0.1:{link.port}/ws/teleop", max_size=None)
-        await lost.send(json.dumps({"type": "hello", "role": "operator", "token": TOKEN}))
-        welcome = await recv_json(lost)
-        await lost.send(_pad(1, (0, 0, 0, 0), False))
-        if welcome["state"]["estop"]:
-            await lost.send(json.dumps({"type": "command", "action": "reset"}))
+        lost = await AsyncTeleopClient.connect(f"ws://127.0.0.1:{link.port}/ws/teleop",
+                                               "operator", TOKEN, max_size=None)
+        await send_pad(lost, 1, (0, 0, 0, 0), False)
+        if lost.first.state.estop:
+            await lost.command("reset")
         for k in range(60):
-            await lost.send(_pad(2 + k, (0.3, 0, 0, 0), True))
+            await send_pad(lost, 2 + k, (0.3, 0, 0, 0), True)
             await asyncio.sleep(1 / 60)
         link.go_silent()
         cut = time.perf_counter()
-        async with websockets.connect(_ws_url(url), max_size=None) as ws:
-            await ws.send(json.dumps({"type": "hello", "role": "operator", "token": TOKEN}))
+        async with await AsyncTeleopClient.connect(url, "operator", TOKEN, max_size=None) as ws:
+            msg = ws.first.model_dump()  # control_held while the lost link is not yet stale
             while True:
-                msg = await recv_json(ws, timeout=10)
                 if msg.get("type") == "welcome" and msg["role"] == "operator":
                     took = time.perf_counter() - cut
                     break
                 if msg.get("type") == "welcome":
                     await asyncio.sleep(0.1)
-                    await ws.send(json.dumps({"type": "command", "action": "take",
-                                              "token": TOKEN}))
-            await ws.send(json.dumps({"type": "command", "action": "release"}))
-        lost.transport.abort()
+                    await ws.command("take", token=TOKEN)
+                msg = await ws.recv_json(timeout=10)
+            await ws.command("release")
+        lost.ws.transport.abort()
     finally:
         link.close()
     return {"control_back_s": took}
@@ -320,15 +312,12 @@ async def _guessing(url: str, seconds: float) -> dict:
     checked = refused = sockets = 0
     stop_at = time.perf_counter() + seconds
     while time.perf_counter() < stop_at:
-        async with websockets.connect(_ws_url(url), max_size=None) as ws:
+        async with await AsyncTeleopClient.connect(url, "observer", max_size=None) as ws:
             sockets += 1
-            await ws.send(json.dumps({"type": "hello", "role": "observer"}))
-            await recv_json(ws)
             try:
                 while True:
-                    await ws.send(json.dumps({"type": "command", "action": "take",
-                                              "token": f"guess-{checked + refused}"}))
-                    msg = await recv_json(ws)
+                    await ws.command("take", token=f"guess-{checked + refused}")
+                    msg = await ws.recv_json()
                     if msg.get("code") == "bad_token":
                         checked += 1
                     elif msg.get("code") == "too_many_attempts":
@@ -342,72 +331,72 @@ async def _guessing(url: str, seconds: float) -> dict:
 # ----- malformed frames ------------------------------------------------------------------------------
 async def _malformed(url: str) -> dict:
     """The hostile corpus twice (inside the bad-frame budget: every frame answered, the socket
-    stays), then a flood of bad frames on another socket: after how many it is closed."""
+    stays), then a flood of bad frames on another socket: how many it answered before closing."""
     import websockets
 
     codes: dict[str, int] = {}
-    async with websockets.connect(_ws_url(url), max_size=None) as ws:
-        await ws.send(json.dumps({"type": "hello", "role": "observer"}))
-        await recv_json(ws)
+    async with await AsyncTeleopClient.connect(url, "observer", max_size=None) as ws:
         for frame in HOSTILE_FRAMES * 2:
-            await ws.send(frame)
+            await ws.send_raw(frame)
             while True:
-                msg = await recv_json(ws)
+                msg = await ws.recv_json()
                 if msg.get("type") == "error":
                     codes[msg["code"]] = codes.get(msg["code"], 0) + 1
                     break
-        await ws.send(json.dumps({"type": "ping"}))
-        while (await recv_json(ws)).get("type") != "pong":
+        await ws.ping()
+        while (await ws.recv_json()).get("type") != "pong":
             pass
     answered = 0
-    async with websockets.connect(_ws_url(url), max_size=None) as ws:
-        await ws.send(json.dumps({"type": "hello", "role": "observer"}))
-        await recv_json(ws)
+    async with await AsyncTeleopClient.connect(url, "observer", max_size=None) as ws:
         with contextlib.suppress(websockets.ConnectionClosed):
             for _ in range(200):
-                await ws.send("not json")
+                await ws.send_raw("not json")
             while True:  # count the errors it answered before it closed the socket
-                answered += (await recv_json(ws)).get("type") == "error"
+                answered += (await ws.recv_json()).get("type") == "error"
     return {"frames": 2 * len(HOSTILE_FRAMES), "errors": sum(codes.values()), "codes": codes,
             "flood_closed_after": answered}
 
 
 # ----- REST: abandoned batches and SIGTERM ------------------------------------------------------------
-def _unreachable_batch(n: int, budget: float) -> dict:
-    return {"targets": [{"position": [30.0, 0.0, -5.0], "time_budget": budget, "random_seed": i}
-                        for i in range(n)]}
+def _unreachable_batch(n: int, budget: float) -> list[dict]:
+    return [{"position": [30.0, 0.0, -5.0], "time_budget": budget, "random_seed": i}
+            for i in range(n)]
 
 
 def _abandoned_batches(url: str, robot: Robot) -> dict:
     import httpx
 
-    for _ in range(3):  # three clients give up after 0.5 s on hours of work
-        with contextlib.suppress(httpx.TimeoutException):
-            httpx.post(url + "/solve/batch", json=_unreachable_batch(1000, 10.0), timeout=0.5)
+    with StationClient(url, timeout=0.5) as impatient:
+        for _ in range(3):  # three clients give up after 0.5 s on hours of work
+            with contextlib.suppress(httpx.TimeoutException):
+                impatient.solve_batch(_unreachable_batch(1000, 10.0))
     t0 = time.perf_counter()
     latencies = []
     targets = _solve_targets(robot, 30)
-    for target in targets:
-        s = time.perf_counter()
-        code = httpx.post(url + "/solve", json=target, timeout=30).status_code
-        latencies.append((1000 * (time.perf_counter() - s), code))
-    idle_after = math.nan
-    while time.perf_counter() - t0 < 30:
-        if httpx.get(url + "/healthz", timeout=5).json().get("solver_queue") == 0:
-            idle_after = time.perf_counter() - t0
-            break
-        time.sleep(0.05)
+    with StationClient(url) as client:
+        for target in targets:
+            s = time.perf_counter()
+            try:
+                client.solve(**target)
+                code = 200
+            except StationError as exc:
+                code = exc.status
+            latencies.append((1000 * (time.perf_counter() - s), code))
+        idle_after = math.nan
+        while time.perf_counter() - t0 < 30:
+            if client.get("/healthz").get("solver_queue") == 0:
+                idle_after = time.perf_counter() - t0
+                break
+            time.sleep(0.05)
     return {"solve_median_ms": float(np.median([lat for lat, _ in latencies])),
             "solve_codes": sorted({c for _, c in latencies}), "solver_idle_after_s": idle_after}
 
 
 def _sigterm_mid_batch(robot_file: str | None) -> dict:
-    import httpx
-
     with station_process(robot_file) as station:
         worker = threading.Thread(target=lambda: _ignore_errors(
-            lambda: httpx.post(station.url + "/solve/batch", json=_unreachable_batch(200, 10.0),
-                               timeout=60)), daemon=True)
+            lambda: StationClient(station.url, timeout=60).solve_batch(
+                _unreachable_batch(200, 10.0))), daemon=True)
         worker.start()
         time.sleep(1.0)
         t0 = time.perf_counter()
