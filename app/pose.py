@@ -15,8 +15,6 @@ import numpy as np
 
 from app.errors import DpsoError
 
-GIMBAL_EPS = 1e-9
-
 
 class PoseError(DpsoError, ValueError):
     """A pose argument is malformed; the message names the field."""
@@ -48,13 +46,23 @@ def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
-    """Inverse of `rpy_to_matrix`; at gimbal lock (|pitch| = pi/2) yaw is set to 0."""
-    sp = max(-1.0, min(1.0, float(R[0, 2])))
-    pitch = math.asin(sp)
-    if math.hypot(R[0, 0], R[0, 1]) < GIMBAL_EPS:
-        # Only roll +- yaw is defined: put all of it into roll.
-        return np.array([math.atan2(R[2, 1], R[1, 1]), pitch, 0.0])
-    return np.array([math.atan2(-R[1, 2], R[2, 2]), pitch, math.atan2(-R[0, 1], R[0, 0])])
+    """Inverse of `rpy_to_matrix`; at gimbal lock (|pitch| = pi/2) yaw is set to 0.
+
+    Next to the lock, roll's usual formula divides by cos(pitch); there roll is solved from the
+    second row given yaw and pitch instead (a 2x2 system with determinant -sin(pitch)), so the
+    angles rebuild R to rounding everywhere."""
+    cp = math.hypot(R[0, 0], R[0, 1])
+    sp = float(R[0, 2])
+    pitch = math.atan2(sp, cp)  # not asin: accurate next to +-pi/2 too
+    # At the lock itself only roll +- yaw is defined: the first row is (0, 0, +-1), so yaw is
+    # atan2(0, 0) = 0 and the second row's system puts all of it into roll.
+    yaw = math.atan2(-R[0, 1], R[0, 0]) if cp > 0.0 else 0.0
+    if cp > 0.5:
+        return np.array([math.atan2(-R[1, 2], R[2, 2]), pitch, yaw])
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    roll = math.atan2((cy * R[1, 0] - sy * R[1, 1]) / math.sin(pitch),
+                      sy * R[1, 0] + cy * R[1, 1])
+    return np.array([roll, pitch, yaw])
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:

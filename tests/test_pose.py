@@ -79,3 +79,16 @@ def test_target_toward_is_a_straight_geodesic_step(rng):
     total = geodesic_angle(A.rotation, B.rotation)
     assert geodesic_angle(A.rotation, mid.rotation) == pytest.approx(0.25 * total, rel=1e-9)
     assert geodesic_angle(mid.rotation, B.rotation) == pytest.approx(0.75 * total, rel=1e-9)
+
+
+def test_rpy_rebuilds_the_matrix_next_to_gimbal_lock():
+    """pitch = +-pi/2 +- up to 1e-4: the angles must rebuild R to rounding (scipy the oracle)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    for offset in (0.0, 1e-12, 1e-9, 1e-7, 1e-4):
+        for sign in (-1, 1):
+            rpy = np.array([rng.uniform(-3, 3), sign * (np.pi / 2 - offset), rng.uniform(-3, 3)])
+            R = Rotation.from_euler("XYZ", rpy).as_matrix()
+            back = Rotation.from_euler("XYZ", matrix_to_rpy(R)).as_matrix()
+            np.testing.assert_allclose(back, R, atol=1e-12)
