@@ -46,7 +46,7 @@ pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 
 LAPTOP = {"width": 1280, "height": 720}
 SIZES = {"desktop": (1920, 1080), "laptop": (1280, 720), "tablet": (768, 1024), "phone": (390, 844)}
-MOVING = ["moving", "joint_speed_limit", "workspace_limit"]
+MOVING = ["moving", "joint_speed_limit", "workspace_limit", "singularity"]  # the arm follows
 
 
 @pytest.fixture(scope="module")
@@ -346,7 +346,7 @@ def test_second_pad_sets_the_orientation(server, context):
     # Deadman on pad 0 (sticks centred), pad 1's left stick right: roll only, the point stays.
     page.evaluate("window.__fakePad.setSecond([1, 0, 0, 0], [])")
     page.evaluate("window.__fakePad.set([0, 0, 0, 0], [4])")
-    wait_status(page, ["moving", "joint_speed_limit"])
+    wait_status(page, MOVING)
 
     def turned() -> float:
         q = server_state(st)["target"]["quaternion"]
@@ -409,6 +409,7 @@ def test_latched_estop_is_one_status_everywhere(server, context, browser):
         dash.wait_for_function("() => window.__teleop.welcome !== null", timeout=10000)
         # The operator drives, then latches the e-stop with Esc and keeps the deadman held.
         console.evaluate("window.__fakePad.set([0, 0, 0, 0], [4])")
+        console.locator("#status").click()  # the keys go to the console, not the 3D view's frame
         console.keyboard.press("Escape")
         for page in (console, dash):
             wait_status(page, ["estop"])
