@@ -16,12 +16,13 @@ from typing import NamedTuple
 import numpy as np
 
 from app import dh_kernels
+from app.errors import DpsoError
 
 JOINT_KINDS = ("prismatic", "revolute")
 LIMIT_SLACK = 1e-9  # joints this far outside a limit still pass (rounding in a caller's arithmetic)
 
 
-class RobotError(ValueError):
+class RobotError(DpsoError, ValueError):
     """A robot description or a joint vector is invalid; the message names the problem."""
 
 

@@ -3,10 +3,13 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from conftest import TABLE3
 from oracle import oracle_errors, oracle_fk
 
 from app.pose import matrix_to_quaternion, rpy_to_matrix
+
+pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 
 
 def run_cli(*args, stdin=None):
@@ -57,7 +60,9 @@ def test_bad_arguments_give_one_line_and_nonzero_exit():
                   "0"],
                  ["solve", "--batch", "/nonexistent.jsonl"],
                  ["solve"],
-                 ["bench", "--robot", "/nonexistent.json"]):
+                 ["bench", "--robot", "/nonexistent.json"],
+                 ["urdf", "--robot", "/nonexistent.json"], ["replay", "/nonexistent.mcap"],
+                 ["serve", "--workers", "0"]):
         out = run_cli(*args)
         assert out.returncode != 0, args
         assert "Traceback" not in out.stderr

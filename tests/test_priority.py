@@ -15,7 +15,7 @@ from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
 from app import ik
-from app.bench_priority import absolute_targets, stick_path
+from app.bench.priority import absolute_targets, stick_path
 from app.ik import Cancel, SolveError, SolveOptions
 from app.pose import Target, rpy_to_matrix
 

@@ -11,6 +11,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from app.errors import DpsoError
 from app.pose import Target, pose_dict
 from app.robot import Robot, Singularity
 
@@ -32,7 +33,7 @@ PRIORITIES = ("pose", "position")
 DEFAULT_PRIORITY = "pose"
 
 
-class SolveError(ValueError):
+class SolveError(DpsoError, ValueError):
     """A solve was asked with bad arguments; the message names the argument."""
 
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from app import dh_kernels, ik
-from app.bench_arms import other_arms
-from app.bench_common import (
+from app.bench.arms import other_arms
+from app.bench.common import (
     LOOSE,
     RUN_HEADER,
     TIGHT,
@@ -33,9 +33,9 @@ from app.bench_common import (
     table,
     within,
 )
-from app.bench_paper import convergence_plot, paper_comparisons, table5, verdict
-from app.bench_priority import position_priority
-from app.bench_warm import warm_start
+from app.bench.paper import convergence_plot, paper_comparisons, table5, verdict
+from app.bench.priority import position_priority
+from app.bench.warm import warm_start
 from app.ik.base import Problem
 from app.ik.dpso import DEFAULT_SETTINGS, DpsoSettings, solve_dpso
 from app.ik.lm import ROTATION_VECTOR, damped_least_squares
@@ -47,7 +47,7 @@ KERNEL_SAMPLES = 2000
 
 def protocol(robot: Robot, targets: list[Target], starts: np.ndarray) -> tuple[str, dict]:
     """The TRAC-IK protocol for every method and every installed baseline."""
-    from app.baselines import available_baselines
+    from app.bench.baselines import available_baselines
 
     rows, figures = [], {}
     for tol_name, tol in TOLERANCES.items():
@@ -244,6 +244,6 @@ def run_ik_bench(args: argparse.Namespace, robot: Robot) -> int:
 def run_bench(args: argparse.Namespace, robot: Robot) -> int:
     if args.suite == "ik":
         return run_ik_bench(args, robot)
-    from app.bench_teleop import run_teleop_bench
+    from app.bench.teleop import run_teleop_bench
 
     return run_teleop_bench(args, robot)

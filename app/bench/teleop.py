@@ -29,8 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
+from app.client import AsyncStationClient, AsyncTeleopClient, StationError
 from app.pose import matrix_to_quaternion
 from app.robot import Robot
+from app.server.protocol import Welcome
 
 TOKEN = "bench-operator-token"
 DEADMAN, ESTOP = 4, 1
@@ -93,66 +95,59 @@ def station_process(robot_file: str | None, extra_args: tuple[str, ...] = (),
         state.cleanup()
 
 
-def _pad(seq: int, axes: tuple[float, ...], deadman: bool, estop: bool = False) -> str:
-    pressed = {DEADMAN} if deadman else set()
+async def send_pad(client: AsyncTeleopClient, seq: int, axes: tuple[float, ...], deadman: bool,
+                   estop: bool = False) -> None:
+    """One sample with the deadman (and the pad's e-stop) as given, stamped in perf_counter ms
+    (the round trip is measured against the `client_time` echoed back)."""
+    pressed = [DEADMAN] if deadman else []
     if estop:
-        pressed.add(ESTOP)
-    buttons = [{"pressed": i in pressed, "value": float(i in pressed)} for i in range(17)]
-    return json.dumps({"type": "gamepad", "seq": seq, "axes": list(axes), "buttons": buttons,
-                       "t": time.perf_counter() * 1000})
-
-
-async def recv_json(ws, timeout: float = 5.0) -> dict:
-    return json.loads(await asyncio.wait_for(ws.recv(), timeout=timeout))
+        pressed.append(ESTOP)
+    await client.send_sample(axes, pressed, seq=seq, t=time.perf_counter() * 1000)
 
 
 @asynccontextmanager
 async def operator(url: str, arm: bool = True):
-    """An operator's websocket: hello, the e-stop reset (a station starts latched), the deadman
+    """An operator (app.client): hello, the e-stop reset (a station starts latched), the deadman
     armed; control is released at the end so the next phase can take it at once."""
-    import websockets
-
-    async with websockets.connect(url.replace("http", "ws", 1) + "/ws/teleop",
-                                  max_size=None) as ws:
-        await ws.send(json.dumps({"type": "hello", "role": "operator", "token": TOKEN}))
-        welcome = await recv_json(ws)
-        if welcome.get("type") != "welcome" or welcome.get("role") != "operator":
+    async with await AsyncTeleopClient.connect(url, "operator", TOKEN, max_size=None) as ws:
+        welcome = ws.first
+        if not (isinstance(welcome, Welcome) and welcome.role == "operator"):
             raise RuntimeError(f"could not take control: {welcome}")
         if arm:
-            await ws.send(_pad(1, (0, 0, 0, 0), False))
-            if welcome["state"]["estop"]:
-                await ws.send(json.dumps({"type": "command", "action": "reset"}))
-            await ws.send(_pad(2, (0, 0, 0, 0), False))
-            while (await recv_json(ws)).get("seq") != 2:
+            await send_pad(ws, 1, (0, 0, 0, 0), False)
+            if welcome.state.estop:
+                await ws.command("reset")
+            await send_pad(ws, 2, (0, 0, 0, 0), False)
+            while (await ws.recv_json()).get("seq") != 2:
                 pass
         yield ws
-        await ws.send(json.dumps({"type": "command", "action": "release"}))
+        await ws.command("release")
         while True:
-            msg = await recv_json(ws)
+            msg = await ws.recv_json()
             if msg.get("type") == "welcome":
                 break
 
 
-async def _home(ws) -> None:
+async def _home(ws: AsyncTeleopClient) -> None:
     """Drive the arm home (deadman held) so that every run starts from the same pose."""
-    await ws.send(json.dumps({"type": "command", "action": "home"}))
-    await ws.send(_pad(3, (0, 0, 0, 0), False))  # homing needs a fresh deadman press
+    await ws.command("home")
+    await send_pad(ws, 3, (0, 0, 0, 0), False)  # homing needs a fresh deadman press
     deadline = time.monotonic() + 30
     seq = 4
     while time.monotonic() < deadline:
-        await ws.send(_pad(seq, (0, 0, 0, 0), True))
+        await send_pad(ws, seq, (0, 0, 0, 0), True)
         seq += 1
-        msg = await recv_json(ws)
+        msg = await ws.recv_json()
         if msg.get("type") == "state" and msg["status"] == "holding" and msg["seq"] > 4:
             break
         await asyncio.sleep(1 / 60)
     while True:  # let the replies to the homing samples drain (well inside the 250 ms watchdog)
         try:
-            await recv_json(ws, timeout=0.1)
+            await ws.recv_json(timeout=0.1)
         except TimeoutError:
             break
-    await ws.send(_pad(seq, (0, 0, 0, 0), False))  # deadman up: re-armed even if it went stale
-    await recv_json(ws)
+    await send_pad(ws, seq, (0, 0, 0, 0), False)  # deadman up: re-armed even if it went stale
+    await ws.recv_json()
 
 
 async def _stream(url: str, rate: float, seconds: float) -> dict:
@@ -167,7 +162,7 @@ async def _stream(url: str, rate: float, seconds: float) -> dict:
             """Until the state of the last sample: under load the control loop coalesces
             samples, so there may be fewer states than samples, never a backlog."""
             while not states or states[-1]["seq"] < seq0 + total:
-                msg = await recv_json(ws)
+                msg = await ws.recv_json()
                 if msg.get("type") == "state" and msg["seq"] > seq0:
                     states.append(msg)
                     received_at.append(time.perf_counter() * 1000)
@@ -182,7 +177,7 @@ async def _stream(url: str, rate: float, seconds: float) -> dict:
             phase = 2 * math.pi * (time.perf_counter() - start) / period
             axes = (0.6 * math.sin(phase), 0.6 * math.sin(2 * phase), 0.2 * math.cos(phase),
                     0.3 * math.sin(phase))
-            await ws.send(_pad(seq0 + k, axes, True))
+            await send_pad(ws, seq0 + k, axes, True)
             delay = start + k / rate - time.perf_counter()
             if delay > 0:
                 await asyncio.sleep(delay)
@@ -274,20 +269,22 @@ def _teleop(url: str, quick: bool) -> tuple[str, dict]:
 
 
 async def _load_level(url: str, targets: list[dict], clients: int, seconds: float) -> dict:
-    import httpx
-
     latencies: list[float] = []
     codes: dict[int, int] = {}
     stop_at = time.perf_counter() + seconds
 
     async def worker(offset: int) -> None:
-        async with httpx.AsyncClient(base_url=url, timeout=30) as client:
+        async with AsyncStationClient(url) as client:
             k = offset
             while time.perf_counter() < stop_at:
                 t0 = time.perf_counter()
-                r = await client.post("/solve", json=targets[k % len(targets)])
+                try:
+                    await client.solve(**targets[k % len(targets)])
+                    status = 200
+                except StationError as exc:  # 503: the queue was full
+                    status = exc.status
                 latencies.append(1000 * (time.perf_counter() - t0))
-                codes[r.status_code] = codes.get(r.status_code, 0) + 1
+                codes[status] = codes.get(status, 0) + 1
                 k += clients
 
     t0 = time.perf_counter()

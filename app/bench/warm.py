@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from app import ik
-from app.bench_common import LOOSE, STRICT, options, within
+from app.bench.common import LOOSE, STRICT, options, within
 from app.pose import Target, rotation_exp, rotation_log
 from app.robot import Robot
 

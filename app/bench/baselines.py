@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from typing import Protocol
 
@@ -18,6 +19,8 @@ import numpy as np
 
 from app.pose import matrix_to_quaternion
 from app.robot import Joint, Robot
+from app.urdf import BASE_LINK, robot_urdf
+from app.urdf import TOOL_LINK as TIP_LINK
 
 FK_CHECK_SAMPLES = 16
 FK_CHECK_TOLERANCE = 1e-9
@@ -30,7 +33,7 @@ RTB_SLIMIT = 100  # searches: the first from the seed, then random restarts insi
 RTB_DAMPING = 0.1
 TRACIK_TIMEOUT = 0.005  # s
 TRACIK_EPS = 1e-5  # the reference setting; tighter when the benchmark asks a tighter tolerance
-BASE_LINK, TIP_LINK, WRIST_TIP_LINK = "base", "tip", "wrist_tip"
+WRIST_TIP_LINK = "wrist_tip"
 # roboticstoolbox's standard-DH models that the benchmark also solves (the six arms a new user
 # was asked to try); joints without limits there get +-2 pi (what UR arms allow).
 RTB_MODELS = ("UR5", "Puma560", "Stanford", "LWR4", "IRB140", "KR5")
@@ -135,7 +138,7 @@ class TracIkBaseline:
         import pytracik
 
         def make(tip: str) -> object:
-            return pytracik.TRAC_IK(BASE_LINK, tip, robot_urdf(robot), timeout, eps,
+            return pytracik.TRAC_IK(BASE_LINK, tip, tracik_urdf(robot), timeout, eps,
                                     pytracik.SolveType.Speed)
 
         self._ik = pytracik.ik
@@ -161,54 +164,23 @@ class TracIkBaseline:
         return np.clip(out[1:1 + seed.size], self._lower, self._upper)
 
 
-def robot_urdf(robot: Robot) -> str:
-    """A URDF chain base -> tip with one moving joint per DH row, plus a virtual wrist.
-
-    Row i is Rz(theta) Tz(d) Tx(a) Rx(alpha) with the joint's motion on the first factor (theta)
-    or the second (d); Rz and Tz commute, so it equals [motion about/along z] then the constant
-    M = Rz(theta) Tz(d) Tx(a) Rx(alpha), whose URDF form is xyz (a cos theta, a sin theta, d),
-    rpy (alpha, 0, theta). Joint i's origin is M of row i - 1, a fixed joint carries the last M.
-    The wrist (tip -> wrist_tip: revolute x, y, z, +-pi) is only used for position-only solves.
-    """
-    links = [BASE_LINK] + [f"link{i + 1}" for i in range(robot.dof)]
-    parts = [f'<robot name="{robot.name}">'] + [f'<link name="{n}"/>' for n in links]
-    origin = np.zeros(6)
-    for i, j in enumerate(robot.joints):
-        parts.append(_urdf_joint(f"j{i + 1}", j.kind, links[i], links[i + 1], origin,
-                                 (0.0, 0.0, -1.0 if j.flip else 1.0), (j.lower, j.upper)))
-        origin = _dh_origin(j)
-    parts.append(f'<link name="{TIP_LINK}"/>')
-    parts.append(_urdf_joint("tip", "fixed", links[-1], TIP_LINK, origin, None, None))
-    wrist = [TIP_LINK, "wrist_x", "wrist_y", WRIST_TIP_LINK]
-    for k, axis in enumerate(np.eye(3)):
-        parts.append(f'<link name="{wrist[k + 1]}"/>')
-        parts.append(_urdf_joint(wrist[k + 1] + "_joint", "revolute", wrist[k], wrist[k + 1],
-                                 np.zeros(6), tuple(axis), (-math.pi, math.pi)))
-    return "\n".join([*parts, "</robot>"])
-
-
-def _dh_origin(j: Joint) -> np.ndarray:
-    """xyz + rpy of a DH row's constant part Rz(theta) Tz(d) Tx(a) Rx(alpha)."""
-    return np.array([j.a * math.cos(j.theta), j.a * math.sin(j.theta), j.d, j.alpha, 0.0,
-                     j.theta])
-
-
-def _urdf_joint(name: str, kind: str, parent: str, child: str, origin: np.ndarray,
-                axis: tuple[float, float, float] | None, limits: tuple[float, float] | None
-                ) -> str:
-    """One URDF <joint>; floats in repr form, so writing the text loses no precision."""
-
-    def fmt(values: object) -> str:
-        return " ".join(repr(float(v)) for v in values)
-
-    body = [f'<parent link="{parent}"/>', f'<child link="{child}"/>',
-            f'<origin xyz="{fmt(origin[:3])}" rpy="{fmt(origin[3:])}"/>']
-    if axis is not None:
-        body.append(f'<axis xyz="{fmt(axis)}"/>')
-    if limits is not None:
-        body.append(f'<limit lower="{limits[0]!r}" upper="{limits[1]!r}" effort="1" '
-                    'velocity="1"/>')
-    return f'<joint name="{name}" type="{kind}">{"".join(body)}</joint>'
+def tracik_urdf(robot: Robot) -> str:
+    """The station's own URDF (app.urdf: FK equal to ours) plus a virtual wrist at the tool,
+    tool0 -> wrist_x -> wrist_y -> wrist_tip (revolute about x, y, z, +-pi), which only the
+    position-only solver's chain reaches."""
+    root = ET.fromstring(robot_urdf(robot))
+    parent = TIP_LINK
+    for name, axis in zip(("wrist_x", "wrist_y", WRIST_TIP_LINK), np.eye(3), strict=True):
+        ET.SubElement(root, "link", name=name)
+        joint = ET.SubElement(root, "joint", name=f"{name}_joint", type="revolute")
+        ET.SubElement(joint, "parent", link=parent)
+        ET.SubElement(joint, "child", link=name)
+        ET.SubElement(joint, "origin", xyz="0 0 0", rpy="0 0 0")
+        ET.SubElement(joint, "axis", xyz=" ".join(repr(float(v)) for v in axis))
+        ET.SubElement(joint, "limit", lower=repr(-math.pi), upper=repr(math.pi), effort="0",
+                      velocity="1")
+        parent = name
+    return ET.tostring(root, encoding="unicode")
 
 
 def check_same_fk(robot: Robot, fk: Callable[[np.ndarray], np.ndarray], name: str) -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from app import ik
-from app.bench_common import LOOSE, options, table, within
+from app.bench.common import LOOSE, options, table, within
 from app.ik import SolveOptions
 from app.ik.base import Problem
 from app.ik.dpso_paper import BOOKKEEPING_READING, run_paper

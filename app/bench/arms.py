@@ -7,8 +7,8 @@ import json
 from pathlib import Path
 
 from app import ik
-from app.baselines import available_baselines, rtb_model_dicts
-from app.bench_common import LOOSE, TIGHT, Run, random_targets, run_baseline, run_method, table
+from app.bench.baselines import available_baselines, rtb_model_dicts
+from app.bench.common import LOOSE, TIGHT, Run, random_targets, run_baseline, run_method, table
 from app.robot import Robot
 
 # The swarm-only methods miss at a tight tolerance and then spend their whole budget: they run

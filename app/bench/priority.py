@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from app import ik
-from app.bench_common import LOOSE, STRICT, table
+from app.bench.common import LOOSE, STRICT, table
 from app.ik import SolveOptions
 from app.pose import Target, rotation_log
 from app.robot import Robot
