@@ -46,7 +46,8 @@ pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 
 LAPTOP = {"width": 1280, "height": 720}
 SIZES = {"desktop": (1920, 1080), "laptop": (1280, 720), "tablet": (768, 1024), "phone": (390, 844)}
-MOVING = ["moving", "joint_speed_limit", "workspace_limit", "singularity"]  # the arm follows
+MOVING = ["moving", "joint_speed_limit", "workspace_limit", "singularity",
+          "orientation_limited"]  # the arm follows
 
 
 @pytest.fixture(scope="module")

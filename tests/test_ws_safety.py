@@ -24,7 +24,8 @@ from app.teleop.persistence import FILE_NAME
 
 pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 
-MOVING = {"moving", "joint_speed_limit", "workspace_limit", "homing"}
+MOVING = {"moving", "joint_speed_limit", "workspace_limit", "singularity", "orientation_limited",
+          "homing"}  # the arm follows
 
 
 def raw_client(server, **kwargs):

@@ -28,8 +28,8 @@ from app.bench.teleop import TOKEN, operator, send_pad, station_process
 from app.client import AsyncStationClient, AsyncTeleopClient, StationClient, StationError
 from app.pose import matrix_to_quaternion
 from app.robot import Robot
+from app.teleop.statuses import MOVING
 
-MOVING = ("moving", "joint_speed_limit", "workspace_limit", "homing")
 HOSTILE_FRAMES = (
     '{"type": "gamepad", "seq": ' + "9" * 4400 + ', "axes": [], "buttons": []}',
     "[" * 5000 + "]" * 5000,

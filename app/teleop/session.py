@@ -6,7 +6,10 @@ Layers, each knowing nothing of the ones above it:
 - here: the target pose and its workspace clamp, the IK (dpso warm-started from the measured
   joints), continuity (in rate mode an answer on another IK branch is refused like an unreachable
   target, and a step needing joints faster than their limits is shortened along the commanded
-  path), and one bounded step of the arm (`arm.Arm`) per control step;
+  path), position priority where the asked orientation is out of reach (absolute mode: the
+  point, and the orientation as close as the arm allows; rate mode: the position step, with the
+  orientation stopped at the closest reachable one; status `orientation_limited`), and one
+  bounded step of the arm (`arm.Arm`) per control step;
 - a step the safety rules do not allow drops the goal: the arm holds where it is, and the target
   becomes its actual pose (so a new mode or a fresh deadman press starts from there).
 Not thread-safe, by design: the control loop (`teleop.control`) is the one thread that calls it.
@@ -29,10 +32,13 @@ from app.teleop.arm import Arm, SimulatedArm
 from app.teleop.mapping import Command, PadMapping, Sample, absolute_command, rate_command
 from app.teleop.persistence import SavedState
 from app.teleop.safety import Claim, Safety, SafetyConfig
+from app.teleop.statuses import MOVING
 from app.teleop.workspace import Workspace
 
+LIMITED_HOLD = 0.25  # s an orientation_limited status outlasts its last limited step
+MAX_LAG_STEPS = 2.0  # rate mode: control steps the arm may need to reach one step's answer
+SLOW_DOWN_TRIES = 3  # solves at most to bring one step within the joint speed limits
 ACTIONS = ("home", "estop", "reset", "mode", "speed", "release", "take")
-MOVING = ("moving", "joint_speed_limit", "workspace_limit", "homing")
 
 
 @dataclass(frozen=True)
@@ -107,6 +113,8 @@ class TeleopSession:
         self.goal = joints  # the IK answer the arm is stepping towards
         self.target = Target.of_pose(robot.fk(joints))
         self._status = ("holding", "")  # the motion layer's, when safety has nothing to say
+        self._motion = ("holding", "")  # the last target step's verdict (kept while it stands)
+        self._limited = (math.inf, "")  # (s since the last orientation-limited step, its message)
         self._held = True
         self._last_step_at: float | None = None
         self._pad1: Sample | None = None
@@ -229,6 +237,7 @@ class TeleopSession:
         unless the arm is already on the target (then the operator's target stays exact)."""
         if not self._held:
             self._held = True
+            self._motion, self._limited = ("holding", ""), (math.inf, "")
             self.goal = self.arm.measured()
             T = self.robot.fk(self.goal)
             pos_err, ori_err = self.target.errors(T)
@@ -237,6 +246,7 @@ class TeleopSession:
                 self.target = Target.of_pose(T)
 
     def _home_step(self, dt: float) -> None:
+        self._motion, self._limited = ("holding", ""), (math.inf, "")
         self.goal = np.array(self.robot.home)
         self.target = Target.of_pose(self.robot.fk(self.goal))
         if self.arm.step(self.goal, dt):
@@ -247,47 +257,108 @@ class TeleopSession:
 
     def _move(self, cmd: Command, dt: float) -> None:
         proposed, clamped = self._propose(cmd, dt)
-        moved_target = not (np.array_equal(proposed.position, self.target.position)
-                            and np.array_equal(proposed.rotation, self.target.rotation))
-        status, message = "holding", ""
-        if moved_target:
+        if not (np.array_equal(proposed.position, self.target.position)
+                and np.array_equal(proposed.rotation, self.target.rotation)):
             joints = self.arm.measured()
-            result = self._solve(proposed, joints, dt)
-            jump = float(np.max(np.abs(result.joints - joints) / self._max_velocity))
-            rate = self.safety.mode == "rate"
-            if result.reached and (not rate or jump <= self.config.max_branch_jump):
-                status = "workspace_limit" if clamped else "moving"
-                message = "target held at the workspace boundary" if clamped else ""
-                if rate:
-                    proposed, result, scale = self._near_singularity(proposed, result, joints, dt)
-                    if scale < 1.0:
-                        status = "singularity"
-                        message = (f"near a singularity (smallest singular value "
-                                   f"{result.min_singular_value:.3f}): speed scaled to "
-                                   f"{100 * scale:.0f} %")
-                    proposed, result, slowed = self._slow_down(proposed, result, joints, dt)
-                    if slowed and scale == 1.0:
-                        status = "joint_speed_limit"
-                        message = "slowed down to the joint speed limits"
-                self.goal, self.target = result.joints, proposed
-            elif result.reached:
-                status = "unreachable"
-                message = (f"the next IK solution is on another branch ({jump:.1f} s away at joint "
-                           "speed limits): target held, back off or switch to absolute mode")
-            else:
-                status = "unreachable"
-                message = "target outside the reachable workspace: held at the last reachable pose"
-        if self.arm.step(self.goal, dt):
+            step = self._rate_step if self.safety.mode == "rate" else self._absolute_step
+            self._motion = step(proposed, joints, dt)
+            if clamped and self._motion[0] == "moving":
+                self._motion = ("workspace_limit", "target held at the workspace boundary")
+        elif self._motion[0] != "orientation_limited":
+            self._motion = ("holding", "")
+        status, message = self._motion
+        if status == "orientation_limited":
+            self._limited = (0.0, message)
+        else:
+            self._limited = (self._limited[0] + dt, self._limited[1])
+            if status in ("moving", "joint_speed_limit") and self._limiting():
+                status, message = "orientation_limited", self._limited[1]
+        if self.arm.step(self.goal, dt) and status != "orientation_limited":
             status, message = "joint_speed_limit", "approaching the IK answer at joint speed limits"
         self._status = (status, message)
 
-    def _solve(self, target: Target, joints: np.ndarray, dt: float) -> ik.IKResult:
+    def _absolute_step(self, proposed: Target, joints: np.ndarray, dt: float) -> tuple[str, str]:
+        """Absolute mode: the point always (position priority, on the arm's branch while the
+        point is reachable from it), the asked orientation as closely as the arm allows there."""
+        result = self._solve(proposed, joints, dt, priority="position")
+        if not result.position_reached:
+            return "unreachable", "point outside the reachable workspace: held at the last one"
+        self.goal, self.target = result.joints, proposed
+        if result.reached:
+            return "moving", ""
+        left = result.orientation_error
+        return "orientation_limited", (
+            f"orientation {math.degrees(left):.0f} deg ({left:.3f} rad) from the asked one: the "
+            "closest the arm reaches at this point")
+
+    def _rate_step(self, proposed: Target, joints: np.ndarray, dt: float) -> tuple[str, str]:
+        """Rate mode: the pose step on the arm's branch, slowed near singularities and to the
+        joint speed limits; when the step's orientation is out of reach, the position step with
+        the orientation stopped at the closest reachable one; else the target is held. While
+        orientation-limited the position priority solves first: it answers a reachable pose as
+        the pose solve does, and an unreachable one without spending the pose solve's budget."""
+        limiting = self._limiting()
+        result = self._solve(proposed, joints, dt, "position" if limiting else "pose")
+        if result.reached and self._on_branch(result, joints):
+            step, answer, scale = self._near_singularity(proposed, result, joints, dt)
+            step, answer, slowed = self._slow_down(step, answer, joints, dt)
+            if self._keeps_up(answer, joints, dt):
+                self.goal, self.target = answer.joints, step
+                if scale < 1.0:
+                    return "singularity", (f"near a singularity (smallest singular value "
+                                           f"{answer.min_singular_value:.3f}): speed scaled to "
+                                           f"{100 * scale:.0f} %")
+                if slowed:
+                    return "joint_speed_limit", "slowed down to the joint speed limits"
+                return "moving", ""
+        limited = result if limiting else self._solve(proposed, joints, dt, priority="position")
+        if limited.position_reached and self._on_branch(limited, joints):
+            closest = Target(proposed.position, limited.pose[:3, :3].copy())
+            closest, limited, _ = self._slow_down(closest, limited, joints, dt, "position")
+            if self._keeps_up(limited, joints, dt):
+                self.goal, self.target = limited.joints, closest
+                return "orientation_limited", ("orientation stopped at the closest one the arm "
+                                               "reaches here: the position still follows the "
+                                               "stick")
+        if result.reached or limited.position_reached:
+            jump = self._jump(result if result.reached else limited, joints)
+            return "unreachable", (f"the next IK solution is on another branch ({jump:.1f} s away "
+                                   "at joint speed limits): target held, back off or switch to "
+                                   "absolute mode")
+        return "unreachable", "target outside the reachable workspace: held at the last reachable pose"
+
+    def _limiting(self) -> bool:
+        """Orientation-limited within the last LIMITED_HOLD s: the status stays (it does not
+        flicker with each reachable sliver of a turn) and the position priority solves first."""
+        return self._limited[0] < LIMITED_HOLD
+
+    def _on_branch(self, result: ik.IKResult, joints: np.ndarray) -> bool:
+        """A local answer (found by the step-limited solve from the arm's joints), or one near
+        enough to be: a local answer may still need joints faster than their limits (near a
+        singularity), and is then shortened, and judged again, by the slow-down."""
+        return result.branch == "local" or self._jump(result, joints) <= self.config.max_branch_jump
+
+    def _keeps_up(self, result: ik.IKResult, joints: np.ndarray, dt: float) -> bool:
+        """The arm reaches the answer within MAX_LAG_STEPS control steps at its speed limits, so
+        the target never runs ahead of it (where the slow-down could not shorten the step)."""
+        return self._speed_ratio(result, joints, dt) <= MAX_LAG_STEPS
+
+    def _speed_ratio(self, result: ik.IKResult, joints: np.ndarray, dt: float) -> float:
+        """How many control steps of `dt` at the joint speed limits the answer is away."""
+        return float(np.max(np.abs(result.joints - joints) / (self._max_velocity * max(dt, 1e-3))))
+
+    def _jump(self, result: ik.IKResult, joints: np.ndarray) -> float:
+        """Seconds at the joint speed limits from `joints` to the answer (a branch jump if long)."""
+        return float(np.max(np.abs(result.joints - joints) / self._max_velocity))
+
+    def _solve(self, target: Target, joints: np.ndarray, dt: float,
+               priority: str = "pose") -> ik.IKResult:
         """Warm-started dpso from the measured joints; the step's solve time sums its solves."""
         result = ik.solve(self.robot, target, "dpso", SolveOptions(
             tolerance_position=self.config.tolerance_position,
             tolerance_orientation=self.config.tolerance_orientation,
             time_budget=self._solve_budget(dt), random_seed=max(self.safety.seq, 0),
-            seed_joints=joints))
+            seed_joints=joints, priority=priority))
         self._solve_time_ms += result.solve_time_ms
         return result
 
@@ -304,26 +375,46 @@ class TeleopSession:
             return proposed, result, 1.0
         band = (now - c.singularity_stop) / (c.singularity_slow - c.singularity_stop)
         scale = c.singularity_floor + (1.0 - c.singularity_floor) * min(max(band, 0.0), 1.0)
-        partial = self.target.toward(proposed, scale)
-        slowed = self._solve(partial, joints, dt)
-        if not slowed.reached:
+        partial, slowed = self._attempt(self.target.toward(proposed, scale), joints, dt, "pose")
+        if slowed is None:
             return proposed, result, 1.0
         return partial, slowed, scale
 
-    def _slow_down(self, proposed: Target, result: ik.IKResult, joints: np.ndarray, dt: float
-                   ) -> tuple[Target, ik.IKResult, bool]:
+    def _slow_down(self, proposed: Target, result: ik.IKResult, joints: np.ndarray, dt: float,
+                   priority: str = "pose") -> tuple[Target, ik.IKResult, bool]:
         """Rate mode: when this step would need joints faster than their limits, take only the
         fraction of the Cartesian step they allow, so the target stays on the commanded path
-        and never runs ahead of the arm."""
-        limit = self._max_velocity * max(dt, 1e-3)
-        ratio = float(np.max(np.abs(result.joints - joints) / limit))
+        and never runs ahead of the arm (shrunk again, a few times, where the joints move
+        faster than the pose along the step)."""
+        ratio = self._speed_ratio(result, joints, dt)
         if ratio <= 1.0:
             return proposed, result, False
-        partial = self.target.toward(proposed, 1.0 / ratio)
-        slowed = self._solve(partial, joints, dt)
-        if not slowed.reached:
-            return proposed, result, True
-        return partial, slowed, True
+        goal, fraction = proposed, 1.0
+        for _ in range(SLOW_DOWN_TRIES):
+            fraction /= ratio
+            partial, slowed = self._attempt(self.target.toward(goal, fraction), joints, dt,
+                                            priority)
+            if slowed is None:
+                break
+            proposed, result = partial, slowed
+            ratio = self._speed_ratio(result, joints, dt)
+            if ratio <= 1.0:
+                break
+        return proposed, result, True
+
+    def _attempt(self, target: Target, joints: np.ndarray, dt: float, priority: str
+                 ) -> tuple[Target, ik.IKResult | None]:
+        """One solve of `target`; with position priority the target's orientation becomes the
+        one reached. The result is None when what the priority asks for was not met on the
+        arm's branch (a shortened step answered elsewhere is no shorter for the joints)."""
+        result = self._solve(target, joints, dt, priority)
+        if result.branch != "local":
+            return target, None
+        if priority == "position":
+            if not result.position_reached:
+                return target, None
+            return Target(target.position, result.pose[:3, :3].copy()), result
+        return target, result if result.reached else None
 
     def _solve_budget(self, dt: float) -> float:
         """Half the step, within [min_solve_budget, solve_budget]: an unreachable target must

@@ -24,6 +24,11 @@ STATUSES: dict[str, tuple[str, str]] = {
     "moving": ("ok", "MOVING"),
 }
 
+# The statuses in which the arm follows the operator (or homes): what "moving" means everywhere
+# (the scene's trail, the solve-time metric, the fault bench's "no motion after a stop").
+MOVING = frozenset({"moving", "joint_speed_limit", "workspace_limit", "singularity",
+                    "orientation_limited", "homing"})
+
 
 def status_table() -> dict[str, dict[str, str]]:
     """The wire form, sent in every welcome."""
