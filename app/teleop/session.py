@@ -35,8 +35,12 @@ from app.teleop.safety import Claim, Safety, SafetyConfig
 from app.teleop.statuses import MOVING
 from app.teleop.workspace import Workspace
 
+BRANCH_GAIN = 0.05  # rad: absolute mode moves to another branch for this much closer orientation
 LIMITED_HOLD = 0.25  # s an orientation_limited status outlasts its last limited step
-MAX_LAG_STEPS = 2.0  # rate mode: control steps the arm may need to reach one step's answer
+# Rate mode: control steps at the joint speed limits the arm may need to reach one step's
+# answer (the slow-down aims at SLOW_DOWN_AIM of one step, as the joints are not linear).
+MAX_LAG_STEPS = 1.1
+SLOW_DOWN_AIM = 0.9
 SLOW_DOWN_TRIES = 3  # solves at most to bring one step within the joint speed limits
 ACTIONS = ("home", "estop", "reset", "mode", "speed", "release", "take")
 
@@ -273,14 +277,26 @@ class TeleopSession:
             self._limited = (self._limited[0] + dt, self._limited[1])
             if status in ("moving", "joint_speed_limit") and self._limiting():
                 status, message = "orientation_limited", self._limited[1]
-        if self.arm.step(self.goal, dt) and status != "orientation_limited":
-            status, message = "joint_speed_limit", "approaching the IK answer at joint speed limits"
+        # Travelling to the answer at the joint speed limits is said first, except in rate
+        # mode's steady orientation-limited regime (its steps lag the arm by one at most).
+        if self.arm.step(self.goal, dt) and (
+                status != "orientation_limited" or self.safety.mode == "absolute"):
+            then = f"; then {message}" if status == "orientation_limited" else ""
+            status, message = ("joint_speed_limit",
+                               "approaching the IK answer at joint speed limits" + then)
         self._status = (status, message)
 
     def _absolute_step(self, proposed: Target, joints: np.ndarray, dt: float) -> tuple[str, str]:
         """Absolute mode: the point always (position priority, on the arm's branch while the
-        point is reachable from it), the asked orientation as closely as the arm allows there."""
-        result = self._solve(proposed, joints, dt, priority="position")
+        point is reachable from it), the asked orientation as closely as the arm allows there:
+        when another branch turns the tool BRANCH_GAIN closer (a cold solve), the arm goes there,
+        at its joint speed limits, as it goes anywhere the stick points."""
+        result = self._solve(proposed, joints, dt, "position")
+        if not result.reached:
+            wider = self._solve(proposed, None, dt, "position")
+            if wider.position_reached and (not result.position_reached or wider.orientation_error
+                                           < result.orientation_error - BRANCH_GAIN):
+                result = wider
         if not result.position_reached:
             return "unreachable", "point outside the reachable workspace: held at the last one"
         self.goal, self.target = result.joints, proposed
@@ -351,9 +367,10 @@ class TeleopSession:
         """Seconds at the joint speed limits from `joints` to the answer (a branch jump if long)."""
         return float(np.max(np.abs(result.joints - joints) / self._max_velocity))
 
-    def _solve(self, target: Target, joints: np.ndarray, dt: float,
+    def _solve(self, target: Target, joints: np.ndarray | None, dt: float,
                priority: str = "pose") -> ik.IKResult:
-        """Warm-started dpso from the measured joints; the step's solve time sums its solves."""
+        """dpso warm-started from the measured joints (cold with None); the step's solve time
+        sums its solves."""
         result = ik.solve(self.robot, target, "dpso", SolveOptions(
             tolerance_position=self.config.tolerance_position,
             tolerance_orientation=self.config.tolerance_orientation,
@@ -391,7 +408,7 @@ class TeleopSession:
             return proposed, result, False
         goal, fraction = proposed, 1.0
         for _ in range(SLOW_DOWN_TRIES):
-            fraction /= ratio
+            fraction *= SLOW_DOWN_AIM / ratio
             partial, slowed = self._attempt(self.target.toward(goal, fraction), joints, dt,
                                             priority)
             if slowed is None:
