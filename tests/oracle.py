@@ -78,3 +78,27 @@ def oracle_local_solve(robot, seed, position, rotation):
 
     return least_squares(residual, np.asarray(seed, dtype=float), bounds=(robot.lower, robot.upper),
                          xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000).x
+
+
+def oracle_closest_orientation(robot, target, starts, tolerance):
+    """The smallest geodesic angle to the target's orientation with the position held: scipy
+    SLSQP on the oracle FK (finite-difference gradients), the squared angle subject to
+    p(q) = p* and the joint limits, best of the starts within `tolerance` (m) of the position."""
+    from scipy.optimize import minimize
+    from scipy.spatial.transform import Rotation
+
+    def angle2(q):
+        T = oracle_fk(robot, q)
+        return Rotation.from_matrix(target.rotation.T @ T[:3, :3]).magnitude() ** 2
+
+    constraint = {"type": "eq", "fun": lambda q: oracle_fk(robot, q)[:3, 3] - target.position}
+    best = np.inf
+    for start in starts:
+        res = minimize(angle2, start, method="SLSQP", constraints=[constraint],
+                       bounds=list(zip(robot.lower, robot.upper, strict=True)),
+                       options={"maxiter": 200, "ftol": 1e-12})
+        q = np.clip(res.x, robot.lower, robot.upper)
+        pos, ori = oracle_errors(robot, q, target.position, target.rotation)
+        if pos <= tolerance:
+            best = min(best, ori)
+    return best

@@ -17,7 +17,8 @@ def test_ik_bench_quick_writes_report_and_plot(tmp_path):
     for section in ("Table 5", "as the paper reports it", "true errors of the joints returned",
                     "Verdict", "paper's comparisons", "roll-pitch-yaw", "TRAC-IK protocol",
                     "arithmetic floor", "ablation", "Warm start", "Position priority",
-                    "out of reach", "SLSQP", "stick paths", "Batch throughput",
+                    "out of reach", "SLSQP", "stick paths", "The session in absolute mode",
+                    "Batch throughput",
                     "Other arms", "Batched forward kinematics"):
         assert section in report
     figures = json.loads((tmp_path / "figures.json").read_text())
@@ -28,6 +29,7 @@ def test_ik_bench_quick_writes_report_and_plot(tmp_path):
     assert priority["cold"]["priority_position_reached_pct"] == 100.0
     assert priority["warm"]["position"]["position_reached_pct"] == 100.0
     assert priority["warm"]["position"]["local_pct"] == 100.0
+    assert priority["session"]["arrived_pct"] == 100.0  # absolute mode never froze at a point
     # The bookkeeping reading's own E_p and E_o can look fine; the joints it returns never do.
     assert figures["table5"]["bookkeeping"]["true_success_pct"] == 0.0
     assert (tmp_path / "convergence.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -10,8 +10,7 @@ import sys
 import httpx
 import numpy as np
 import pytest
-from oracle import oracle_errors, oracle_fk
-from scipy.optimize import minimize
+from oracle import oracle_closest_orientation, oracle_errors, oracle_fk
 from scipy.spatial.transform import Rotation
 
 from app import ik
@@ -62,26 +61,6 @@ def test_orientation_no_worse_than_the_pose_solve(robot, square):
     assert compared >= 50
 
 
-def _reference(robot, target, starts):
-    """SLSQP on the oracle FK (finite-difference gradients): the squared geodesic angle subject
-    to p(q) = p* and the joint limits, best of the starts."""
-    def angle2(q):
-        T = oracle_fk(robot, q)
-        return Rotation.from_matrix(target.rotation.T @ T[:3, :3]).magnitude() ** 2
-
-    constraint = {"type": "eq", "fun": lambda q: oracle_fk(robot, q)[:3, 3] - target.position}
-    best = np.inf
-    for start in starts:
-        res = minimize(angle2, start, method="SLSQP", constraints=[constraint],
-                       bounds=list(zip(robot.lower, robot.upper, strict=True)),
-                       options={"maxiter": 200, "ftol": 1e-12})
-        q = np.clip(res.x, robot.lower, robot.upper)
-        pos, ori = oracle_errors(robot, q, target.position, target.rotation)
-        if pos <= PAPER[0]:
-            best = min(best, ori)
-    return best
-
-
 def test_orientation_matches_a_constrained_reference(robot, square):
     """On the out-of-reach poses of a small sample: within the bench's margin (1.05x + 1 mrad)
     of a multi-start SLSQP (the solver's answer and 6 random starts)."""
@@ -90,7 +69,8 @@ def test_orientation_matches_a_constrained_reference(robot, square):
     assert len(out) == 6
     for target, result in out:
         ours = oracle_errors(robot, result.joints, target.position, target.rotation)[1]
-        reference = _reference(robot, target, [result.joints, *robot.random_joints(rng, 6)])
+        reference = oracle_closest_orientation(robot, target, [result.joints,
+                                                        *robot.random_joints(rng, 6)], PAPER[0])
         assert ours <= 1.05 * reference + 1e-3, (ours, reference)
 
 

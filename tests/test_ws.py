@@ -165,6 +165,37 @@ def test_joint_steps_are_limited_in_absolute_mode(server, robot, operator):
     operator.recv_until(lambda m: m["type"] == "state" and m["mode"] == "rate")
 
 
+def test_absolute_mode_never_freezes_on_a_reachable_point(server, robot, operator):
+    """Across the stick's square (3 x 3, orientations that are often out of reach there): the
+    arm arrives at every point (oracle FK), and says when the orientation is limited."""
+    operator.command("mode", value="absolute")
+    operator.recv_until(lambda m: m["type"] == "state" and m["mode"] == "absolute")
+    operator.sample()  # a mode change needs a fresh deadman press
+    sticks = [(-0.8, -0.8), (0, -0.8), (0.8, -0.8), (0.8, 0), (0, 0), (-0.8, 0), (-0.8, 0.8),
+              (0, 0.8), (0.8, 0.8)]
+    rng = np.random.default_rng(3)
+    statuses = set()
+    for x, y in sticks:
+        axes = (x, y, *rng.uniform(-1, 1, 2))
+        states = [operator.sample(axes, (DEADMAN,))]
+        while len(states) < 600 and (len(states) < 2 or states[-1]["joints"] != states[-2]["joints"]):
+            time.sleep(PERIOD)
+            states.append(operator.sample(axes, (DEADMAN,)))
+        last = states[-1]
+        assert last["status"] in ("moving", "holding", "orientation_limited"), last["message"]
+        target = last["target"]
+        R = Rotation.from_quat(np.roll(target["quaternion"], -1)).as_matrix()
+        T = oracle_fk(robot, last["joints"])
+        assert np.linalg.norm(T[:3, 3] - target["position"]) <= 1e-4
+        ori = Rotation.from_matrix(R.T @ T[:3, :3]).magnitude()
+        if ori > 1e-3:
+            assert last["status"] == "orientation_limited" and f"({ori:.3f} rad)" in last["message"]
+        statuses.add(last["status"])
+    assert "orientation_limited" in statuses
+    operator.command("mode", value="rate")
+    operator.recv_until(lambda m: m["type"] == "state" and m["mode"] == "rate")
+
+
 def test_workspace_boundary_holds_the_target(robot, operator, server):
     operator.command("speed", value="fast")
     operator.sample()  # a speed change needs a fresh deadman press

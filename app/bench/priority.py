@@ -19,9 +19,10 @@ import numpy as np
 from app import ik
 from app.bench.common import LOOSE, STRICT, table
 from app.ik import SolveOptions
-from app.pose import Target, rotation_log
+from app.pose import Target, matrix_to_rpy, rotation_log
 from app.robot import Robot
-from app.teleop.mapping import Command
+from app.teleop.mapping import Command, PadMapping, Sample
+from app.teleop.persistence import SavedState
 from app.teleop.session import TeleopSession
 
 Z_RANGE = (-9.5, -3.0)
@@ -269,9 +270,78 @@ def warm(robot: Robot, segments: int, steps: int) -> tuple[str, dict]:
     return "\n".join([header, *lines]), figures
 
 
+class _Pad:
+    """The bench's operator on a TeleopSession in absolute mode, on a simulated clock."""
+
+    def __init__(self, robot: Robot, mast: float) -> None:
+        joints = np.array(robot.home, dtype=float)
+        joints[0] = mast  # the mast sets the height absolute mode works at
+        self.session = TeleopSession(robot, saved=SavedState(None, tuple(joints)))
+        self.deadman = PadMapping().deadman
+        self.seq, self.now = 0, 0.0
+        self.session.claim("bench", self.now)
+        self.send((0.0,) * 4, False)  # deadman up: armed
+        self.session.command("bench", "mode", "absolute")
+        self.send((0.0,) * 4, False)  # a mode change needs a fresh press
+
+    def send(self, axes: tuple[float, ...], deadman: bool = True):
+        self.seq += 1
+        self.now += 1.0 / WARM_RATE
+        pressed = tuple(i == self.deadman and deadman for i in range(17))
+        self.session.samples("bench", [Sample(self.seq, axes, pressed)], self.now)
+        return self.session.state()
+
+
+def session_square(robot: Robot, quick: bool) -> tuple[str, dict]:
+    """The teleop session itself (app.teleop.session, simulated arm and clock) in absolute mode:
+    the sticks held at each point of a serpentine grid, at three mast heights, until the arm
+    stops; whether it arrived at the point, how often the orientation was limited (where the
+    pose-only session held the arm), by how much, and the session's solve time per step."""
+    n = 3 if quick else 5
+    line = np.linspace(-1.0, 1.0, n)
+    grid = [(x, y) for i, y in enumerate(line) for x in (line if i % 2 == 0 else line[::-1])]
+    tol = STRICT
+    arrived, limited, residual, ms, steps_to_arrive = [], [], [], [], []
+    rng = np.random.default_rng(11)
+    for mast in (3.5, 6.0, 8.5):
+        pad = _Pad(robot, mast)
+        roll = float(matrix_to_rpy(pad.session.target.rotation)[0])
+        for x, y in grid:
+            axes = (float(x), float(y), *map(float, rng.uniform(-1.0, 1.0, 2)))
+            states = [pad.send(axes)]
+            while len(states) < 900:
+                states.append(pad.send(axes))
+                if np.array_equal(states[-1].joints, states[-2].joints):
+                    break
+            ms.extend(s.solve_time_ms for s in states if s.solve_time_ms > 0)
+            p, o = _errors(robot, states[-1].joints, states[-1].target)
+            arrived.append(p <= tol[0] and states[-1].status != "unreachable")
+            limited.append(o > tol[1])
+            if o > tol[1]:
+                residual.append(o)
+            steps_to_arrive.append(len(states))
+    f = {"points": len(arrived), "arrived_pct": 100 * float(np.mean(arrived)),
+         "orientation_limited_pct": 100 * float(np.mean(limited)),
+         "residual_median_rad": float(np.median(residual)) if residual else 0.0,
+         "solve_median_ms": float(np.median(ms)), "solve_p99_ms": float(np.percentile(ms, 99)),
+         "seconds_to_arrive_median": float(np.median(steps_to_arrive)) / WARM_RATE}
+    text = (f"The session in absolute mode ({f['points']} stick points: a {n} x {n} grid at mast "
+            f"heights 3.5, 6 and 8.5 m, random right sticks, the home pose's roll {roll:.2f} rad, "
+            f"held at {WARM_RATE:g} Hz until the arm stops): the arm arrived at the point in "
+            f"{f['arrived_pct']:.1f} %; the "
+            f"orientation was limited at {f['orientation_limited_pct']:.1f} % of them (where a "
+            f"pose-only session holds the arm: `unreachable`), median residual "
+            f"{f['residual_median_rad']:.3f} rad; arrival median "
+            f"{f['seconds_to_arrive_median']:.1f} s at the joint speed limits; solve time a "
+            f"solving step median {f['solve_median_ms']:.3f} ms, p99 {f['solve_p99_ms']:.2f} ms.")
+    return text, f
+
+
 def position_priority(robot: Robot, quick: bool) -> tuple[str, dict]:
-    """The bench section: cold figures against SLSQP, then the warm stick path."""
+    """The bench section: cold figures against SLSQP, the warm stick path, the session."""
     n, starts, segments, steps = (12, 4, 2, 40) if quick else (300, 20, 6, 200)
     cold_text, cold_f = cold(robot, absolute_targets(robot, n), starts)
     warm_text, warm_f = warm(robot, segments, steps)
-    return cold_text + "\n\n" + warm_text, {"cold": cold_f, "warm": warm_f}
+    session_text, session_f = session_square(robot, quick)
+    return (cold_text + "\n\n" + warm_text + "\n\n" + session_text,
+            {"cold": cold_f, "warm": warm_f, "session": session_f})
