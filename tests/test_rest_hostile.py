@@ -19,6 +19,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+from browser_support import BROWSER_ARGS, CHROMIUM
 from live_server import free_port
 
 from app import ik
@@ -34,7 +35,6 @@ pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 GOOD = {"position": [1.62, 1.62, -5.0], "rpy": [-1.57, 0.78, 0.78]}
 UNREACHABLE = {"position": [40.0, 0.0, -5.0], "rpy": [0.0, 0.0, 0.0], "time_budget": 10.0}
 REPO = Path(__file__).resolve().parents[1]
-CHROMIUM = "/usr/bin/chromium"
 
 
 def post(server, path, body, **kwargs):
@@ -237,9 +237,7 @@ def test_the_pages_work_under_their_policy(server):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM,
-                                    args=["--no-sandbox", "--disable-gpu",
-                                          "--disable-background-networking"])
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=BROWSER_ARGS)
         try:
             for path in ("/", "/observer"):
                 page = browser.new_page()

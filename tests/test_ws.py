@@ -217,7 +217,9 @@ def test_home_command_returns_home_smoothly(robot, operator):
     asked = operator.recv_until(lambda m: m["type"] == "state")
     assert asked["status"] == "deadman_released" and "home" in asked["message"]
     operator.sample()  # homing needs a fresh deadman press
-    states = operator.drive(240)
+    states = operator.drive(60)
+    while states[-1]["status"] == "homing" and len(states) < 1200:  # from wherever the arm is
+        states += operator.drive(60)
     assert states[0]["status"] == "homing"
     assert states[-1]["status"] == "holding"
     assert np.allclose(states[-1]["joints"], robot.home, atol=1e-9)

@@ -336,12 +336,16 @@ class TeleopSession:
                 return "orientation_limited", ("orientation stopped at the closest one the arm "
                                                "reaches here: the position still follows the "
                                                "stick")
-        if result.reached or limited.position_reached:
-            jump = self._jump(result if result.reached else limited, joints)
-            return "unreachable", (f"the next IK solution is on another branch ({jump:.1f} s away "
-                                   "at joint speed limits): target held, back off or switch to "
-                                   "absolute mode")
-        return "unreachable", "target outside the reachable workspace: held at the last reachable pose"
+        answer = result if result.reached else limited if limited.position_reached else None
+        if answer is None:
+            return "unreachable", ("target outside the reachable workspace: held at the last "
+                                   "reachable pose")
+        if self._on_branch(answer, joints):
+            return "unreachable", ("the joints cannot follow this step even shortened (near a "
+                                   "singularity): target held, back off")
+        return "unreachable", (f"the next IK solution is on another branch "
+                               f"({self._jump(answer, joints):.1f} s away at joint speed limits): "
+                               "target held, back off or switch to absolute mode")
 
     def _limiting(self) -> bool:
         """Orientation-limited within the last LIMITED_HOLD s: the status stays (it does not
