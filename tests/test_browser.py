@@ -40,6 +40,7 @@ if not os.path.exists(CHROMIUM):
     pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
 
 from playwright.sync_api import Error as PlaywrightError
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 from playwright.sync_api import sync_playwright
 
 pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
@@ -294,8 +295,13 @@ def test_input_loop_keeps_its_rate_with_the_3d_view(server, context):
     seconds = 20.0
     with StateRecorder(server.ws_url) as rec:
         page.evaluate("window.__fakePad.drive(6, 0.6, [4])")  # a circle, well inside the workspace
-        page.wait_for_function("() => window.__teleop.state.deadman"
-                               " && window.__teleop.state.status !== 'deadman_released'")
+        try:
+            page.wait_for_function("() => window.__teleop.state.deadman"
+                                   " && window.__teleop.state.status !== 'deadman_released'")
+        except PlaywrightTimeout:
+            seen = page.evaluate("({role: window.__teleop.role, sent: window.__teleop.sent, "
+                                 "loop: window.__teleop.loop, state: window.__teleop.state})")
+            pytest.fail(f"the deadman never took: page {seen}, server {server_state(server.station)}")
         t0 = time.monotonic()
         time.sleep(seconds)
         t1 = time.monotonic()
