@@ -392,7 +392,7 @@ class Replay:
     speed in viser's GUI panel."""
 
     def __init__(self, server, robot: Robot, states: list[tuple[int, dict]]) -> None:
-        from app.scene import ArmScene
+        from app.scene import ArmScene, trail_of
         from app.teleop.workspace import Workspace
 
         if not states:
@@ -401,7 +401,10 @@ class Replay:
         self.server, self.robot = server, robot
         self.scene = ArmScene(server, robot, ws.radius, (ws.z_min, ws.z_max))
         self.times = (np.array([t for t, _ in states], dtype=np.int64) - states[0][0]) / 1e9
-        self.states = [s for _, s in states]
+        self.states = [_with_target_orientation(s) for _, s in states]
+        self.errors = np.array([(t, 1000 * s["position_error"], 1000 * s["orientation_error"])
+                                for t, s in zip(self.times, self.states, strict=True)])
+        self.trail, self.trail_index = trail_of(self.states)
         gui = server.gui
         gui.main_panel.expand()
         duration = float(self.times[-1])
@@ -415,20 +418,13 @@ class Replay:
         self._thread = threading.Thread(target=self._play, name="replay", daemon=True)
         self.seek(0.0)
 
-    def state_at(self, t: float) -> dict:
-        """The newest state recorded at or before `t` s into the recording."""
-        index = int(np.searchsorted(self.times, t, side="right")) - 1
-        return self.states[max(index, 0)]
-
     def seek(self, t: float) -> None:
-        """Show the arm, the target and the status as they were `t` s into the recording."""
-        from app.scene import status_html, telemetry_markdown
-
-        state = self.state_at(t)
-        self.scene.update_arm(np.asarray(state["joints"]), state["target"] | {
-            "quaternion": state["target"].get("quaternion") or state["pose"]["quaternion"]})
-        self.scene.status_panel.content = status_html(state)
-        self.scene.telemetry.content = telemetry_markdown(state)
+        """Show the arm, the target, the status, the error plots and the trails as they were
+        `t` s into the recording."""
+        index = max(int(np.searchsorted(self.times, t, side="right")) - 1, 0)
+        shown = int(np.searchsorted(self.trail_index, index, side="right"))
+        self.scene.show_history(self.errors[:index + 1], self.trail[:shown, 0],
+                                self.trail[:shown, 1], self.states[index])
 
     def start(self) -> None:
         self._thread.start()
@@ -448,6 +444,12 @@ class Replay:
 
     def stop(self) -> None:
         self._stop.set()
+
+
+def _with_target_orientation(state: dict) -> dict:
+    """A position-only target is drawn with the tool's own orientation."""
+    quaternion = state["target"].get("quaternion") or state["pose"]["quaternion"]
+    return state | {"target": state["target"] | {"quaternion": quaternion}}
 
 
 def replay(path: str | Path, host: str, port: int, robot: Robot | None = None) -> int:

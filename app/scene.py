@@ -27,6 +27,7 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,7 +36,7 @@ import viser.uplot
 
 from app.pose import matrix_to_quaternion
 from app.robot import Robot
-from app.teleop.statuses import STATUSES
+from app.teleop.statuses import MOVING, STATUSES
 
 TRAIL_POINTS = 2000
 TRAIL_STEP = 0.003  # m: a new trail point only this far from the last one
@@ -285,9 +286,24 @@ class ArmScene:
             self._pending = self._pending_slow = state
         self.flush(now)
 
+    def show_history(self, errors: np.ndarray, desired: np.ndarray, actual: np.ndarray,
+                     state: dict) -> None:
+        """A replay at one instant: the error plots (rows of t s, mm, mrad), the trails up to it
+        (every viewer's, redrawn whole) and `state` on the arm and the panel, drawn at once."""
+        with self._lock:
+            self._plot = deque(map(tuple, errors[-PLOT_POINTS:]), maxlen=PLOT_POINTS)
+            self._desired = deque(desired[-TRAIL_POINTS:], maxlen=TRAIL_POINTS)
+            self._actual = deque(actual[-TRAIL_POINTS:], maxlen=TRAIL_POINTS)
+            self._trail_count += 1
+            for viewer in self._viewers.values():
+                viewer.cleared_at, viewer.drawn = 0, -1
+            self._pending = self._pending_slow = None
+        self.update_arm(np.asarray(state["joints"]), state["target"])
+        self._refresh_slow(state)
+
     def _add_trail_point(self, state: dict) -> None:
-        desired = np.asarray(state["target"]["position"], dtype=np.float32)
-        if self._desired and np.linalg.norm(desired - self._desired[-1]) < TRAIL_STEP:
+        desired = _new_trail_point(self._desired, state)
+        if desired is None:
             return
         self._desired.append(desired)
         self._actual.append(np.asarray(state["pose"]["position"], dtype=np.float32))
@@ -348,6 +364,29 @@ class ArmScene:
             return
         viewer.cleared_at, viewer.drawn = self._trail_count, -1
         self._draw_trails(client)
+
+
+def _new_trail_point(trail: Sequence[np.ndarray], state: dict) -> np.ndarray | None:
+    """The state's target position, if TRAIL_STEP or more from the trail's last point."""
+    desired = np.asarray(state["target"]["position"], dtype=np.float32)
+    if len(trail) and np.linalg.norm(desired - trail[-1]) < TRAIL_STEP:
+        return None
+    return desired
+
+
+def trail_of(states: Sequence[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """The trails the live scene would have drawn from these states (a point per TRAIL_STEP of
+    the target while the arm moves), as (points, 2 [desired, actual], 3) with the index of the
+    state each point came from: what a replay shows up to an instant."""
+    desired: list[np.ndarray] = []
+    points, index = [], []
+    for k, state in enumerate(states):
+        point = _new_trail_point(desired, state) if state["status"] in MOVING else None
+        if point is not None:
+            desired.append(point)
+            points.append((point, np.asarray(state["pose"]["position"], dtype=np.float32)))
+            index.append(k)
+    return np.array(points, dtype=np.float32).reshape(-1, 2, 3), np.array(index, dtype=int)
 
 
 def _draw_polyline(client: viser.ClientHandle, handle: viser.LineSegmentsHandle | None, name: str,

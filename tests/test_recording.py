@@ -131,6 +131,16 @@ def test_replay_puts_the_arm_where_the_recording_says(recorded, robot, tmp_path)
             player.seek((at - t0) / 1e9 + 1e-6)
             expected = oracle_fk(robot, state["joints"])
             assert np.allclose(player.scene.ee_frame.position, expected[:3, 3], atol=1e-9)
+            # The error plots as they stood then: every state up to it, on the recording's clock.
+            times, values = player.scene.plots["position"].data
+            upto = recorded_states[:k + 1]
+            assert np.allclose(values, [1000 * s["position_error"] for _, s in upto])
+            assert np.allclose(times, [(t - t0) / 1e9 for t, _ in upto])
+            # The trail ends at a target the arm was moving to by then.
+            trail = list(player.scene._desired)
+            moved = [s["target"]["position"] for _, s in upto if s["status"] in ("moving",
+                     "joint_speed_limit", "workspace_limit", "singularity", "homing")]
+            assert (not trail and not moved) or np.allclose(trail[-1], moved[-1], atol=3e-3)
         player.seek(0.0)
         player.speed.value = "0.5"
         player.advance(0.4)  # 0.2 s into the recording
