@@ -99,13 +99,23 @@ def dpso_round(model, goal, orient, tol, state, centers, n, spread, k1, k2, pso1
     info[PSO1_IT] += it1
     info[PSO2_IT] += it2
     info[EVALUATIONS] += evaluations
-    count, i = 0, 0
-    wanted = int(params[CANDIDATES])
-    while count < wanted and (i < ranked1.shape[0] or i < ranked2.shape[0]):
-        for ranked in (ranked2, ranked1):
-            if count < wanted and i < ranked.shape[0]:
-                count += 1
-                if _polish(ranked[i].copy(), model, goal, orient, tol, params, best_q, info):
-                    return True
-        i += 1
+    candidates = interleaved(ranked2, ranked1, int(params[CANDIDATES]))
+    for j in range(candidates.shape[0]):
+        if _polish(candidates[j], model, goal, orient, tol, params, best_q, info):
+            return True
     return False
+
+
+@njit(**JIT)
+def interleaved(first, second, wanted):
+    """Up to `wanted` rows taken in turn from two ranked swarms, `first`'s row before
+    `second`'s at each rank (a fresh array: the candidates a round polishes, in order)."""
+    out = np.empty((min(wanted, first.shape[0] + second.shape[0]), first.shape[1]))
+    count, i = 0, 0
+    while count < out.shape[0]:
+        for ranked in (first, second):
+            if count < out.shape[0] and i < ranked.shape[0]:
+                out[count] = ranked[i]
+                count += 1
+        i += 1
+    return out

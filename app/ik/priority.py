@@ -46,6 +46,7 @@ from app.ik.dpso import (
     POLISH_MARGIN,
     _particles,
     _scheduled,
+    _Work,
 )
 from app.ik.dpso import DEFAULT_SETTINGS as DPSO_SETTINGS
 from app.ik.dpso_paper import VMAX_FRACTION
@@ -194,11 +195,10 @@ def solve_position_priority(problem: Problem, rng: np.ndarray, deadline: float,
                 pose.iterations["polish"] += int(best.info[pk.STEPS])
                 pose.evaluations += int(best.info[pk.EVALUATIONS])
                 return pose
-            pose_q = pose_work[:robot.dof]
-            if not pose_work[robot.dof + dk.NOT_REACHED]:  # within tolerance, not exact
-                pos, ori = dh_kernels.errors(pose_q, model, goal, True)
-                pk.offer(pose_q.copy(), pos, ori, tol, NO_SEED, settings.agree, best.joints,
-                         best.info)
+            if not pose_work.info[dk.NOT_REACHED]:  # within tolerance, not exact
+                pos, ori = dh_kernels.errors(pose_work.joints, model, goal, True)
+                pk.offer(pose_work.joints.copy(), pos, ori, tol, NO_SEED, settings.agree,
+                         best.joints, best.info)
         exact = pk.priority_round(*args, spreads[index] if index < len(spreads) else -1.0,
                                   _scheduled(settings.pso1_schedule, index),
                                   _scheduled(settings.pso2_schedule, index),
@@ -230,27 +230,20 @@ def solve_position_priority(problem: Problem, rng: np.ndarray, deadline: float,
     return best.attempt(rounds)
 
 
-def _pose_round(problem: Problem, rng: np.ndarray, index: int, work: np.ndarray | None
-                ) -> tuple[Attempt | None, np.ndarray]:
+def _pose_round(problem: Problem, rng: np.ndarray, index: int, work: _Work | None
+                ) -> tuple[Attempt | None, _Work]:
     """Round `index` of the pose solve (dpso's, its swarm schedule): most reachable poses are
     answered here exactly as priority "pose" answers them; None when it found no exact answer.
-    `work` carries its best joints and info (dpso_kernels' layout) from round to round."""
+    `work` (dpso's best answer so far) carries its best joints and info from round to round."""
     robot = problem.robot
-    if work is None:
-        work = np.zeros(robot.dof + dk.INFO_SIZE)
-        work[robot.dof + dk.NOT_REACHED], work[robot.dof + dk.ERROR] = 1.0, np.inf
-    joints, info = work[:robot.dof], work[robot.dof:]
+    work = _Work(robot.dof) if work is None else work
     settings = DPSO_SETTINGS
     exact = dk.dpso_round(robot.model, problem.goal, True, problem.tolerances(POLISH_MARGIN),
                           rng, NO_CENTERS, _particles(robot.dof), -1.0,
                           _scheduled(settings.pso1_schedule, index),
                           _scheduled(settings.pso2_schedule, index), COEFFICIENTS["pso1"],
-                          COEFFICIENTS["pso2"], settings.params, joints, info)
-    if not exact:
-        return None, work
-    iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
-                  "polish": int(info[dk.POLISH_IT]), "local": 0, "rounds": index + 1}
-    return Attempt(joints.copy(), iterations, int(info[dk.EVALUATIONS])), work
+                          COEFFICIENTS["pso2"], settings.params, work.joints, work.info)
+    return (work.attempt(index + 1) if exact else None), work
 
 
 def warm_up(problem: Problem) -> None:

@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from app.dh_kernels import JIT, LOWER, UPPER, chain_with_frames, rotation_error
-from app.ik.dpso_kernels import ranked_swarms
+from app.ik.dpso_kernels import interleaved, ranked_swarms
 from app.ik.lm import AIM_O, AIM_P, TOL_O, TOL_P, _capped_step, _change
 
 # settings of constrained_solve.
@@ -471,20 +471,14 @@ def priority_round(model, goal, tol, state, centers, n, spread, k1, k2, pso1, ps
     info[PSO1_IT] += it1
     info[PSO2_IT] += it2
     info[EVALUATIONS] += evaluations
-    count, i = 0, 0
-    wanted = int(settings[CANDIDATES])
-    while count < wanted and (i < ranked1.shape[0] or i < ranked2.shape[0]):
-        for ranked in (ranked2, ranked1):
-            if count < wanted and i < ranked.shape[0]:
-                count += 1
-                q = ranked[i].copy()
-                give_up = info[ERROR] + settings[GIVE_UP_MARGIN] if info[MISSED] == 0.0 \
-                    else np.inf
-                steps, spent, pos, ori = constrained_solve(q, model, goal, tol, settings, give_up)
-                info[STEPS] += steps
-                info[EVALUATIONS] += spent
-                offer(q, pos, ori, tol, seed, settings[AGREE], best_q, info)
-                if info[EXACT] > 0.0:
-                    return True
-        i += 1
+    candidates = interleaved(ranked2, ranked1, int(settings[CANDIDATES]))
+    for j in range(candidates.shape[0]):
+        q = candidates[j]
+        give_up = info[ERROR] + settings[GIVE_UP_MARGIN] if info[MISSED] == 0.0 else np.inf
+        steps, spent, pos, ori = constrained_solve(q, model, goal, tol, settings, give_up)
+        info[STEPS] += steps
+        info[EVALUATIONS] += spent
+        offer(q, pos, ori, tol, seed, settings[AGREE], best_q, info)
+        if info[EXACT] > 0.0:
+            return True
     return False
