@@ -365,7 +365,7 @@ class TeleopSession:
 
     def _speed_ratio(self, result: ik.IKResult, joints: np.ndarray, dt: float) -> float:
         """How many control steps of `dt` at the joint speed limits the answer is away."""
-        return float(np.max(np.abs(result.joints - joints) / (self._max_velocity * max(dt, 1e-3))))
+        return self._jump(result, joints) / max(dt, 1e-3)
 
     def _jump(self, result: ik.IKResult, joints: np.ndarray) -> float:
         """Seconds at the joint speed limits from `joints` to the answer (a branch jump if long)."""
