@@ -463,7 +463,11 @@ def test_dashboard_shows_the_state_stream(server, context, browser):
         console.evaluate("window.__fakePad.drive(3, 0.8, [4])")
         wait_status(dash, MOVING)
         time.sleep(2.0)
-        solving = float(dash.get_attribute('[data-m="solve"]', "data-value"))  # while moving
+        # While moving: the dashboard shows a solve time (waited for, since on a loaded machine
+        # the state it holds at one instant may be a step that solved nothing, e.g. stale).
+        dash.wait_for_function("() => Number(document.querySelector('[data-m=\"solve\"]')"
+                               ".dataset.value) > 0", timeout=10000)
+        solving = float(dash.get_attribute('[data-m="solve"]', "data-value"))
         console.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
         wait_status(dash, ["deadman_released"])
         q = joints_settle(server, 0.5)

@@ -4,6 +4,7 @@ Real uvicorn servers and real websocket clients; the figures (latencies, rates) 
 benchmark's (`python -m app bench faults`): here the behaviours are asserted.
 """
 
+import contextlib
 import json
 import logging
 import threading
@@ -259,8 +260,9 @@ def test_binary_and_oversized_frames(server):
 def test_a_client_that_keeps_sending_bad_frames_is_closed(server):
     with raw_client(server) as ws:
         hello(ws)
-        for _ in range(40):
-            ws.send("not json")
+        with contextlib.suppress(ConnectionClosed):  # the server may close before the 40th
+            for _ in range(40):
+                ws.send("not json")
         codes = []
         with pytest.raises(ConnectionClosed):
             while True:
