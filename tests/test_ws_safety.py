@@ -405,8 +405,9 @@ def test_a_restart_keeps_a_latched_estop_and_the_joints(tmp_path):
     with live_server(state_dir=tmp_path) as server:
         pad = operator_pad(server)
         assert "no saved safety state" in pad.first["state"]["estop_reason"]
-        moved = pad.drive(30, axes=(0.6, 0.4, 0, 0))[-1]
-        assert moved["status"] in MOVING
+        driven = pad.drive(30, axes=(0.6, 0.4, 0, 0))
+        moved = driven[-1]
+        assert moved["status"] in MOVING, [(s["status"], s["message"]) for s in driven]
         latched = pad.sample(buttons=(ESTOP,))
         pad.close()
     saved = json.loads((tmp_path / FILE_NAME).read_text())
