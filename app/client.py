@@ -212,14 +212,20 @@ class _Frames:
         return gamepad_frame(self.seq, axes, pressed, pad, t)
 
 
+# A client that stopped reading (an observer behind on its stream) would otherwise wait
+# websockets' 10 s for the server's close frame queued behind the states it did not read.
+CLOSE_TIMEOUT = 1.0
+
+
 class TeleopClient(_Frames):
     """A teleop websocket client: `first` is the server's answer to the hello (a Welcome, or
     an ErrorMessage; `control_held` is followed by an observer's welcome, read by `recv`)."""
 
     def __init__(self, url: str, role: str = "observer", token: str | None = None,
-                 open_timeout: float = 10.0, **connect_args: Any) -> None:
+                 open_timeout: float = 10.0, close_timeout: float = CLOSE_TIMEOUT,
+                 **connect_args: Any) -> None:
         self.ws: ClientConnection = connect(teleop_url(url), open_timeout=open_timeout,
-                                            **connect_args)
+                                            close_timeout=close_timeout, **connect_args)
         self.ws.send(hello_frame(role, token))
         self.first = self.recv()
 
@@ -283,8 +289,9 @@ class AsyncTeleopClient(_Frames):
 
     @classmethod
     async def connect(cls, url: str, role: str = "observer", token: str | None = None,
+                      close_timeout: float = CLOSE_TIMEOUT,
                       **connect_args: Any) -> AsyncTeleopClient:
-        ws = await async_connect(teleop_url(url), **connect_args)
+        ws = await async_connect(teleop_url(url), close_timeout=close_timeout, **connect_args)
         await ws.send(hello_frame(role, token))
         return cls(ws, parse(await ws.recv()))
 

@@ -1,29 +1,16 @@
-"""Independent forward kinematics for the tests: elementary 4x4 transforms multiplied one by one,
-sharing no code with app.robot / app.dh_kernels."""
+"""Independent forward kinematics for the tests: one textbook DH transform per joint multiplied
+one by one, sharing no code with app.robot / app.dh_kernels."""
 
 import numpy as np
 
 
-def _rz(t):
-    c, s = np.cos(t), np.sin(t)
-    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
-
-
-def _rx(t):
-    c, s = np.cos(t), np.sin(t)
-    return np.array([[1.0, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1]])
-
-
-def _tz(d):
-    T = np.eye(4)
-    T[2, 3] = d
-    return T
-
-
-def _tx(a):
-    T = np.eye(4)
-    T[0, 3] = a
-    return T
+def _dh(theta, d, a, alpha):
+    """Rz(theta) Tz(d) Tx(a) Rx(alpha), the textbook product written out (Craig's standard form)."""
+    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    return np.array([[ct, -st * ca, st * sa, a * ct],
+                     [st, ct * ca, -ct * sa, a * st],
+                     [0.0, sa, ca, d],
+                     [0.0, 0.0, 0.0, 1.0]])
 
 
 def oracle_fk(robot, q):
@@ -33,7 +20,7 @@ def oracle_fk(robot, q):
         sign = -1.0 if joint.flip else 1.0
         theta = joint.theta + (sign * qj if joint.kind == "revolute" else 0.0)
         d = joint.d + (sign * qj if joint.kind == "prismatic" else 0.0)
-        T = T @ _rz(theta) @ _tz(d) @ _tx(joint.a) @ _rx(joint.alpha)
+        T = T @ _dh(theta, d, joint.a, joint.alpha)
     return T
 
 

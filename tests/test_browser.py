@@ -81,8 +81,8 @@ def context(browser, server):
 def context_2d(context):
     """The context without the 3D view (its requests aborted), for the tests of the pages' own
     logic: headless Chromium renders viser's WebGL in software, the most CPU these tests use. The
-    3D view is tested with the pages in the others (driving, the e-stop's keys, the camera, the
-    layouts, nothing fetched off the machine)."""
+    3D view is tested with the pages in the others (driving, the camera, nothing fetched off the
+    machine); the layouts are the pages' boxes, the view's iframe among them."""
     without_3d_view(context)
     return context
 
@@ -380,20 +380,22 @@ def test_keyboard_fallback_and_reconnect(server, context_2d):
 
 
 # ----- one truth on every channel --------------------------------------------------------------
-def test_latched_estop_is_one_status_everywhere(server, context, browser):
+def test_latched_estop_is_one_status_everywhere(server, context_2d, browser):
+    """The viser panel's status is read from the station's scene (what every viser client is
+    sent): the pages run without the 3D view, whose software rendering would slow every step."""
     st = server.station
-    console = open_console(context, server)
-    wait_for_scene(console, 0.5)
+    console = open_console(context_2d, server)
     assert console.evaluate("window.__teleop.welcome.statuses") == status_table()
     other = browser.new_context(viewport=LAPTOP)
     other.add_init_script(TEST_HOOKS)
+    without_3d_view(other)
     try:
         dash = other.new_page()
         dash.goto(f"{server.url}/observer")
         dash.wait_for_function("() => window.__teleop.welcome !== null", timeout=10000)
         # The operator drives, then latches the e-stop with Esc and keeps the deadman held.
         console.evaluate("window.__fakePad.set([0, 0, 0, 0], [4])")
-        console.locator("#status").click()  # the keys go to the console, not the 3D view's frame
+        console.locator("#status").click()  # the keys go to the console's document
         console.keyboard.press("Escape")
         for page in (console, dash):
             wait_status(page, ["estop"])
@@ -509,7 +511,6 @@ def test_camera_is_framed_on_the_arm(server, context):
         assert (np.abs(xy) <= 1.0).all(), f"{view}: the arm leaves the view {xy}"
         extent = max(np.ptp(xy[:, 1]), np.ptp(xy[:, 0]) * client.camera.aspect) / 2
         assert extent >= 1 / 3, f"{view}: the arm fills only {extent:.0%} of the view"
-        page.screenshot(path=str(ARTIFACTS / f"viewer-{view}.png"))
 
 
 # ----- layouts ---------------------------------------------------------------------------------
@@ -563,14 +564,16 @@ def settled(page, timeout=10.0) -> None:
 
 @pytest.mark.parametrize("path", ["/", "/observer"])
 def test_layouts_fit_every_screen(server, browser, path):
+    """The pages' own boxes at four sizes (the 3D view's iframe is one of them; its software
+    rendering would make each screenshot cost seconds, so its content is not loaded)."""
     ctx = browser.new_context(viewport=LAPTOP)
+    without_3d_view(ctx)
     try:
         page = ctx.new_page()
         page.add_init_script(FAKE_PAD)
         page.add_init_script(TEST_HOOKS)
         page.goto(f"{server.url}{path}")
         page.wait_for_function("() => window.__teleop.state !== null", timeout=10000)
-        viewer_frame(page)
         name = "console" if path == "/" else "dashboard"
         for size, (w, h) in SIZES.items():
             page.set_viewport_size({"width": w, "height": h})
@@ -609,13 +612,17 @@ def test_the_test_hooks_exist_only_when_a_test_asks(server, browser):
 
 # ----- offline ---------------------------------------------------------------------------------
 def test_nothing_is_fetched_off_this_machine(server, browser):
+    """Every page, and the 3D view's client (viser, in the console's iframe: the dashboard embeds
+    the same client, so its copy is not loaded a second time)."""
     ctx = browser.new_context(viewport=LAPTOP)
     requests: list[str] = []
     errors: list[str] = []
     ctx.on("request", lambda r: requests.append(r.url))
     try:
-        for path in ("/", "/observer", "/viser/", "/docs", "/redoc"):
+        for path in ("/", "/observer", "/docs", "/redoc"):
             page = ctx.new_page()
+            if path == "/observer":
+                without_3d_view(page)
             page.on("console", lambda m, p=path: m.type == "error" and errors.append(f"{p}: {m.text}"))
             page.on("pageerror", lambda exc, p=path: errors.append(f"{p}: {exc}"))
             page.goto(f"{server.url}{path}")
@@ -623,10 +630,12 @@ def test_nothing_is_fetched_off_this_machine(server, browser):
                 page.get_by_text("/solve", exact=True).first.wait_for(timeout=15000)
             elif path == "/redoc":
                 page.get_by_text("DPSO teleoperation station").first.wait_for(timeout=15000)
+            elif path == "/":
+                viewer_frame(page)
             else:
-                page.locator("canvas").first.wait_for(timeout=30000) if path == "/viser/" \
-                    else viewer_frame(page)
-            time.sleep(1.0)
+                page.wait_for_function("() => document.querySelector('#conn').textContent"
+                                       ".startsWith('connected')", timeout=10000)
+            time.sleep(0.5)
             page.close()
     finally:
         ctx.close()

@@ -184,7 +184,8 @@ def test_an_estop_in_a_flood_latches(server):
 
 
 def test_observers_are_throttled_and_a_stuck_one_slows_nobody(server):
-    stuck = [raw_client(server, max_queue=1) for _ in range(10)]  # read nothing after hello
+    # They read nothing after hello; closing one does not wait for its backed-up stream.
+    stuck = [raw_client(server, max_queue=1, close_timeout=0.1) for _ in range(10)]
     for ws in stuck:
         hello(ws)
     watcher = Pad(server, role="observer")
