@@ -1,8 +1,9 @@
 """Durable before acknowledged (safety R13), measured: a station killed at the worst moments comes
 back latched; one stopped cleanly comes back as it was.
 
-Each run starts a station process on one state directory, does something, stops it (SIGKILL or
-SIGTERM), starts it again on the same directory and reads the first state an observer gets.
+Each run chains station processes on one state directory: each does something, is stopped
+(SIGKILL or SIGTERM), and the next, started on the same directory, reads the first state an
+observer gets before doing the next thing.
 Used by `python -m app bench faults` (20 runs each) and tests/test_durable.py (a few).
 """
 
@@ -56,27 +57,38 @@ async def _first_state(url: str) -> dict:
         return ws.first.state.model_dump()
 
 
-def _run(robot_file: str | None, act, stop: signal.Signals) -> dict:
-    """One run: act, stop with `stop` at once, restart on the same state, read the first state."""
+def _chain(robot_file: str | None) -> list[dict]:
+    """One run: four station processes in turn on one state directory, each stopped at once
+    after what it was asked (SIGKILL after an acknowledged e-stop, SIGKILL while driving,
+    SIGTERM when parked). Each restart's first state is what the stop before it left; the same
+    station then does the next act (a station that starts latched is reset by its operator)."""
+    acts = [(_estop_acknowledged, signal.SIGKILL), (_driving, signal.SIGKILL),
+            (_parked, signal.SIGTERM)]
+    results: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="dpso-bench-durable-") as state:
         args = ("--state-dir", state)
-        with station_process(robot_file, args) as station:
-            seen = asyncio.run(act(station.url))
-            station.process.send_signal(stop)
-            station.process.wait(timeout=30)
-        with station_process(robot_file, args) as station:
-            after = asyncio.run(_first_state(station.url))
-    moved = 0.0 if not seen else float(np.max(np.abs(np.subtract(after["joints"], seen))))
-    return {"latched": after["estop"], "reason": after["estop_reason"], "moved": moved}
+        seen: list[float] | None = None
+        for k in range(len(acts) + 1):
+            with station_process(robot_file, args) as station:
+                if k:
+                    after = asyncio.run(_first_state(station.url))
+                    moved = 0.0 if not seen else float(np.max(np.abs(np.subtract(after["joints"],
+                                                                                 seen))))
+                    results.append({"latched": after["estop"], "reason": after["estop_reason"],
+                                    "moved": moved})
+                if k < len(acts):
+                    act, stop = acts[k]
+                    seen = asyncio.run(act(station.url))
+                    station.process.send_signal(stop)
+                    station.process.wait(timeout=30)
+    return results
 
 
 def restarts(robot_file: str | None, runs: int) -> dict:
     """SIGKILL right after an e-stop is acknowledged, SIGKILL while driving, SIGTERM when
     parked: how many restarts came back latched (and why), and how far the joints were from
     where the arm last reported them."""
-    kill_estop = [_run(robot_file, _estop_acknowledged, signal.SIGKILL) for _ in range(runs)]
-    kill_drive = [_run(robot_file, _driving, signal.SIGKILL) for _ in range(runs)]
-    term = [_run(robot_file, _parked, signal.SIGTERM) for _ in range(runs)]
+    kill_estop, kill_drive, term = zip(*(_chain(robot_file) for _ in range(runs)), strict=True)
     unclean = "the station stopped uncleanly at"
     return {
         "runs": runs,
