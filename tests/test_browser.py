@@ -31,7 +31,6 @@ from browser_support import (
 from live_server import TOKEN
 from oracle import oracle_fk
 
-from app.server.states import state_message
 from app.wire.statuses import STATUSES, status_table
 
 if not os.path.exists(CHROMIUM):
@@ -49,13 +48,6 @@ MOVING = ["moving", "joint_speed_limit", "workspace_limit", "singularity",
 
 
 @pytest.fixture(scope="module")
-def server(local_server):
-    """A station in this process: these tests read its session, viser's clients (the browser's
-    camera) and the scene's status panel."""
-    return local_server
-
-
-@pytest.fixture(scope="module")
 def browser():
     ARTIFACTS.mkdir(exist_ok=True)
     with sync_playwright() as p:
@@ -67,14 +59,22 @@ def browser():
 
 
 @pytest.fixture
-def context(browser, server):
+def station(request, server):
+    """The station a test drives: the session's station process, or the one in this process for
+    the tests that read the scene's objects (its status panel, viser's clients and cameras)."""
+    return request.getfixturevalue("local_server") if "local_server" in request.fixturenames \
+        else server
+
+
+@pytest.fixture
+def context(browser, station):
     ctx = browser.new_context(viewport=LAPTOP)
     ctx.add_init_script(TEST_HOOKS)
     try:
         yield ctx
     finally:
         ctx.close()
-        wait_until(lambda: server.station.session.operator is None, 5, "the operator to be released")
+        wait_until(lambda: station.state()["operator"] is None, 5, "the operator to be released")
 
 
 @pytest.fixture
@@ -87,9 +87,13 @@ def context_2d(context):
     return context
 
 
-def server_state(st) -> dict:
-    """The session's state in its wire form, read from the test's thread."""
-    return state_message(st.session.state()).model_dump()
+def server_state(server) -> dict:
+    """The session's state in its wire form, as an observer reads it."""
+    return server.state()
+
+
+def server_joints(server) -> np.ndarray:
+    return np.array(server.state()["joints"])
 
 
 def wait_until(pred, timeout, what):
@@ -121,7 +125,7 @@ def open_console(context, server, errors=None, pad=True):
         page.add_init_script(FAKE_PAD)
     page.goto(f"{server.url}/#token={TOKEN}")
     page.wait_for_function("() => window.__teleop.role === 'operator'", timeout=10000)
-    wait_until(lambda: server.station.session.operator is not None, 5, "the server to see an operator")
+    wait_until(lambda: server.state()["operator"] is not None, 5, "the server to see an operator")
     unlatch(page)
     return page
 
@@ -169,9 +173,9 @@ def assert_pose_matches_fk(robot, q, position, quaternion, tol=1e-6):
 
 def joints_settle(server, hold=0.8) -> np.ndarray:
     """The server's joints, asserted unchanged over `hold` seconds."""
-    before = np.array(server.station.session.joints)
+    before = server_joints(server)
     time.sleep(hold)
-    after = np.array(server.station.session.joints)
+    after = server_joints(server)
     np.testing.assert_array_equal(after, before)
     return after
 
@@ -227,9 +231,8 @@ def check_scene_pixels(px: np.ndarray) -> None:
 
 
 # ----- driving ---------------------------------------------------------------------------------
-def test_console_gamepad_drives_the_arm(server, context):
-    st = server.station
-    home = np.array(st.robot.home)
+def test_console_gamepad_drives_the_arm(server, robot, context):
+    home = np.array(robot.home)
     errors: list[str] = []
     page = open_console(context, server, errors)
     assert "token" not in page.url  # the secret left the address bar (and the history)
@@ -237,7 +240,7 @@ def test_console_gamepad_drives_the_arm(server, context):
     assert page.inner_text("#btn-control") == "Release control"
     scene = wait_for_scene(page)
     assert not scene.get_by_text("Top view (Fig. 7)").is_visible()  # viser's panel starts minimised
-    start = np.array(st.session.joints)
+    start = server_joints(server)
     home_px = viewport_pixels(page, page.screenshot())
     check_scene_pixels(home_px)
     assert page.inner_text('[data-p="reached"]') == "no solve yet"
@@ -248,8 +251,8 @@ def test_console_gamepad_drives_the_arm(server, context):
     assert "Fake standard pad" in page.inner_text("#pads")
     page.wait_for_function("() => document.querySelector('#deadman-local').textContent === 'your pad: LB up'")
     time.sleep(0.4)
-    assert server_state(st)["status"] == "deadman_released"  # fed continuously: never "stale"
-    np.testing.assert_array_equal(st.session.joints, start)
+    assert server_state(server)["status"] == "deadman_released"  # fed continuously: never "stale"
+    np.testing.assert_array_equal(server_joints(server), start)
     assert page.evaluate("window.__teleop.sent") > 10
 
     # Deadman held, left stick left and right stick down: the arm moves (-x, -z).
@@ -260,7 +263,7 @@ def test_console_gamepad_drives_the_arm(server, context):
     assert page.inner_text("#deadman-server") == "HELD"
     assert page.inner_text("#deadman-local") == "your pad: LB pressed"
     time.sleep(1.5)
-    assert server_state(st)["status"] != "stale"
+    assert server_state(server)["status"] != "stale"
     latency = float(page.get_attribute('[data-m="latency"]', "data-value"))
     assert 0 < latency < 250
     assert page.get_attribute('[data-m="latency"]', "data-tone") in ("ok", "warn", "bad")
@@ -272,8 +275,8 @@ def test_console_gamepad_drives_the_arm(server, context):
     time.sleep(0.3)
     q = joints_settle(server)
     assert np.linalg.norm(q - start) > 1e-3 and np.linalg.norm(q - home) > 1e-3
-    state_now = server_state(st)
-    moved = np.array(state_now["pose"]["position"]) - oracle_fk(st.robot, start)[:3, 3]
+    state_now = server_state(server)
+    moved = np.array(state_now["pose"]["position"]) - oracle_fk(robot, start)[:3, 3]
     assert moved[0] < -0.1 and moved[2] < -0.1, moved
 
     # The page shows exactly the server's joints, and the pose it shows is FK of them.
@@ -281,8 +284,8 @@ def test_console_gamepad_drives_the_arm(server, context):
     shown_q = displayed_joints(page)
     np.testing.assert_allclose(shown_q, q, atol=1e-12)
     position, quaternion = displayed_pose(page)
-    assert_pose_matches_fk(st.robot, shown_q, position, quaternion)
-    assert_pose_matches_fk(st.robot, q, state_now["pose"]["position"], state_now["pose"]["quaternion"])
+    assert_pose_matches_fk(robot, shown_q, position, quaternion)
+    assert_pose_matches_fk(robot, q, state_now["pose"]["position"], state_now["pose"]["quaternion"])
     assert page.get_attribute("#status", "data-status") == "deadman_released"
 
     # The 3D view follows the arm: the picture changed where the arm moved.
@@ -322,20 +325,19 @@ def test_slow_input_loop_is_reported(server, context_2d):
 
 
 def test_second_pad_sets_the_orientation(server, context_2d):
-    st = server.station
     page = open_console(context_2d, server)
     page.evaluate("window.__fakePad.addSecond()")
     wait_status(page, ["deadman_released"])
     page.wait_for_function("() => document.querySelector('#pads').innerText.includes('pad 1')")
     assert "Fake orientation pad" in page.inner_text("#pads")
-    before = server_state(st)["target"]
+    before = server_state(server)["target"]
     # Deadman on pad 0 (sticks centred), pad 1's left stick right: roll only, the point stays.
     page.evaluate("window.__fakePad.setSecond([1, 0, 0, 0], [])")
     page.evaluate("window.__fakePad.set([0, 0, 0, 0], [4])")
     wait_status(page, MOVING)
 
     def turned() -> float:
-        q = server_state(st)["target"]["quaternion"]
+        q = server_state(server)["target"]["quaternion"]
         return 2 * np.arccos(min(1.0, abs(float(np.dot(q, before["quaternion"])))))
 
     # Near a singular wrist the joint speed limits slow the turn: wait for it, within reason.
@@ -343,17 +345,15 @@ def test_second_pad_sets_the_orientation(server, context_2d):
     page.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
     page.evaluate("window.__fakePad.setSecond([0, 0, 0, 0], [])")
     wait_status(page, ["deadman_released"])
-    after = server_state(st)["target"]
+    after = server_state(server)["target"]
     np.testing.assert_allclose(after["position"], before["position"], atol=1e-9)
 
 
-def test_keyboard_fallback_and_reconnect(server, context_2d):
-    st = server.station
+def test_keyboard_fallback_and_reconnect(server, robot, context_2d):
     page = open_console(context_2d, server, pad=False)  # no pad: the console falls back to the keyboard
     wait_status(page, ["deadman_released"])
     page.wait_for_function("() => document.querySelector('#input-active').textContent.startsWith('keyboard')")
-    start = np.array(st.session.joints)
-    x0 = oracle_fk(st.robot, start)[0, 3]
+    x0 = oracle_fk(robot, server_joints(server))[0, 3]
     page.locator("#status").click()  # focus the console, not a button
     page.keyboard.down("Space")
     page.keyboard.down("d")
@@ -364,7 +364,7 @@ def test_keyboard_fallback_and_reconnect(server, context_2d):
     wait_status(page, ["deadman_released"])
     time.sleep(0.3)
     q = joints_settle(server, 0.5)
-    assert oracle_fk(st.robot, q)[0, 3] > x0 + 0.05  # D pushes the stick right: +x
+    assert oracle_fk(robot, q)[0, 3] > x0 + 0.05  # D pushes the stick right: +x
     # A dropped link comes back by itself, as the operator again.
     page.evaluate("window.__teleop.link.ws.close()")
     page.wait_for_function("() => window.__teleop.role !== 'operator'")
@@ -380,9 +380,11 @@ def test_keyboard_fallback_and_reconnect(server, context_2d):
 
 
 # ----- one truth on every channel --------------------------------------------------------------
-def test_latched_estop_is_one_status_everywhere(server, context_2d, browser):
+def test_latched_estop_is_one_status_everywhere(local_server, context_2d, browser):
     """The viser panel's status is read from the station's scene (what every viser client is
-    sent): the pages run without the 3D view, whose software rendering would slow every step."""
+    sent), so the station runs in this process; the pages run without the 3D view, whose
+    software rendering would slow every step."""
+    server = local_server
     st = server.station
     console = open_console(context_2d, server)
     assert console.evaluate("window.__teleop.welcome.statuses") == status_table()
@@ -401,7 +403,7 @@ def test_latched_estop_is_one_status_everywhere(server, context_2d, browser):
             wait_status(page, ["estop"])
         time.sleep(0.6)  # several watchdog periods: the status must not turn into "stale"
         label = STATUSES["estop"][1]
-        message = server_state(st)["message"]
+        message = server_state(server)["message"]
         for page in (console, dash):
             assert page.get_attribute("#status", "data-level") == "stop"
             assert page.inner_text("#status .label") == label
@@ -419,7 +421,7 @@ def test_latched_estop_is_one_status_everywhere(server, context_2d, browser):
         console.wait_for_function("() => !window.__teleop.state.estop")
         assert not console.is_enabled("#btn-reset")
         dash.click("#btn-estop")
-        wait_until(lambda: server_state(st)["estop"], 5, "the dashboard's e-stop to latch")
+        wait_until(lambda: server_state(server)["estop"], 5, "the dashboard's e-stop to latch")
         wait_status(dash, ["estop"])
         console.click("#btn-reset")
         console.wait_for_function("() => !window.__teleop.state.estop")
@@ -427,8 +429,7 @@ def test_latched_estop_is_one_status_everywhere(server, context_2d, browser):
         other.close()
 
 
-def test_dashboard_shows_the_state_stream(server, context_2d, browser):
-    st = server.station
+def test_dashboard_shows_the_state_stream(server, robot, context_2d, browser):
     dash = context_2d.new_page()
     dash.goto(f"{server.url}/observer")
     dash.wait_for_function("() => window.__teleop.welcome && window.__teleop.welcome.role === 'observer'",
@@ -453,11 +454,11 @@ def test_dashboard_shows_the_state_stream(server, context_2d, browser):
         wait_status(dash, ["deadman_released"])
         q = joints_settle(server, 0.5)
         assert dash.evaluate("window.__teleop.states") - before > 20
-        shown_after(dash, server_state(st)["seq"])
+        shown_after(dash, server_state(server)["seq"])
         assert dash.inner_text('#operator-box [data-kv="operator"]') == operator_id
         np.testing.assert_allclose(displayed_joints(dash), q, atol=1e-12)
         position, quaternion = displayed_pose(dash)
-        assert_pose_matches_fk(st.robot, q, position, quaternion)
+        assert_pose_matches_fk(robot, q, position, quaternion)
         assert solving > 0
         assert float(dash.get_attribute("#plot-position", "data-top")) > 0  # the plots have data
         assert dash.inner_text("#plot-position-value") != "–"
@@ -489,7 +490,9 @@ def projected(camera, points: np.ndarray) -> np.ndarray:
     return np.stack([(rel @ r) / z / (t * camera.aspect), (rel @ u) / z / t], axis=1)
 
 
-def test_camera_is_framed_on_the_arm(server, context):
+def test_camera_is_framed_on_the_arm(local_server, context):
+    """On the station in this process: the test reads viser's clients and their cameras."""
+    server = local_server
     st = server.station
     page = context.new_page()
     page.goto(f"{server.url}/observer")

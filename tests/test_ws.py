@@ -20,6 +20,11 @@ pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 def operator(server):
     pad = operator_pad(server)
     yield pad
+    # The shared station is left in rate mode at normal speed even by a test that failed half-way
+    # (the next test would inherit an absolute mode or a fast speed).
+    pad.command("mode", value="rate")
+    pad.command("speed", value="normal")
+    pad.recv_until(lambda m: m["type"] == "state" and (m["mode"], m["speed"]) == ("rate", "normal"))
     pad.close()
     time.sleep(0.1)
 
@@ -163,8 +168,6 @@ def test_joint_steps_are_limited_in_absolute_mode(server, robot, operator):
     steps = np.abs(np.diff([s["joints"] for s in states], axis=0))
     assert np.all(steps <= limit)
     assert "joint_speed_limit" in {s["status"] for s in states}
-    operator.command("mode", value="rate")
-    operator.recv_until(lambda m: m["type"] == "state" and m["mode"] == "rate")
 
 
 def test_absolute_mode_never_freezes_on_a_reachable_point(server, robot, operator):
@@ -194,8 +197,6 @@ def test_absolute_mode_never_freezes_on_a_reachable_point(server, robot, operato
             assert last["status"] == "orientation_limited" and f"({ori:.3f} rad)" in last["message"]
         statuses.add(last["status"])
     assert "orientation_limited" in statuses
-    operator.command("mode", value="rate")
-    operator.recv_until(lambda m: m["type"] == "state" and m["mode"] == "rate")
 
 
 def test_workspace_boundary_holds_the_target(robot, operator, server):
@@ -210,7 +211,6 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
         assert np.hypot(*s["target"]["position"][:2]) <= radius + 1e-9
         if s["status"] in ("unreachable", "workspace_limit", "moving"):
             assert s["position_error"] < 0.005, (s["status"], s["message"], s["mode"])  # arm at target
-    operator.command("speed", value="normal")
 
 
 def test_home_command_returns_home_smoothly(robot, operator):
@@ -242,7 +242,6 @@ def test_speed_buttons_and_two_pad_layout(operator):
     R1 = Rotation.from_quat(np.roll(last["target"]["quaternion"], -1))
     assert (R0.inv() * R1).magnitude() > 0.05
     assert np.allclose(last["target"]["position"], start["target"]["position"], atol=1e-9)
-    operator.command("speed", value="normal")
 
 
 def test_viser_scene_matches_the_last_state(local_server, robot):
