@@ -19,7 +19,7 @@ serve: setup
 
 test: setup
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 # The slow tier (the `slow` marker): the wheel installed in a fresh venv, the benchmarks run end
 # to end. Minutes each, so not in `make test`; CI runs both.

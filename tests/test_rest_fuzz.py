@@ -60,19 +60,34 @@ def client(fuzz_server):
 # The schema comes from the app object (nothing runs): schemathesis' lazy from_fixture loader
 # does not work with pytest 9 (it sets the private `Function._nodeid`).
 schema = schemathesis.openapi.from_dict(create_app(paper_robot(), station_settings()).openapi())
-schema.config.generation.update(max_examples=examples(40), database="none",
-                                modes=[schemathesis.GenerationMode.POSITIVE,
-                                       schemathesis.GenerationMode.NEGATIVE])
-schema.config.phases.update(phases=["examples", "fuzzing"])
+# One test per operation, by name (schemathesis' own parametrize gives its items one node id,
+# which pytest-xdist runs once for all).
+OPERATIONS = {op.label: op for op in (result.ok() for result in schema.get_all_operations())}
 
 
-@schema.parametrize()
-def test_every_operation_conforms_to_its_schema(case, fuzz_server):
+def cases(operation):
+    """The operation's schema examples, valid requests and invalid ones (those an operation
+    without parameters cannot have are left out)."""
+    strategies = list(operation.get_strategies_from_examples())
+    strategies.append(operation.as_strategy(schemathesis.GenerationMode.POSITIVE))
+    if operation.body or any(True for _ in operation.iter_parameters()):
+        strategies.append(operation.as_strategy(schemathesis.GenerationMode.NEGATIVE))
+    return st.one_of(*strategies)
+
+
+@pytest.mark.parametrize("label", sorted(OPERATIONS))
+def test_every_operation_conforms_to_its_schema(label, fuzz_server):
     """No 5xx, documented status codes and content types, bodies that match the schema, and
     invalid requests rejected. Not required: that every schema-valid request is accepted, since
     some rules cannot be written in the schema (seed_joints inside this robot's limits and of its
     length, rpy and quaternion not both)."""
-    case.call_and_validate(base_url=fuzz_server.url, excluded_checks=[positive_data_acceptance])
+
+    @settings(max_examples=examples(60))
+    @given(case=cases(OPERATIONS[label]))
+    def conforms(case):
+        case.call_and_validate(base_url=fuzz_server.url, excluded_checks=[positive_data_acceptance])
+
+    conforms()
 
 
 # ----- hypothesis: arbitrary JSON at the solver routes -----------------------------------------
