@@ -151,6 +151,11 @@ class CellClearance:
             raise RobotError(f"{field} must have {self.robot.dof} numbers, got shape {arr.shape}")
         return arr
 
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(capsules, obstacles) in the kernels' layout, for kernels that take the clearance
+        into their own loops (the IK's fitness); shared: do not modify."""
+        return self._caps, self._obstacles
+
     def pairs(self) -> list[tuple[str, str]]:
         """Every pair checked: (link, obstacle) then (link, link)."""
         names = [c.link for c in self.capsules]

@@ -361,11 +361,19 @@ def _keep(out, best, k, other, is_link):
 @njit(**JIT)
 def closest_of_ends(ends, caps, obstacles, out):
     """Closest pair over every capsule-obstacle pair and the capsule pairs not adjacent along the
-    chain (|k - l| >= 2), into out; returns its distance. An obstacle pair is measured only when
-    it could be the closest."""
+    chain (|k - l| >= 2), into out; returns its distance."""
+    return closest_within(ends, caps, obstacles, math.inf, out)
+
+
+@njit(**JIT)
+def closest_within(ends, caps, obstacles, bound, out):
+    """`closest_of_ends` looking only below `bound`: returns the closest distance under it (the
+    pair in out), else `bound` itself (out's pair then unset). An obstacle pair is measured only
+    when it could be the closest, so a bound such as the stop distance skips nearly every pair
+    (what the IK's fitness asks: is any pair too close, and by how much)."""
     n = ends.shape[0]
     pair = np.empty(OUT_SIZE)
-    out[DISTANCE] = math.inf
+    out[DISTANCE] = bound
     for k in range(n):
         for m in range(k + 2, n):
             d = segment_capsule(segment_of(ends, k, 0), caps[k, RADIUS], segment_of(ends, m, 0),

@@ -14,11 +14,13 @@ from functools import cache
 import numpy as np
 
 from app import dh_kernels
+from app.cell import Cell, CellClearance, Sphere
 from app.ik import priority
 from app.ik.base import (
     Attempt,
     Cancel,
     IKResult,
+    Keepout,
     Problem,
     SolveError,
     SolveOptions,
@@ -49,7 +51,7 @@ DEFAULT_OPTIONS = SolveOptions()
 NO_SEED = np.empty(0)
 
 __all__ = ["DEFAULT_METHOD", "METHODS", "POSITION_PRIORITY", "PRIORITIES", "Cancel", "IKResult",
-           "SolveError", "SolveOptions", "solve", "solve_many", "warm_up"]
+           "Keepout", "SolveError", "SolveOptions", "solve", "solve_many", "warm_up"]
 
 
 def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
@@ -88,17 +90,21 @@ def _position_priority(method: str, target: Target, run: Method) -> Method:
 
 
 def _run(problem: Problem, method: str, run: Method, start: float) -> IKResult:
+    """The method's attempt, settled and judged: with a cell (options.clearance) an answer
+    inside its stop distance is not reached, whichever method found it, and `detail` names
+    the closest pair (method dpso also keeps the cell in its search)."""
     options = problem.options
     attempt = run(problem, options.random_state(), start + options.time_budget)
     joints = _finite_joints(attempt.joints, problem)
     pos, ori = dh_kernels.finish(joints, NO_SEED if problem.seed is None else problem.seed,
                                  problem.robot.model, problem.goal, problem.orient)
     position_reached = pos <= options.tolerance_position
-    return IKResult(problem.robot, joints, position_reached and ori <= problem.tolerance_orientation,
-                    pos, ori, attempt.iterations, attempt.evaluations,
+    blocked = None if options.clearance is None else options.clearance.blocked(joints)
+    return IKResult(problem.robot, joints, position_reached and ori <= problem.tolerance_orientation
+                    and blocked is None, pos, ori, attempt.iterations, attempt.evaluations,
                     (time.perf_counter() - start) * 1000.0, method, attempt.branch,
                     attempt.history, position_reached=position_reached,
-                    priority=options.priority)
+                    priority=options.priority, detail=blocked)
 
 
 def _finite_joints(joints: np.ndarray | None, problem: Problem) -> np.ndarray:
@@ -161,16 +167,20 @@ def _pool(size: int) -> ThreadPoolExecutor:
 def warm_up() -> None:
     """Load (or, on a fresh checkout, compile) every kernel now, so that no solve's clock pays
     for it: one solve of each method on a two-joint arm, cold, warm and position only, with
-    exactly the argument types real solves use (numba compiles one version per type)."""
+    exactly the argument types real solves use (numba compiles one version per type), and
+    the same in a cell (one sphere the arm touches at home) for the cell's own kernels."""
     arm = Robot("warm-up", (Joint("p", "prismatic", 0.0, 0.0, 0.0, 0.5, 0.0, 1.0, flip=True),
                             Joint("r", "revolute", 0.0, 0.0, 1.0, 0.0, -3.0, 3.0)))
     q = np.array(arm.home)
     T = arm.fk(q)
     options = SolveOptions(time_budget=0.01, random_seed=0)
+    sphere = Cell("warm-up", (Sphere("ball", tuple(T[:3, 3]), 0.1),))
+    in_cell = replace(options, clearance=Keepout(CellClearance(arm, sphere), 0.02))
     for target in (Target.of_pose(T), Target(T[:3, 3].copy())):
         for method, run in [*METHODS.items(), *POSITION_PRIORITY.items()]:
             for seed in (None, q.copy()):
-                _run(Problem(arm, target, options, seed), method, run, time.perf_counter())
+                for opts in (options, in_cell):
+                    _run(Problem(arm, target, opts, seed), method, run, time.perf_counter())
     priority.warm_up(Problem(arm, Target.of_pose(T), options))
     arm.singularity(q)
     arm.jacobian(q)

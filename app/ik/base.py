@@ -7,11 +7,13 @@ import random
 import threading
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
+from app.cell import CellClearance
 from app.errors import DpsoError
+from app.ik.swarm_kernels import NO_CELL, OFFSET, STOP, WEIGHT
 from app.pose import Target, pose_dict
 from app.robot import Robot, Singularity
 from app.solve_bounds import (
@@ -28,6 +30,12 @@ from app.solve_bounds import (
 )
 
 MASK64 = (1 << 64) - 1
+MAX_STOP_DISTANCE = 1.0  # m: a keep-out wider than this would shut the arm out of its cell
+# The fitness's clearance penalty (swarm_kernels.penalty), in the fitness's units (m, rad): a
+# particle in collision ranks behind clear ones up to PENALTY_OFFSET from the target, and each
+# centimetre deeper costs as much as PENALTY_WEIGHT centimetres of position error.
+PENALTY_OFFSET = 0.5
+PENALTY_WEIGHT = 10.0
 
 
 class SolveError(DpsoError, ValueError):
@@ -56,9 +64,48 @@ class Cancel:
 
 
 @dataclass(frozen=True)
+class Keepout:
+    """A cell the answers keep clear of: every checked pair of `clearance` (link-obstacle and
+    non-adjacent link-link) at least stop_distance (m) apart, or the answer is not reached."""
+
+    clearance: CellClearance
+    stop_distance: float
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.clearance, CellClearance):
+            raise SolveError(f"clearance must be a CellClearance, got {type(self.clearance).__name__}")
+        if not _finite_number(self.stop_distance) or not 0.0 <= self.stop_distance <= MAX_STOP_DISTANCE:
+            raise SolveError(f"stop_distance must be in [0, {MAX_STOP_DISTANCE:g}] m, got "
+                             f"{self.stop_distance!r}")
+
+    @cached_property
+    def cell(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The kernels' `cell` argument (app/ik/swarm_kernels.py's layout), built once."""
+        limits = np.empty(3)
+        limits[STOP], limits[WEIGHT], limits[OFFSET] = (self.stop_distance, PENALTY_WEIGHT,
+                                                        PENALTY_OFFSET)
+        return (*self.clearance.kernel_arrays(), limits)
+
+    def clear(self, joints: np.ndarray) -> bool:
+        return self.clearance.distance(joints) >= self.stop_distance
+
+    def blocked(self, joints: np.ndarray) -> str | None:
+        """None when joints keep clear, else the closest pair, e.g. "elbow 0.004 m from
+        vessel_wall (stop_distance 0.02 m)"."""
+        closest = self.clearance.closest(joints)
+        if closest.distance >= self.stop_distance:
+            return None
+        where = (f"{closest.distance:.3f} m from" if closest.distance >= 0.0
+                 else f"{-closest.distance:.3f} m into")
+        return f"{closest.link} {where} {closest.other} (stop_distance {self.stop_distance:g} m)"
+
+
+@dataclass(frozen=True)
 class SolveOptions:
-    """Tolerances (m, rad), time budget (s), random seed, optional warm-start joints, and the
-    priority: "pose" (default) or "position" (app/ik/priority.py)."""
+    """Tolerances (m, rad), time budget (s), random seed, optional warm-start joints, the
+    priority: "pose" (default) or "position" (app/ik/priority.py), and an optional cell to keep
+    clear of (`clearance`: method dpso builds it into its search; every method's answer is
+    checked against it)."""
 
     tolerance_position: float = PAPER_TOLERANCE_POSITION
     tolerance_orientation: float = PAPER_TOLERANCE_ORIENTATION
@@ -68,8 +115,12 @@ class SolveOptions:
     record_history: bool = False
     cancel: Cancel | None = None
     priority: str = DEFAULT_PRIORITY
+    clearance: Keepout | None = None
 
     def __post_init__(self) -> None:
+        if self.clearance is not None and not isinstance(self.clearance, Keepout):
+            raise SolveError(f"clearance must be a Keepout or None, got "
+                             f"{type(self.clearance).__name__}")
         if not isinstance(self.priority, str) or self.priority not in PRIORITIES:
             raise SolveError(f"priority must be one of {list(PRIORITIES)}, got {self.priority!r}")
         for name, upper in (("tolerance_position", MAX_TOLERANCE_POSITION),
@@ -104,11 +155,13 @@ class IKResult:
     `branch` is "local" when a warm start's local solve from seed_joints answered, "global" when
     the answer came from a search not tied to the seed (every cold solve, and a warm start whose
     local solve found nothing within tolerance).
-    `reached` means both errors within tolerance; `position_reached` the position error alone
-    (for a position-only target the two are the same). `priority` is the solve's.
+    `reached` means both errors within tolerance, and with a cell (SolveOptions.clearance) the
+    joints clear of it too: otherwise `detail` names the closest pair. `position_reached` is the
+    position error alone (for a position-only target the same as the pose's). `priority` is
+    the solve's.
     """
 
-    __slots__ = ("_pose", "_singularity", "branch", "evaluations", "history", "iterations",
+    __slots__ = ("_pose", "_singularity", "branch", "detail", "evaluations", "history", "iterations",
                  "joints", "method", "orientation_error", "position_error", "position_reached",
                  "priority", "reached", "robot", "solve_time_ms")
 
@@ -116,8 +169,9 @@ class IKResult:
                  orientation_error: float, iterations: dict[str, int], evaluations: int,
                  solve_time_ms: float, method: str, branch: str,
                  history: list[float] | None = None, *, position_reached: bool | None = None,
-                 priority: str = DEFAULT_PRIORITY) -> None:
+                 priority: str = DEFAULT_PRIORITY, detail: str | None = None) -> None:
         self.robot, self.joints, self.reached = robot, joints, reached
+        self.detail = detail
         self.position_reached = reached if position_reached is None else position_reached
         self.priority = priority
         self.position_error, self.orientation_error = position_error, orientation_error
@@ -163,7 +217,8 @@ class IKResult:
                 "iterations": dict(self.iterations), "evaluations": self.evaluations,
                 "solve_time_ms": self.solve_time_ms, "method": self.method,
                 "branch": self.branch, "manipulability": self.manipulability,
-                "min_singular_value": self.min_singular_value, "pose": pose_dict(self.pose)}
+                "min_singular_value": self.min_singular_value, "pose": pose_dict(self.pose),
+                "detail": self.detail}
 
 
 @dataclass
@@ -203,6 +258,17 @@ class Problem:
 
     def within(self, pos_err: float, ori_err: float) -> bool:
         return pos_err <= self.options.tolerance_position and ori_err <= self.tolerance_orientation
+
+    @property
+    def cell(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The kernels' `cell` argument: the keep-out's, or NO_CELL."""
+        keepout = self.options.clearance
+        return NO_CELL if keepout is None else keepout.cell
+
+    def clear(self, q: np.ndarray) -> bool:
+        """True when q keeps clear of the cell (always, without one)."""
+        keepout = self.options.clearance
+        return keepout is None or keepout.clear(q)
 
     def out_of_time(self, deadline: float) -> bool:
         """Past the deadline, or cancelled: the solver stops and answers its best so far."""

@@ -140,8 +140,9 @@ class _Work:
         self.local = 0
 
     def offer(self, problem: Problem, q: np.ndarray, pos: float, ori: float) -> bool:
-        """Keep q if it beats the best; True when it is within tolerance."""
-        missed = 0.0 if problem.within(pos, ori) else 1.0
+        """Keep q if it beats the best; True when it is within tolerance and clear of the cell
+        (an answer in collision is missed, ranked by its pose error like any other miss)."""
+        missed = 0.0 if problem.within(pos, ori) and problem.clear(q) else 1.0
         error = pos + ori if problem.orient else pos
         if (missed, error) < (self.info[dk.NOT_REACHED], self.info[dk.ERROR]):
             self.joints[:] = q
@@ -171,12 +172,13 @@ def solve_dpso(problem: Problem, rng: np.ndarray, deadline: float,
     extra_rounds = 0 if seed is not None else settings.extra_rounds
     args = (problem.robot.model, problem.goal, problem.orient, problem.tolerances(POLISH_MARGIN),
             rng, centers, _particles(problem.robot.dof))
+    cell = problem.cell
     first_reached: int | None = None
     for index in itertools.count():
         exact = dk.dpso_round(*args, spreads[index] if index < len(spreads) else -1.0,
                               _scheduled(settings.pso1_schedule, index),
                               _scheduled(settings.pso2_schedule, index), COEFFICIENTS["pso1"],
-                              COEFFICIENTS["pso2"], settings.params, work.joints, work.info)
+                              COEFFICIENTS["pso2"], settings.params, work.joints, work.info, cell)
         if first_reached is None and not work.info[dk.NOT_REACHED]:
             first_reached = index
         if exact or (first_reached is not None and index - first_reached >= extra_rounds) \
@@ -190,15 +192,15 @@ def _scheduled(schedule: tuple[int, ...], index: int) -> int:
 
 
 def _local(problem: Problem, settings: DpsoSettings, work: _Work) -> Attempt | None:
-    """The warm start's local solve from the seed: its answer when within tolerance, else None
-    with the answer left in `work` (an unreachable target then gets the nearest best effort on
-    the seed's own branch unless the wider search does better)."""
+    """The warm start's local solve from the seed: its answer when within tolerance (and clear
+    of the cell), else None with the answer left in `work` (an unreachable target then gets the
+    nearest best effort on the seed's own branch unless the wider search does better)."""
     assert problem.seed is not None
     q = problem.seed.copy()
     it, evaluations, pos, ori = lm.local_least_squares(
         q, problem.robot.model, problem.goal, problem.orient, problem.tolerances(POLISH_MARGIN),
         settings.local_params)
-    if problem.within(pos, ori):
+    if problem.within(pos, ori) and problem.clear(q):
         return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
                        evaluations, branch="local")
     work.local = it

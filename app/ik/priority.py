@@ -50,6 +50,7 @@ from app.ik.dpso import (
 )
 from app.ik.dpso import DEFAULT_SETTINGS as DPSO_SETTINGS
 from app.ik.dpso_paper import VMAX_FRACTION
+from app.ik.swarm_kernels import NO_CELL
 from app.pose import Target
 
 NO_SEED = np.empty(0)
@@ -242,7 +243,7 @@ def _pose_round(problem: Problem, rng: np.ndarray, index: int, work: _Work | Non
                           rng, NO_CENTERS, _particles(robot.dof), -1.0,
                           _scheduled(settings.pso1_schedule, index),
                           _scheduled(settings.pso2_schedule, index), COEFFICIENTS["pso1"],
-                          COEFFICIENTS["pso2"], settings.params, work.joints, work.info)
+                          COEFFICIENTS["pso2"], settings.params, work.joints, work.info, NO_CELL)
     return (work.attempt(index + 1) if exact else None), work
 
 

@@ -38,6 +38,7 @@ from numba import njit
 from app.dh_kernels import JIT, LOWER, UPPER, chain_with_frames, rotation_error
 from app.ik.dpso_kernels import interleaved, ranked_swarms
 from app.ik.lm import AIM_O, AIM_P, TOL_O, TOL_P, _capped_step, _change
+from app.ik.swarm_kernels import no_cell
 
 # settings of constrained_solve.
 MAX_ITERATIONS, MAX_STEP, BAND, DAMPING, STALL, NEAR_FACTOR, NEAR_SLACK, INSIDE, \
@@ -467,7 +468,7 @@ def priority_round(model, goal, tol, state, centers, n, spread, k1, k2, pso1, ps
     """
     ranked1, ranked2, it1, it2, evaluations = ranked_swarms(
         model, goal, True, state, centers, n, spread, k1, k2, pso1, pso2,
-        params[POSITION_SWITCH], params[PSO2_SPREAD], params[VMAX_FRACTION], True)
+        params[POSITION_SWITCH], params[PSO2_SPREAD], params[VMAX_FRACTION], True, no_cell())
     info[PSO1_IT] += it1
     info[PSO2_IT] += it2
     info[EVALUATIONS] += evaluations

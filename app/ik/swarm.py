@@ -31,7 +31,8 @@ class Swarm:
         self.Pf = np.empty(len(X))
         self.Perr = np.empty((len(X), 2))
         self.best = swarm_kernels.swarm_init(self.X, self.P, self.Pf, self.Perr, robot.model,
-                                             problem.goal, problem.orient, rho, sigma)
+                                             problem.goal, problem.orient, rho, sigma,
+                                             swarm_kernels.NO_CELL)
         self.iterations = 0
         self.evaluations = len(X)
 
@@ -55,7 +56,8 @@ class Swarm:
         p = self.problem
         self.best = swarm_kernels.swarm_step(
             self.X, self.V, self.P, self.Pf, self.Perr, self.best, self.rng, self.w, self.c1,
-            self.c2, self.rho, self.sigma, self.vmax_fraction, p.robot.model, p.goal, p.orient)
+            self.c2, self.rho, self.sigma, self.vmax_fraction, p.robot.model, p.goal, p.orient,
+            swarm_kernels.NO_CELL)
         self.w *= self.w_damp
         self.iterations += 1
         self.evaluations += len(self.X)

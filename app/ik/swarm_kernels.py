@@ -4,6 +4,10 @@ The generator is SplitMix64 on a one-element uint64 array owned by the solve: dr
 kernels is what lets a whole round run as one compiled call, a fixed random_seed reproduces the
 answer exactly, and threads solving in parallel share no generator state (numba's own np.random
 is per thread, so a solve's answer would depend on which thread ran it).
+
+A cell the answers keep clear of (app/ik/base.py's Keepout) enters the fitness as `cell`:
+(capsules, obstacles, limits) in app/cell/kernels' layout, limits = STOP, WEIGHT, OFFSET. NO_CELL
+has no capsules, and its penalty is 0 without any work: the plain solve's answers are unchanged.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from app.cell.kernels import OBSTACLE_COLUMNS, OUT_SIZE, capsule_ends, closest_within
 from app.dh_kernels import JIT, LOWER, UPPER, chain, evaluate, pose_error
 
 GAMMA = np.uint64(0x9E3779B97F4A7C15)
@@ -18,6 +23,14 @@ MIX1 = np.uint64(0xBF58476D1CE4E5B9)
 MIX2 = np.uint64(0x94D049BB133111EB)
 S30, S27, S31, S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
 TO_UNIT = 1.0 / 9007199254740992.0  # 2^-53
+STOP, WEIGHT, OFFSET = range(3)
+NO_CELL = (np.zeros((0, 3)), np.zeros((0, OBSTACLE_COLUMNS)), np.zeros(3))
+
+
+@njit(**JIT)
+def no_cell():
+    """NO_CELL made inside a kernel (the same types: the same compiled callee)."""
+    return np.zeros((0, 3)), np.zeros((0, OBSTACLE_COLUMNS)), np.zeros(3)
 
 
 @njit(**JIT)
@@ -55,31 +68,56 @@ def around(X, centers, spread, model, state):
 
 
 @njit(**JIT)
-def swarm_init(X, P, Pf, Perr, model, goal, orient, rho, sigma):
-    """Personal bests = the particles, objective rho * pos + sigma * ori; returns the best index.
+def penalty(q, model, cell, ends, out):
+    """The fitness's clearance term: 0 while every checked pair is at least the stop distance
+    apart, else OFFSET + WEIGHT * how far the closest pair is inside it. The offset ranks a
+    particle in collision behind clear ones near the target, the slope leads the swarm out;
+    `ends` and `out` are scratch (capsules x 6, OUT_SIZE)."""
+    caps, obstacles, limits = cell
+    if caps.shape[0] == 0:
+        return 0.0
+    capsule_ends(q, model, caps, ends)
+    d = closest_within(ends, caps, obstacles, limits[STOP], out)
+    return 0.0 if d >= limits[STOP] else limits[OFFSET] + limits[WEIGHT] * (limits[STOP] - d)
+
+
+@njit(**JIT)
+def scratch(cell):
+    """The scratch arrays `penalty` needs."""
+    return np.empty((cell[0].shape[0], 6)), np.empty(OUT_SIZE)
+
+
+@njit(**JIT)
+def swarm_init(X, P, Pf, Perr, model, goal, orient, rho, sigma, cell):
+    """Personal bests = the particles, objective rho * pos + sigma * ori (+ the cell's
+    penalty); returns the best index.
 
     An objective without orientation (sigma = 0, PSO-1's eq. 15) does not evaluate it (a third
     of an FK's cost): its Perr orientation column stays 0.
     """
     evaluate(X, model, goal, orient and sigma != 0.0, Perr[:, 0], Perr[:, 1])
     P[:, :] = X
+    ends, out = scratch(cell)
     for k in range(X.shape[0]):
-        Pf[k] = rho * Perr[k, 0] + sigma * Perr[k, 1]
+        Pf[k] = rho * Perr[k, 0] + sigma * Perr[k, 1] + penalty(X[k], model, cell, ends, out)
     return int(np.argmin(Pf))
 
 
 @njit(**JIT)
 def swarm_step(X, V, P, Pf, Perr, best, state, w, c1, c2, rho, sigma, vmax_fraction, model,
-               goal, orient):
+               goal, orient, cell):
     """One PSO iteration (eqs. 6-7, or 17 when c1 = 0) with Step 10's clip to the limits.
 
     Velocities are clamped to +-vmax_fraction of each joint's range (Section 2.1's v_max); a
-    particle clipped at a limit stops there. Re-evaluates f = rho * pos + sigma * ori, keeps the
-    personal bests (P, Pf and their (pos, ori) errors Perr) and returns the new best's index.
+    particle clipped at a limit stops there. Re-evaluates f = rho * pos + sigma * ori (+ the
+    cell's penalty, computed only where f alone would beat the personal best: the penalty is
+    never negative), keeps the personal bests (P, Pf and their (pos, ori) errors Perr) and
+    returns the new best's index.
     """
     n, dof = X.shape
     g = P[best].copy()
     none = np.empty((0, 3))
+    ends, out = scratch(cell)
     for k in range(n):
         for j in range(dof):
             lo, hi = model[LOWER, j], model[UPPER, j]
@@ -96,6 +134,8 @@ def swarm_step(X, V, P, Pf, Perr, best, state, w, c1, c2, rho, sigma, vmax_fract
             V[k, j] = v
         pos, ori = pose_error(chain(X[k], model, none, none), goal, orient and sigma != 0.0)
         f = rho * pos + sigma * ori
+        if f < Pf[k]:
+            f += penalty(X[k], model, cell, ends, out)
         if f < Pf[k]:
             Pf[k] = f
             Perr[k, 0], Perr[k, 1] = pos, ori
