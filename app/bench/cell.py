@@ -10,6 +10,8 @@ Agreement: every checked pair is measured again by coal (the successor of hpp-fc
 GJK/EPA) on capsules built from the Python FK's frames, and the closest distances are compared
 where both say apart; where either sees penetration, both must.
 The coal adapter here is the tests' oracle too (tests/test_cell_*.py).
+
+IK: the collision-free rate and time of dpso with the cell in its search (app/bench/cell_ik.py).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pathlib import Path
 import coal
 import numpy as np
 
+from app.bench.cell_ik import ik_figures, ik_report
 from app.bench.common import table
 from app.cell import Box, CellClearance, Cylinder, Plane, Sphere, load_cell
 from app.robot import Robot
@@ -153,7 +156,9 @@ def run_cell_bench(args: argparse.Namespace, robot: Robot) -> int:
                "load_1min": os.getloadavg()[0],
                "timing_us": {k: {"median": float(np.median(v)), "p99": float(np.percentile(v, 99)),
                                  "max": float(v.max())} for k, v in timings.items()},
-               "coal_agreement": agreement}
+               "coal_agreement": agreement,
+               "ik": ik_figures(robot, clearance, lambda q: reference_pairs(clearance, q)[0][0],
+                                args.quick)}
     report = _report(figures, args.quick)
     print(report)
     (out / "cell.md").write_text(report + "\n")
@@ -176,4 +181,4 @@ def _report(f: dict, quick: bool) -> str:
         f"error {a['max_abs_error_m']:.2e} m; penetration disagreements "
         f"{a['penetration_disagreements']}; closest pair differs in "
         f"{a['closest_pair_mismatches']} of {a['closest_pair_compared']} (where the closest "
-        f"two pairs are more than 1e-6 m apart)."])
+        f"two pairs are more than 1e-6 m apart).", "", ik_report(f["ik"])])

@@ -92,6 +92,11 @@ class SolveRequest(Strict):
                             "reachable, and there the smallest orientation error the arm allows "
                             "(`position_reached`, `orientation_error`); method "
                             f"{' or '.join(sorted(POSITION_PRIORITY_METHODS))} only.")
+    clearance: bool = Field(True, description="With a cell loaded (`GET /cell`), keep every "
+                                              "checked pair at least `stop_distance` apart: an "
+                                              "answer that cannot is `reached: false` with "
+                                              "`detail` naming the closest pair. false: ignore "
+                                              "the cell for this call.")
 
     @field_validator("priority")
     @classmethod
@@ -153,6 +158,10 @@ class SolveResponse(BaseModel):
     min_singular_value: float = Field(description="The Jacobian's smallest singular value at "
                                                   "`joints`: 0 at a singularity.")
     pose: PoseOut = Field(description="Forward kinematics of `joints`.")
+    detail: str | None = Field(None, description="With a cell: the closest pair when the "
+                                                 "answer is inside its `stop_distance` (then not "
+                                                 "reached), e.g. \"elbow 0.004 m from vessel "
+                                                 "(stop_distance 0.02 m)\"; null otherwise.")
 
 
 class BatchRequest(Strict):
