@@ -84,13 +84,20 @@ def ik_figures(robot: Robot, clearance: CellClearance, coal_clearance: Callable[
             "with_cell_unreached": int(np.sum(~cell_claims)),
             "plain_collision_free": float(np.mean(plain_ok)),
             "reference_collision_free": float(np.mean(reference_ok)),
-            "reference_median_starts": float(np.median(starts)),
+            "reference_starts_where_the_first_collides": _spread(
+                [s for s, ok in zip(starts, plain_ok, strict=True) if not ok]),
             "time_ms": {"with cell": timing(cell_ms), "plain": timing(plain_ms)}}
+
+
+def _spread(values: list[int]) -> dict:
+    return {"count": len(values), "median": float(np.median(values)) if values else 0.0,
+            "max": int(max(values, default=0))}
 
 
 def ik_report(f: dict) -> str:
     rows = [[k, f"{v['median']:.3f}", f"{v['p99']:.3f}", f"{v['mean']:.3f}"]
             for k, v in f["time_ms"].items()]
+    starts = f["reference_starts_where_the_first_collides"]
     return "\n".join([
         f"## IK in the cell: {f['targets']} targets reachable collision-free, stop distance "
         f"{f['stop_distance_m']:g} m, tolerance {f['tolerance'][0]:g} m / "
@@ -103,5 +110,7 @@ def ik_report(f: dict) -> str:
              f"{100 * f['reference_collision_free']:.1f}"]]), "",
         f"With the cell: {f['with_cell_unreached']} answered reached: false, "
         f"{f['with_cell_reached_but_not_verified']} said reached but failed the independent "
-        f"check; the reference needed a median of {f['reference_median_starts']:.0f} solves.", "",
+        f"check. Where the first plain answer collides ({starts['count']} targets) the "
+        f"reference needed a median of {starts['median']:.0f} solves (at most "
+        f"{starts['max']}).", "",
         table(["solve time", "median ms", "p99 ms", "mean ms"], rows)])

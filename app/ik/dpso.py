@@ -46,6 +46,13 @@ full figures on 1000 targets in the same report):
    nearer answer; the failures are local minima (the solve stalls after ~30 steps).
 6. Once an answer is within tolerance but not within the margin (a joint pinned at a limit a few
    mm off, Table 3's pose 1), up to `extra_rounds` more rounds look for an exact one.
+7. In a cell (SolveOptions.clearance, a Keepout): both swarms' fitness carries a compiled penalty
+   on the closest pair inside the stop distance (base.PENALTY_OFFSET plus PENALTY_WEIGHT per
+   metre inside it), so the ranked candidates are clear ones, on whichever IK branch is clear;
+   a polished or local answer inside the stop distance is refused (not reached: the search goes
+   on). The polish alone cannot leave a colliding branch; the swarm redrawn each round can. Without
+   a cell the penalty is never computed and the answers are the same as before it existed.
+   Measured (`python -m app bench cell`): see docs/solver.md, "In the cell".
 """
 
 from __future__ import annotations
