@@ -131,3 +131,28 @@ def test_the_request_field_turns_the_cell_off_for_one_call():
         is False
     with pytest.raises(ValueError, match="clearance"):
         SolveRequest.model_validate({"position": [1, 1, -5], "clearance": "no"})
+
+
+def test_position_priority_in_the_cell_holds_the_position_clear_of_it(robot, vessel):
+    """Position priority (teleop's absolute mode) on targets whose plain answer collides."""
+    keepout = Keepout(vessel, STOP)
+    rng = np.random.default_rng(181)
+    checked = 0
+    while checked < 6:
+        q = robot.random_joints(rng, 1)[0]
+        if vessel.distance(q) < STOP:
+            continue
+        target = Target.of_pose(robot.fk(q))
+        plain = ik.solve(robot, target, "dpso", SolveOptions(random_seed=checked,
+                                                             priority="position"))
+        if _coal_clearance(vessel, plain.joints) >= STOP - COAL_SLACK:
+            continue
+        for seed_joints in (None, plain.joints):
+            result = ik.solve(robot, target, "dpso", SolveOptions(
+                random_seed=checked, priority="position", seed_joints=seed_joints,
+                clearance=keepout))
+            assert result.position_reached and result.detail is None, result
+            pos, _ = oracle_errors(robot, result.joints, target.position)
+            assert pos <= PAPER[0]
+            assert _coal_clearance(vessel, result.joints) >= STOP - COAL_SLACK
+        checked += 1

@@ -91,17 +91,18 @@ def _position_priority(method: str, target: Target, run: Method) -> Method:
 
 def _run(problem: Problem, method: str, run: Method, start: float) -> IKResult:
     """The method's attempt, settled and judged: with a cell (options.clearance) an answer
-    inside its stop distance is not reached, whichever method found it, and `detail` names
-    the closest pair (method dpso also keeps the cell in its search)."""
+    inside its stop distance is not reached (nor its position), whichever method found it, and
+    `detail` names the closest pair (method dpso, either priority, keeps the cell in its
+    search)."""
     options = problem.options
     attempt = run(problem, options.random_state(), start + options.time_budget)
     joints = _finite_joints(attempt.joints, problem)
     pos, ori = dh_kernels.finish(joints, NO_SEED if problem.seed is None else problem.seed,
                                  problem.robot.model, problem.goal, problem.orient)
-    position_reached = pos <= options.tolerance_position
     blocked = None if options.clearance is None else options.clearance.blocked(joints)
-    return IKResult(problem.robot, joints, position_reached and ori <= problem.tolerance_orientation
-                    and blocked is None, pos, ori, attempt.iterations, attempt.evaluations,
+    position_reached = pos <= options.tolerance_position and blocked is None
+    return IKResult(problem.robot, joints, position_reached and ori <= problem.tolerance_orientation,
+                    pos, ori, attempt.iterations, attempt.evaluations,
                     (time.perf_counter() - start) * 1000.0, method, attempt.branch,
                     attempt.history, position_reached=position_reached,
                     priority=options.priority, detail=blocked)

@@ -155,10 +155,10 @@ class IKResult:
     `branch` is "local" when a warm start's local solve from seed_joints answered, "global" when
     the answer came from a search not tied to the seed (every cold solve, and a warm start whose
     local solve found nothing within tolerance).
-    `reached` means both errors within tolerance, and with a cell (SolveOptions.clearance) the
-    joints clear of it too: otherwise `detail` names the closest pair. `position_reached` is the
-    position error alone (for a position-only target the same as the pose's). `priority` is
-    the solve's.
+    `reached` means both errors within tolerance; `position_reached` the position error alone
+    (for a position-only target the two are the same). With a cell (SolveOptions.clearance)
+    both also need the joints clear of it: otherwise `detail` names the closest pair.
+    `priority` is the solve's.
     """
 
     __slots__ = ("_pose", "_singularity", "branch", "detail", "evaluations", "history", "iterations",

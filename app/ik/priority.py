@@ -23,6 +23,9 @@ is the one with the position within tolerance and the smallest geodesic orientat
   branch "local"). Only if it does not reach the position does the search widen: swarms around
   the seed with growing spreads, then the whole joint space, stopping at the first round that
   reaches the position; among minima within `agree` of each other the one nearest the seed wins.
+- In a cell (SolveOptions.clearance): the swarms and the pose round carry its penalty as dpso's
+  do, and an answer inside its stop distance has missed the position (`offer`'s `blocked`): a
+  local one sends the search wider.
 """
 
 from __future__ import annotations
@@ -50,7 +53,6 @@ from app.ik.dpso import (
 )
 from app.ik.dpso import DEFAULT_SETTINGS as DPSO_SETTINGS
 from app.ik.dpso_paper import VMAX_FRACTION
-from app.ik.swarm_kernels import NO_CELL
 from app.pose import Target
 
 NO_SEED = np.empty(0)
@@ -172,19 +174,20 @@ def solve_position_priority(problem: Problem, rng: np.ndarray, deadline: float,
             # seed (most warm starts, in 2-3 steps) the answer is exactly priority "pose"'s.
             it, evaluations, pos, ori = lm.local_least_squares(q, model, goal, True, tol,
                                                                settings.local_pose)
-            if problem.within(pos, ori):
+            if problem.within(pos, ori) and problem.clear(q):
                 return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
                                evaluations, branch="local")
             q[:] = seed
         it_c, ev_c, pos, ori = pk.constrained_solve(q, model, goal, tol, settings.local,
                                                             math.inf)
         it, evaluations = it + it_c, evaluations + ev_c
-        if pos <= problem.options.tolerance_position:
+        clear = problem.clear(q)
+        if pos <= problem.options.tolerance_position and clear:
             return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
                            evaluations, branch="local")
         best.local = it
         best.info[pk.EVALUATIONS] = evaluations
-        pk.offer(q, pos, ori, tol, seed, settings.agree, best.joints, best.info)
+        pk.offer(q, pos, ori, tol, seed, settings.agree, best.joints, best.info, not clear)
     centers = NO_CENTERS if seed is None else seed.reshape(1, -1)
     spreads = settings.warm_spreads if seed is not None else ()
     args = (model, goal, tol, rng, centers, _particles(robot.dof))
@@ -199,13 +202,13 @@ def solve_position_priority(problem: Problem, rng: np.ndarray, deadline: float,
             if not pose_work.info[dk.NOT_REACHED]:  # within tolerance, not exact
                 pos, ori = dh_kernels.errors(pose_work.joints, model, goal, True)
                 pk.offer(pose_work.joints.copy(), pos, ori, tol, NO_SEED, settings.agree,
-                         best.joints, best.info)
+                         best.joints, best.info, False)  # reached by the pose round: clear
         exact = pk.priority_round(*args, spreads[index] if index < len(spreads) else -1.0,
                                   _scheduled(settings.pso1_schedule, index),
                                   _scheduled(settings.pso2_schedule, index),
                                   COEFFICIENTS["pso1"], COEFFICIENTS["pso2"], settings.params,
                                   settings.search, NO_SEED if seed is None else seed,
-                                  best.joints, best.info)
+                                  best.joints, best.info, problem.cell)
         rounds = index + 1
         if exact or problem.out_of_time(deadline):
             break
@@ -243,7 +246,8 @@ def _pose_round(problem: Problem, rng: np.ndarray, index: int, work: _Work | Non
                           rng, NO_CENTERS, _particles(robot.dof), -1.0,
                           _scheduled(settings.pso1_schedule, index),
                           _scheduled(settings.pso2_schedule, index), COEFFICIENTS["pso1"],
-                          COEFFICIENTS["pso2"], settings.params, work.joints, work.info, NO_CELL)
+                          COEFFICIENTS["pso2"], settings.params, work.joints, work.info,
+                          problem.cell)
     return (work.attempt(index + 1) if exact else None), work
 
 
@@ -263,4 +267,4 @@ def warm_up(problem: Problem) -> None:
     info = np.zeros(pk.INFO_SIZE)
     pos, ori = dh_kernels.errors(q, robot.model, problem.goal, True)
     pk.offer(q.copy(), pos, ori, problem.tolerances(POLISH_MARGIN), NO_SEED,
-             DEFAULT_SETTINGS.agree, q.copy(), info)
+             DEFAULT_SETTINGS.agree, q.copy(), info, False)

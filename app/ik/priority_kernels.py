@@ -38,7 +38,7 @@ from numba import njit
 from app.dh_kernels import JIT, LOWER, UPPER, chain_with_frames, rotation_error
 from app.ik.dpso_kernels import interleaved, ranked_swarms
 from app.ik.lm import AIM_O, AIM_P, TOL_O, TOL_P, _capped_step, _change
-from app.ik.swarm_kernels import no_cell
+from app.ik.swarm_kernels import penalty, scratch
 
 # settings of constrained_solve.
 MAX_ITERATIONS, MAX_STEP, BAND, DAMPING, STALL, NEAR_FACTOR, NEAR_SLACK, INSIDE, \
@@ -426,12 +426,13 @@ def constrained_solve(q, model, goal, tol, settings, give_up):
 
 
 @njit(**JIT)
-def offer(q, pos, ori, tol, seed, agree, best_q, info):
+def offer(q, pos, ori, tol, seed, agree, best_q, info, blocked):
     """Keep q if it beats the best answer so far: position within tolerance first, then the
     smallest orientation error, and among orientation errors within `agree` of each other (the
     same minimum found again) the smallest joint change from the seed (when it has joints).
-    Counts in info[AGREED] how many answers found the best minimum."""
-    missed = 0.0 if pos <= tol[TOL_P] else 1.0
+    Counts in info[AGREED] how many answers found the best minimum. A `blocked` answer (inside
+    the cell's stop distance) has missed the position, ranked by its position error."""
+    missed = 0.0 if pos <= tol[TOL_P] and not blocked else 1.0
     error = ori if missed == 0.0 else pos
     change = _change(q, seed) if seed.shape[0] > 0 else 0.0
     if missed < info[MISSED]:
@@ -456,7 +457,7 @@ def offer(q, pos, ori, tol, seed, agree, best_q, info):
 
 @njit(**JIT)
 def priority_round(model, goal, tol, state, centers, n, spread, k1, k2, pso1, pso2, params,
-                   settings, seed, best_q, info):
+                   settings, seed, best_q, info, cell):
     """One PSO-1 -> PSO-2 -> constrained-solve round; returns True once the full pose is
     reached (both within their aims).
 
@@ -464,22 +465,26 @@ def priority_round(model, goal, tol, state, centers, n, spread, k1, k2, pso1, ps
     joint's range around centers[0]. PSO-1 ranks (k1 iterations of eq. 15) on the position,
     PSO-2 (k2 iterations of eq. 18 around PSO-1's best half) on position and orientation; up to
     settings[CANDIDATES] of their best personal bests, taken in turn (PSO-2's first), are solved
-    by constrained_solve and offered to the best answer (`offer`).
+    by constrained_solve and offered to the best answer (`offer`). With a cell (swarm_kernels'
+    layout) both swarms carry its penalty and an answer inside its stop distance is blocked.
     """
     ranked1, ranked2, it1, it2, evaluations = ranked_swarms(
         model, goal, True, state, centers, n, spread, k1, k2, pso1, pso2,
-        params[POSITION_SWITCH], params[PSO2_SPREAD], params[VMAX_FRACTION], True, no_cell())
+        params[POSITION_SWITCH], params[PSO2_SPREAD], params[VMAX_FRACTION], True, cell)
     info[PSO1_IT] += it1
     info[PSO2_IT] += it2
     info[EVALUATIONS] += evaluations
     candidates = interleaved(ranked2, ranked1, int(settings[CANDIDATES]))
+    ends, out = scratch(cell)
     for j in range(candidates.shape[0]):
         q = candidates[j]
         give_up = info[ERROR] + settings[GIVE_UP_MARGIN] if info[MISSED] == 0.0 else np.inf
         steps, spent, pos, ori = constrained_solve(q, model, goal, tol, settings, give_up)
         info[STEPS] += steps
         info[EVALUATIONS] += spent
-        offer(q, pos, ori, tol, seed, settings[AGREE], best_q, info)
+        blocked = pos <= tol[TOL_P] and cell[0].shape[0] > 0 and penalty(q, model, cell, ends,
+                                                                           out) > 0.0
+        offer(q, pos, ori, tol, seed, settings[AGREE], best_q, info, blocked)
         if info[EXACT] > 0.0:
             return True
     return False

@@ -28,12 +28,6 @@ NO_CELL = (np.zeros((0, 3)), np.zeros((0, OBSTACLE_COLUMNS)), np.zeros(3))
 
 
 @njit(**JIT)
-def no_cell():
-    """NO_CELL made inside a kernel (the same types: the same compiled callee)."""
-    return np.zeros((0, 3)), np.zeros((0, OBSTACLE_COLUMNS)), np.zeros(3)
-
-
-@njit(**JIT)
 def uniform(state):
     """The next SplitMix64 draw, uniform in [0, 1)."""
     z = state[0] + GAMMA

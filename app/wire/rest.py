@@ -139,9 +139,11 @@ class PoseOut(BaseModel):
 
 class SolveResponse(BaseModel):
     joints: list[float] = Field(description="[d1 (m), th2..th6 (rad)], inside the limits.")
-    reached: bool = Field(description="Both errors within tolerance.")
+    reached: bool = Field(description="Both errors within tolerance (with a cell, and the joints "
+                                      "clear of it: else `detail` says why not).")
     position_reached: bool = Field(description="The position error within tolerance (for a "
-                                               "position-only target the same as `reached`).")
+                                               "position-only target the same as `reached`; "
+                                               "with a cell, and the joints clear of it).")
     priority: Literal["pose", "position"] = Field(description="The request's priority.")
     position_error: float = Field(description="Euclidean distance to the target, metres.")
     orientation_error: float = Field(description="Geodesic angle to the target, radians.")
