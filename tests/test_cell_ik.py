@@ -13,6 +13,7 @@ from app.bench.cell import reference_pairs
 from app.cell import Box, Cell, CellClearance, load_cell
 from app.ik import Keepout, SolveError, SolveOptions
 from app.pose import Target
+from app.robot import Robot
 from app.wire.rest import SolveRequest
 
 STOP = 0.02
@@ -156,3 +157,11 @@ def test_position_priority_in_the_cell_holds_the_position_clear_of_it(robot, ves
             assert pos <= PAPER[0]
             assert _coal_clearance(vessel, result.joints) >= STOP - COAL_SLACK
         checked += 1
+
+
+def test_a_cell_built_for_another_arm_is_refused(robot, vessel):
+    short = Robot("short", robot.joints[:3])
+    keepout = Keepout(CellClearance(short, load_cell("vessel")), STOP)
+    target = Target(robot.fk(np.array(robot.home))[:3, 3].copy())
+    with pytest.raises(SolveError, match="'short'"):
+        ik.solve(robot, target, "dpso", SolveOptions(clearance=keepout))

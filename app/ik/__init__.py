@@ -72,6 +72,9 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
         run = _position_priority(method, target, run)
     if not np.all(np.abs(target.position) <= MAX_POSITION):
         raise SolveError(f"position must be within +-{MAX_POSITION:g} m per coordinate")
+    if options.clearance is not None and not _same_arm(options.clearance.clearance.robot, robot):
+        raise SolveError(f"clearance is the cell of robot {options.clearance.clearance.robot.name!r}"
+                         f", not of the robot solved ({robot.name!r})")
     seed = None
     if options.seed_joints is not None:
         try:
@@ -79,6 +82,12 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
         except RobotError as exc:
             raise SolveError(str(exc)) from exc
     return _run(Problem(robot, target, options, seed), method, run, start)
+
+
+def _same_arm(cell_robot: Robot, robot: Robot) -> bool:
+    """The cell's capsules were built from this arm's chain (its kernels index its joints)."""
+    return cell_robot is robot or (cell_robot.model.shape == robot.model.shape
+                                   and bool(np.array_equal(cell_robot.model, robot.model)))
 
 
 def _position_priority(method: str, target: Target, run: Method) -> Method:
