@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from app.dh_kernels import JIT
+from app.dh_kernels import JIT, evaluate
 from app.ik.lm import AIM_O, AIM_P, ROTATION_VECTOR, TOL_O, TOL_P, damped_least_squares
 from app.ik.swarm_kernels import around, penalty, random_joints, scratch, swarm_init, swarm_step
 
@@ -27,10 +27,13 @@ W, W_DAMP, C1, C2, RHO, SIGMA = range(6)
 
 
 @njit(**JIT)
-def _swarm(X, k, coefficients, switch, vmax_fraction, model, goal, orient, state, cell):
+def _swarm(X, k, coefficients, switch, vmax_fraction, model, goal, orient, state, wanted, cell):
     """Run k iterations (fewer once the best position error is below `switch`); returns the
-    personal bests ranked best first, their count of iterations and evaluations."""
+    personal bests ranked best first, their count of iterations and evaluations. In a cell
+    with no iteration to run, only the first `wanted` ranks are exact (`_ranked_in_cell`)."""
     n = X.shape[0]
+    if k == 0 and cell[0].shape[0] > 0:
+        return _ranked_in_cell(X, coefficients, model, goal, orient, wanted, cell), 0, n
     V, P = np.zeros_like(X), np.empty_like(X)
     Pf, Perr = np.empty(n), np.empty((n, 2))
     best = swarm_init(X, P, Pf, Perr, model, goal, orient, coefficients[RHO], coefficients[SIGMA],
@@ -43,6 +46,32 @@ def _swarm(X, k, coefficients, switch, vmax_fraction, model, goal, orient, state
         w *= coefficients[W_DAMP]
         it += 1
     return P[np.argsort(Pf)], it, n * (1 + it)
+
+
+@njit(**JIT)
+def _ranked_in_cell(X, coefficients, model, goal, orient, wanted, cell):
+    """X's rows ranked by their fitness with the cell's penalty, exactly for the first `wanted`:
+    the penalty costs ~20 FKs, and is never negative, so rows are taken in the order of the
+    fitness alone and penalised until `wanted` of them are no worse than the next row's
+    fitness alone; the rows never penalised follow in that order."""
+    n, wanted = X.shape[0], max(wanted, 1)
+    rho, sigma = coefficients[RHO], coefficients[SIGMA]
+    pos, ori = np.empty(n), np.empty(n)
+    evaluate(X, model, goal, orient and sigma != 0.0, pos, ori)
+    plain = rho * pos + sigma * ori
+    order = np.argsort(plain)
+    total = np.empty(n)
+    ends, out = scratch(cell)
+    m = 0
+    while m < n and not (m >= wanted and np.sort(total[:m])[wanted - 1] <= plain[order[m]]):
+        total[m] = plain[order[m]] + penalty(X[order[m]], model, cell, ends, out)
+        m += 1
+    ranked = np.empty_like(X)
+    for i, r in enumerate(np.argsort(total[:m])):
+        ranked[i] = X[order[r]]
+    for i in range(m, n):
+        ranked[i] = X[order[i]]
+    return ranked
 
 
 @njit(**JIT)
@@ -72,13 +101,13 @@ def _polish(q, model, goal, orient, tol, params, best_q, info, cell):
 
 @njit(**JIT)
 def ranked_swarms(model, goal, orient, state, centers, n, spread, k1, k2, pso1, pso2, switch,
-                  pso2_spread, vmax_fraction, with_pso2, cell):
+                  pso2_spread, vmax_fraction, with_pso2, wanted, cell):
     """A round's two swarms: PSO-1's n particles, uniform inside the limits (spread < 0) or
     drawn within +-spread of each joint's range around centers[0], k1 iterations (fewer once
     its best is within `switch`); with_pso2, PSO-2's n / 2 around PSO-1's best half within
     +-pso2_spread, k2 iterations; both with the cell's penalty in their fitness. Returns both
-    swarms' personal bests ranked best first (PSO-2's empty without it), their iterations and
-    the evaluations spent."""
+    swarms' personal bests ranked best first (PSO-2's empty without it; in a cell, a swarm with
+    no iteration exactly for its first `wanted`), their iterations and the evaluations spent."""
     dof = model.shape[1]
     X = np.empty((n, dof))
     if spread < 0.0:
@@ -86,13 +115,13 @@ def ranked_swarms(model, goal, orient, state, centers, n, spread, k1, k2, pso1, 
     else:
         around(X, centers, spread, model, state)
     ranked1, it1, evaluations = _swarm(X, k1, pso1, switch, vmax_fraction, model, goal, orient,
-                                       state, cell)
+                                       state, wanted, cell)
     ranked2, it2 = np.empty((0, dof)), 0
     if with_pso2:
         X2 = np.empty((max(2, n // 2), dof))
         around(X2, ranked1, pso2_spread, model, state)
         ranked2, it2, spent = _swarm(X2, k2, pso2, -1.0, vmax_fraction, model, goal, orient,
-                                     state, cell)
+                                     state, wanted, cell)
         evaluations += spent
     return ranked1, ranked2, it1, it2, evaluations
 
@@ -110,7 +139,7 @@ def dpso_round(model, goal, orient, tol, state, centers, n, spread, k1, k2, pso1
     ranked1, ranked2, it1, it2, evaluations = ranked_swarms(
         model, goal, orient, state, centers, n, spread, k1, k2, pso1, pso2,
         params[POSITION_SWITCH], params[PSO2_SPREAD], params[VMAX_FRACTION], orient and k2 > 0,
-        cell)
+        int(params[CANDIDATES]), cell)
     info[PSO1_IT] += it1
     info[PSO2_IT] += it2
     info[EVALUATIONS] += evaluations

@@ -470,7 +470,8 @@ def priority_round(model, goal, tol, state, centers, n, spread, k1, k2, pso1, ps
     """
     ranked1, ranked2, it1, it2, evaluations = ranked_swarms(
         model, goal, True, state, centers, n, spread, k1, k2, pso1, pso2,
-        params[POSITION_SWITCH], params[PSO2_SPREAD], params[VMAX_FRACTION], True, cell)
+        params[POSITION_SWITCH], params[PSO2_SPREAD], params[VMAX_FRACTION], True,
+        int(settings[CANDIDATES]), cell)
     info[PSO1_IT] += it1
     info[PSO2_IT] += it2
     info[EVALUATIONS] += evaluations
