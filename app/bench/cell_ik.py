@@ -8,7 +8,9 @@ is rejection sampling: up to REFERENCE_STARTS plain solves from different random
 the first answer that reaches the pose and is clear: its fraction is what random restarts of the
 plain solver achieve. Every answer is checked independently: the pose error by the Python FK
 (`Robot.frames`, not the kernels'), the clearance by coal on every checked pair (the tests'
-oracle, app/bench/cell.py). Times are the whole ik.solve call, failures included.
+oracle, app/bench/cell.py). Times are the whole ik.solve call, failures included; the best of
+BEST_OF solves of each of the first BEST_OF_TARGETS targets is the call's own cost (on a shared
+machine the single solve's tail is mostly other processes preempting it).
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ STOP_DISTANCE = 0.02  # m: the station's default stop distance
 REFERENCE_STARTS = 20
 COAL_SLACK = 1e-6  # m: coal's and the kernels' distances agree to ~1e-6 (the agreement figure)
 TOLERANCE = (0.005, 0.008)  # the paper's E_p, E_o
+BEST_OF = 3
+BEST_OF_TARGETS = 300
 
 
 def clear_targets(robot: Robot, clearance: CellClearance, rng: np.random.Generator,
@@ -72,6 +76,10 @@ def ik_figures(robot: Robot, clearance: CellClearance, coal_clearance: Callable[
         reference_ok.append(found)
         starts.append(tried)
     cell_ok, cell_claims = np.array(cell_ok), np.array(cell_claims)
+    best = {name: [min(ik.solve(robot, t, "dpso", SolveOptions(random_seed=i, clearance=c))
+                       .solve_time_ms for _ in range(BEST_OF))
+                   for i, t in enumerate(targets[:BEST_OF_TARGETS])]
+            for name, c in (("with cell", keepout), ("plain", None))}
 
     def timing(ms: list[float]) -> dict:
         return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)),
@@ -86,7 +94,8 @@ def ik_figures(robot: Robot, clearance: CellClearance, coal_clearance: Callable[
             "reference_collision_free": float(np.mean(reference_ok)),
             "reference_starts_where_the_first_collides": _spread(
                 [s for s, ok in zip(starts, plain_ok, strict=True) if not ok]),
-            "time_ms": {"with cell": timing(cell_ms), "plain": timing(plain_ms)}}
+            "time_ms": {"with cell": timing(cell_ms), "plain": timing(plain_ms),
+                        **{f"{name}, best of {BEST_OF}": timing(ms) for name, ms in best.items()}}}
 
 
 def _spread(values: list[int]) -> dict:

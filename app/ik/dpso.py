@@ -50,8 +50,10 @@ full figures on 1000 targets in the same report):
    on the closest pair inside the stop distance (base.PENALTY_OFFSET plus PENALTY_WEIGHT per
    metre inside it), so the ranked candidates are clear ones, on whichever IK branch is clear;
    a polished or local answer inside the stop distance is refused (not reached: the search goes
-   on). The polish alone cannot leave a colliding branch; the swarm redrawn each round can. Without
-   a cell the penalty is never computed and the answers are the same as before it existed.
+   on). The polish alone cannot leave a colliding branch; the swarm redrawn each round can. A
+   round that only ranks its swarm penalises the particles lazily, best plain fitness first,
+   until its candidates are exact (`dpso_kernels._ranked_in_cell`). Without a cell the
+   penalty is never computed and the answers are the same as before it existed.
    Measured (`python -m app bench cell`): see docs/solver.md, "In the cell".
 """
 
