@@ -92,6 +92,11 @@ class SolveRequest(Strict):
                             "reachable, and there the smallest orientation error the arm allows "
                             "(`position_reached`, `orientation_error`); method "
                             f"{' or '.join(sorted(POSITION_PRIORITY_METHODS))} only.")
+    clearance: bool = Field(True, description="With a cell loaded (`GET /cell`), keep every "
+                                              "checked pair at least `stop_distance` apart: an "
+                                              "answer that cannot is `reached: false` with "
+                                              "`detail` naming the closest pair. false: ignore "
+                                              "the cell for this call.")
 
     @field_validator("priority")
     @classmethod
@@ -134,9 +139,11 @@ class PoseOut(BaseModel):
 
 class SolveResponse(BaseModel):
     joints: list[float] = Field(description="[d1 (m), th2..th6 (rad)], inside the limits.")
-    reached: bool = Field(description="Both errors within tolerance.")
+    reached: bool = Field(description="Both errors within tolerance (with a cell, and the joints "
+                                      "clear of it: else `detail` says why not).")
     position_reached: bool = Field(description="The position error within tolerance (for a "
-                                               "position-only target the same as `reached`).")
+                                               "position-only target the same as `reached`; "
+                                               "with a cell, and the joints clear of it).")
     priority: Literal["pose", "position"] = Field(description="The request's priority.")
     position_error: float = Field(description="Euclidean distance to the target, metres.")
     orientation_error: float = Field(description="Geodesic angle to the target, radians.")
@@ -153,6 +160,10 @@ class SolveResponse(BaseModel):
     min_singular_value: float = Field(description="The Jacobian's smallest singular value at "
                                                   "`joints`: 0 at a singularity.")
     pose: PoseOut = Field(description="Forward kinematics of `joints`.")
+    detail: str | None = Field(None, description="With a cell: the closest pair when the "
+                                                 "answer is inside its `stop_distance` (then not "
+                                                 "reached), e.g. \"elbow 0.004 m from vessel "
+                                                 "(stop_distance 0.02 m)\"; null otherwise.")
 
 
 class BatchRequest(Strict):
