@@ -17,6 +17,7 @@ import numpy as np
 
 from app.cell import kernels as ck
 from app.cell.model import Box, Cell, Cylinder, Plane, Sphere
+from app.cell.pairs import pairs_within
 from app.robot import Joint, Robot, RobotError
 
 SWEEP_STEPS = 200
@@ -181,6 +182,14 @@ class CellClearance:
                             self._caps, self._obstacles, self._reach, float(margin), SWEEP_STEPS,
                             out)
         return Sweep(float(fraction), self._named(out))
+
+    def within(self, q: np.ndarray, bound: float) -> list[Closest]:
+        """Every checked pair closer than `bound` (m) for joints q, in no particular order."""
+        rows = np.empty((len(self._link_names) ** 2 + len(self._obstacles) * len(self._link_names),
+                         ck.OUT_SIZE))
+        count = pairs_within(self._joints(q), self.robot.model, self._caps, self._obstacles,
+                             float(bound), rows)
+        return [self._named(row) for row in rows[:count]]
 
     def _named(self, out: np.ndarray) -> Closest:
         if math.isinf(out[ck.DISTANCE]):  # no pair to check (no obstacles, no far links)

@@ -7,6 +7,7 @@ state) does not load the session, the solvers and their compiled kernels.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -37,6 +38,19 @@ class TeleopConfig:
     singularity_slow: float = 0.08
     singularity_stop: float = 0.02
     singularity_floor: float = 0.2
+    # Collision avoidance (with a cell, `serve --cell`): each checked pair's approach is slowed
+    # from `slow_distance` (m) down to a stop at `stop_distance` (m); away or along, not slowed.
+    slow_distance: float = 0.10
+    stop_distance: float = 0.02
+
+
+class Clearance(NamedTuple):
+    """The closest checked pair of a state: distance (m, <= 0 in contact), link, other (an
+    obstacle or a link)."""
+
+    distance: float
+    link: str
+    other: str
 
 
 @dataclass(frozen=True)
@@ -65,6 +79,7 @@ class TeleopState:
     manipulability: float  # at `joints`: 0 at a singularity
     min_singular_value: float
     generation: int  # the e-stop latch's generation it was built under (newer states win)
+    clearance: Clearance | None = None  # the closest pair at `joints` (None: no cell loaded)
 
     @property
     def moving(self) -> bool:

@@ -9,6 +9,10 @@ Layers, each knowing nothing of the ones above it:
 - here: the wiring (safety's verdict -> the mode's policy, with the limits it applies -> the
   arm), one bounded step of the arm (`arm.Arm`) per control step, and the status the motion
   layer keeps between steps;
+- with a cell (`clearance`), the rate steps' limits include the avoidance (`ClearanceLimit`),
+  absolute mode and homing take a goal only when the straight joint path to it is clear
+  (`ClearPath`: else the target is held at the last clear pose), and the arm is stepped along
+  that straight joint path, which is what the swept checks proved clear;
 - a step the safety rules do not allow drops the goal: the arm holds where it is, and the target
   becomes its actual pose (so a new mode or a fresh deadman press starts from there).
 Not thread-safe, by design: the control loop (`teleop.control`) is the one thread that calls it.
@@ -21,6 +25,7 @@ from collections import deque
 
 import numpy as np
 
+from app.cell import CellClearance
 from app.pose import Target
 from app.robot import Robot
 from app.teleop.arm import Arm, SimulatedArm
@@ -29,16 +34,19 @@ from app.teleop.mapping import Sample, absolute_command, rate_command
 from app.teleop.motion.hysteresis import StatusMemory, at_speed_limits
 from app.teleop.motion.limits import (
     BranchGuard,
+    ClearanceLimit,
+    ClearPath,
     JointSpeedSlowDown,
     LagRule,
     SingularitySlowDown,
     StepContext,
 )
-from app.teleop.motion.outcome import HOLDING, Status
+from app.teleop.motion.limits.clearance import describe
+from app.teleop.motion.outcome import HOLDING, Outcome, Status
 from app.teleop.motion.policies import AbsolutePolicy, HomePolicy, RatePolicy
 from app.teleop.motion.solver import StepSolver
 from app.teleop.persistence import SavedState
-from app.teleop.records import TeleopConfig, TeleopState
+from app.teleop.records import Clearance, TeleopConfig, TeleopState
 from app.teleop.safety import (
     Change,
     Claim,
@@ -65,9 +73,9 @@ class TeleopSession:
 
     def __init__(self, robot: Robot, config: TeleopConfig | None = None,
                  saved: SavedState | None = None, arm: Arm | None = None,
-                 estop: EstopLatch | None = None) -> None:
+                 estop: EstopLatch | None = None, clearance: CellClearance | None = None) -> None:
         """`estop`: the latch shared with the other threads (safety R9); by default a private
-        one latched as `saved` says."""
+        one latched as `saved` says. `clearance`: the arm in its cell (None: no cell)."""
         self.robot = robot
         self.config = c = config or TeleopConfig()
         self.workspace = Workspace.of(robot)
@@ -75,8 +83,12 @@ class TeleopSession:
         guard, lag, joint_speed = BranchGuard(c.max_branch_jump), LagRule(), JointSpeedSlowDown()
         singularity = SingularitySlowDown(c.singularity_slow, c.singularity_stop,
                                           c.singularity_floor)
-        self._rate = RatePolicy(self.workspace, (guard, singularity, joint_speed, lag),
-                                (guard, joint_speed, lag))
+        self.clearance = clearance
+        avoid: tuple[ClearanceLimit, ...] = () if clearance is None else (
+            ClearanceLimit(clearance, c.slow_distance, c.stop_distance),)
+        self._clear_path = None if clearance is None else ClearPath(clearance, c.stop_distance)
+        self._rate = RatePolicy(self.workspace, (guard, singularity, joint_speed, *avoid, lag),
+                                (guard, joint_speed, *avoid, lag))
         self._absolute, self._home = AbsolutePolicy(self.workspace), HomePolicy(robot)
         saved = saved or SavedState(latched_start("no saved safety state"), robot.home)
         self.arm = arm or SimulatedArm(robot, np.array(saved.joints))
@@ -185,7 +197,15 @@ class TeleopSession:
             estop=s.latched, estop_reason=s.estop_reason, needs_rearm=s.needs_rearm,
             operator=s.operator, sample_rate=round(self._sample_rate(), 1),
             client_time=self._client_time, manipulability=singularity.manipulability,
-            min_singular_value=singularity.min_singular_value, generation=generation)
+            min_singular_value=singularity.min_singular_value, generation=generation,
+            clearance=self._closest(joints))
+
+    def _closest(self, joints: np.ndarray) -> Clearance | None:
+        """The closest checked pair at `joints`, on every state (None: no cell)."""
+        if self.clearance is None:
+            return None
+        pair = self.clearance.closest(joints)
+        return Clearance(pair.distance, pair.link, pair.other)
 
     def snapshot(self) -> SavedState:
         """What must survive a restart (persistence.SavedState)."""
@@ -240,13 +260,13 @@ class TeleopSession:
                 self.target = Target.of_pose(T)
 
     def _home_step(self, dt: float) -> None:
-        outcome = self._home.step()
+        outcome = self._cleared(self._home.step(), self.arm.measured(), self.goal, self.target)
         self._memory = StatusMemory()
         self.goal, self.target = outcome.goal, outcome.target
         limited = self._arm_step(dt)
         with self.seams.part("the arm backend"):
             joints = self.arm.measured()
-        if limited or not self.safety.homed(joints):
+        if limited or outcome.status.name == "collision" or not self.safety.homed(joints):
             self._status = outcome.status
         else:
             self._status = AT_HOME
@@ -259,13 +279,26 @@ class TeleopSession:
         if s.mode == "rate":
             outcome = self._rate.step(rate_command(m, sample, pad1, s.speed), ctx, self._memory)
         else:
-            outcome = self._absolute.step(absolute_command(m, sample, pad1), ctx, self._memory)
+            outcome = self._cleared(self._absolute.step(absolute_command(m, sample, pad1), ctx,
+                                                        self._memory), joints, ctx.goal, ctx.target)
         self.goal, self.target = outcome.goal, outcome.target
         self._memory = self._memory.after(outcome.status, dt)
         status = self._memory.shown()
         if self._arm_step(dt):
             status = at_speed_limits(status, s.mode == "rate")
         self._status = status
+
+    def _cleared(self, outcome: Outcome, joints: np.ndarray, goal: np.ndarray, target: Target
+                 ) -> Outcome:
+        """The outcome, or the last clear goal and target held when its goal's path from
+        `joints` is not clear (absolute mode and homing, with a cell)."""
+        if self._clear_path is None or np.array_equal(outcome.goal, goal):
+            return outcome
+        pair = self._clear_path.blocked(joints, outcome.goal)
+        if pair is None:
+            return outcome
+        return Outcome(goal, target, Status("collision", describe(
+            pair, "target held at the last clear pose")))
 
     def _arm_step(self, dt: float) -> bool:
         """One bounded step of the arm towards the goal (True: speed-limited), unless a latch or
@@ -274,7 +307,17 @@ class TeleopSession:
             if not allowed:
                 raise Late
             with self.seams.part("the arm backend"):
-                return self.arm.step(self.goal, dt)
+                if self.clearance is None:
+                    return self.arm.step(self.goal, dt)
+                return self._straight_step(dt)
+
+    def _straight_step(self, dt: float) -> bool:
+        """With a cell: one step along the straight joint line to the goal, every joint slowed
+        alike to the slowest one's share (the line the swept checks cleared)."""
+        joints = self.arm.measured()
+        share = float(np.max(np.abs(self.goal - joints) / (self.robot.max_velocity * max(dt, 1e-3))))
+        self.arm.step(joints + (self.goal - joints) / max(share, 1.0), dt)
+        return share > 1.0 + 1e-9
 
     def _solve_budget(self, dt: float) -> float:
         """Half the step, within [min_solve_budget, solve_budget]: an unreachable target must

@@ -19,6 +19,7 @@ STATUSES: dict[str, tuple[str, str]] = {
     "deadman_released": ("warn", "DEADMAN RELEASED"),
     "holding": ("warn", "HOLDING"),
     "unreachable": ("warn", "TARGET UNREACHABLE"),
+    "collision": ("warn", "NEAR OBSTACLE"),
     "workspace_limit": ("warn", "WORKSPACE LIMIT"),
     "singularity": ("warn", "NEAR SINGULARITY"),
     "orientation_limited": ("warn", "ORIENTATION LIMITED"),
@@ -29,7 +30,7 @@ STATUSES: dict[str, tuple[str, str]] = {
 
 # The statuses in which the arm follows the operator (or homes): what "moving" means everywhere
 # (the scene's trail, the solve-time metric, the fault bench's "no motion after a stop").
-MOVING = frozenset({"moving", "joint_speed_limit", "workspace_limit", "singularity",
+MOVING = frozenset({"moving", "joint_speed_limit", "workspace_limit", "singularity", "collision",
                     "orientation_limited", "homing"})
 
 

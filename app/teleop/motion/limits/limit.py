@@ -9,8 +9,8 @@ changed the step leaves a `Note` on it; the step's status comes from its notes.
 
 Where the next limits go, without changing this interface (the session lists the limits of
 each rate step in order):
-- collision clearance (issue 18): a slow-down like `SingularitySlowDown`: a speed scale from the
-  minimum distance to obstacles at the answer, the step shortened by it (`ctx.toward`), a note;
+- collision clearance (issue 18) is `ClearanceLimit`: each near pair's approach slowed, the
+  step corrected only along what approaches (`limits.clearance`), a note naming the pair;
 - the jerk-limited output stage (issue 17, ruckig): after the slow-downs and before the
   `LagRule`, it turns the step's goal into the joints the arm really reaches along a jerk-limited
   trajectory this control step, so the lag rule (and the branch guard's travel time) judge that
@@ -31,7 +31,7 @@ from app.teleop.motion.outcome import MOVING, Status
 from app.teleop.motion.solver import StepSolver
 
 # The status a step's notes give: the first of these it carries (else "moving").
-PRECEDENCE = ("singularity", "joint_speed_limit", "workspace_limit")
+PRECEDENCE = ("collision", "singularity", "joint_speed_limit", "workspace_limit")
 
 
 @dataclass(frozen=True)

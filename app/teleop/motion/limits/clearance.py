@@ -1,0 +1,240 @@
+"""Collision avoidance as a motion limit: each near pair's approach slowed to a stop, nothing else.
+
+Per checked pair (a link capsule and an obstacle, or two links that are not neighbours) at
+distance d, the speed at which they close along their closest direction is kept under
+MAX_APPROACH * (d - stop) / (slow - stop) inside the band [stop_distance, slow_distance]: full
+speed at the band's edge, zero at stop_distance, which the distance then nears but never
+crosses (it decays like an exponential: one step never takes more than KEEP of what is left).
+Motion sideways or away changes no pair's distance for the worse and is not slowed: unlike one
+speed scale for the whole arm (MoveIt Servo's), the step is corrected only along what approaches.
+
+How a rate step is corrected: the step is a twist of the target (position and rotation); each
+pair's approach is linear in it near the arm's joints (its normal through the link point's
+Jacobian and the tool Jacobian's inverse), so the twist is projected onto the allowed approaches
+(weighted to correct by translation first: the orientation the operator asked is kept where it
+can be), solved again on the arm's branch, and measured again: what the linear model missed (a
+curved obstacle, a pair that was not near yet) is corrected from the new answer's own pairs, a
+few times. The straight joint path of the step is swept (`CellClearance.sweep`), so a fast step
+cannot pass through a thin wall between two configurations that are both clear: a step that
+dips is shortened to where the sweep stopped. A step that cannot be made to keep the rules is
+refused (held), with status `collision` naming the pair.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from app.cell import CellClearance, Closest
+from app.pose import Target, rotation_exp, rotation_log
+from app.robot import Robot
+from app.teleop.motion.limits.limit import Limit, Note, Step, StepContext
+from app.teleop.motion.outcome import Status
+
+MAX_APPROACH = 1.0  # m/s of approach allowed at slow_distance, falling to 0 at stop_distance
+KEEP = 0.5  # one step closes at most this fraction of a pair's distance beyond stop_distance
+SLACK = 5e-4  # m: the swept path must keep stop_distance less this (the sweep's own tolerance)
+TOLERANCE = 1e-4  # m a corrected step may miss its allowed distance by (never below stop - this)
+ORIENTATION_WEIGHT = 0.01  # the projection's weight on rotation against translation (m^2/rad^2)
+TRIES = 4  # solves a step may spend on being corrected
+DAMPING = 1e-3  # of the tool Jacobian's inverse near a singularity
+
+
+def describe(pair: Closest, what: str) -> str:
+    """The operator's message: which link, how far from what, and what was done."""
+    return f"{pair.link} {max(pair.distance, 0.0):.2f} m from {pair.other}: {what}"
+
+
+@dataclass(frozen=True)
+class Band:
+    """The avoidance band: slowing from `slow` (m) down to a stop at `stop` (m)."""
+
+    slow: float
+    stop: float
+
+    def floor(self, before: float, dt: float) -> float:
+        """The least distance a pair `before` m apart may have after a step of `dt` s."""
+        if before <= self.stop:
+            return before
+        d = min(before, self.slow)
+        speed = MAX_APPROACH * (d - self.stop) / (self.slow - self.stop)
+        return d - min(speed * dt, KEEP * (d - self.stop))
+
+    def keeps(self, before: float, after: float, dt: float) -> bool:
+        """Whether a pair going from `before` to `after` m in a step keeps the band's rule."""
+        return after >= self.floor(before, dt) - TOLERANCE and (
+            after >= self.stop - TOLERANCE or after >= before)
+
+
+
+def swept_margin(stop: float, nearest: float) -> float:
+    """The margin a step's swept path must keep, from the nearest pair's distance before it."""
+    return min(stop, nearest) - SLACK
+
+
+def _key(pair: Closest) -> tuple[str, str]:
+    return pair.link, pair.other
+
+
+class Geometry:
+    """How a pair's distance changes with the target's twist at joints q (linearised)."""
+
+    def __init__(self, robot: Robot, clearance: CellClearance, q: np.ndarray) -> None:
+        self.robot = robot
+        self._index = {j.name: i for i, j in enumerate(robot.joints)}
+        self._links = {c.link for c in clearance.capsules}
+        frames = robot.frames(q)
+        self._axes = frames[:-1, :3, 2] * np.array([-1.0 if j.flip else 1.0
+                                                    for j in robot.joints])[:, None]
+        self._origins = frames[:-1, :3, 3]
+        self._revolute = np.array([j.kind == "revolute" for j in robot.joints])
+        J = robot.jacobian(q)
+        # c = J^-T g, damped: the twist direction along which the pair's distance grows.
+        self._inverse_t = J @ np.linalg.inv(J.T @ J + DAMPING**2 * np.eye(robot.dof))
+
+    def _point_jacobian(self, link: str, x: np.ndarray) -> np.ndarray:
+        """(3, dof): the velocity of point x fixed to `link`'s capsule per joint velocity."""
+        m = self._index[link] + 1  # the joints up to the link's own move it
+        a, r = self._axes[:m], x - self._origins[:m]
+        turned = np.column_stack([a[:, 1] * r[:, 2] - a[:, 2] * r[:, 1],
+                                  a[:, 2] * r[:, 0] - a[:, 0] * r[:, 2],
+                                  a[:, 0] * r[:, 1] - a[:, 1] * r[:, 0]])
+        Jp = np.zeros((3, self.robot.dof))
+        Jp[:, :m] = np.where(self._revolute[:m, None], turned, a).T
+        return Jp
+
+    def growth(self, pair: Closest) -> np.ndarray:
+        """(6,): the distance's rate of change per unit of twist (dp, dtheta)."""
+        n = pair.normal
+        g = -(n @ self._point_jacobian(pair.link, pair.link_point))
+        if pair.other in self._links:
+            g += n @ self._point_jacobian(pair.other, pair.other_point)
+        return self._inverse_t @ g
+
+
+def _twist(start: Target, end: Target) -> np.ndarray:
+    rot = np.zeros(3) if start.rotation is None or end.rotation is None else \
+        rotation_log(end.rotation @ start.rotation.T)
+    return np.concatenate([end.position - start.position, rot])
+
+
+def _moved(start: Target, twist: np.ndarray) -> Target:
+    rotation = None if start.rotation is None else rotation_exp(twist[3:]) @ start.rotation
+    return Target(start.position + twist[:3], rotation)
+
+
+WEIGHT = np.array([1.0, 1.0, 1.0, ORIENTATION_WEIGHT, ORIENTATION_WEIGHT, ORIENTATION_WEIGHT])
+
+
+def _project(twist: np.ndarray, rows: list[tuple[np.ndarray, float]]) -> np.ndarray:
+    """The twist moved least (in the WEIGHT metric) so that every row's growth . twist >= its
+    least growth: a few cyclic projections onto each half-space in turn."""
+    for _ in range(3):
+        for c, least in rows:
+            short = least - c @ twist
+            norm = c @ (WEIGHT * c)
+            if short > 0 and norm > 1e-12:
+                twist = twist + short / norm * (WEIGHT * c)
+    return twist
+
+
+class ClearanceLimit(Limit):
+    """Rate mode's avoidance (the module's docstring says how)."""
+
+    def __init__(self, clearance: CellClearance, slow: float, stop: float) -> None:
+        self.clearance = clearance
+        self.band = Band(slow, stop)
+
+    def _near(self, q: np.ndarray, dt: float) -> list[Closest]:
+        """The pairs a step from q could bring under the band's edge (or that are in it)."""
+        reach = MAX_APPROACH * dt + self.band.slow
+        return self.clearance.within(q, reach)
+
+    def _faults(self, before: dict[tuple[str, str], float], q1: np.ndarray, dt: float
+                ) -> list[tuple[Closest, float]]:
+        """Each pair at q1 that breaks the band's rule, with the least distance it may have."""
+        out = []
+        for pair in self.clearance.within(q1, self.band.slow):
+            d0 = before.get(_key(pair), self.band.slow)
+            if not self.band.keeps(d0, pair.distance, dt):
+                out.append((pair, self.band.floor(d0, dt)))
+        return out
+
+    def apply(self, step: Step, ctx: StepContext) -> Step:
+        q0, dt = ctx.joints, ctx.dt
+        near = self._near(q0, dt)
+        if not near and self.clearance.distance(step.solved.joints) > self.band.slow:
+            return self._swept(step, ctx, np.inf)
+        before = {_key(p): p.distance for p in near}
+        nearest = min(before.values(), default=np.inf)
+        twist = _twist(ctx.target, step.target)
+        geometry = Geometry(ctx.robot, self.clearance, q0)
+        # The linear prediction: each near pair's approach within what the band allows.
+        rows = [(geometry.growth(p), self.band.floor(p.distance, dt) - p.distance) for p in near]
+        corrected = _project(twist, rows)
+        changed = not np.allclose(corrected, twist, atol=1e-12)
+        for _ in range(TRIES):
+            if changed:
+                target, answer = ctx.solver.local(_moved(ctx.target, corrected), q0,
+                                                  step.priority)
+                if answer is None:
+                    break
+                step = replace(step, target=target, answer=answer)
+                corrected = _twist(ctx.target, target)
+            faults = self._faults(before, step.solved.joints, dt)
+            if not faults:
+                limited = self._swept(step, ctx, nearest)
+                if limited.refusal is None and (changed or limited is not step):
+                    pair = min(self.clearance.within(limited.solved.joints, self.band.slow),
+                               key=lambda p: p.distance, default=None)
+                    if pair is not None:
+                        return limited.noted(Note("collision", describe(pair, "approach slowed")))
+                return limited
+            here = Geometry(ctx.robot, self.clearance, step.solved.joints)
+            rows = []
+            for pair, least in faults:
+                c = here.growth(pair)
+                rows.append((c, least - pair.distance + TOLERANCE / 2 + c @ corrected))
+            corrected, changed = _project(corrected, rows), True
+            if ctx.solver.out_of_time():
+                break
+        return step.refused(Status("collision", describe(
+            self.clearance.closest(q0), "held (the step would come closer than the stop "
+                                        "distance)")))
+
+    def _swept(self, step: Step, ctx: StepContext, nearest: float) -> Step:
+        """The step, or where its straight joint path stays clear (shortened along the
+        commanded path), or refused when even that is not clear."""
+        margin = swept_margin(self.band.stop, nearest)
+        for _ in range(TRIES):
+            sweep = self.clearance.sweep(ctx.joints, step.solved.joints, margin)
+            if sweep.clear_fraction >= 1.0:
+                return step
+            if ctx.solver.out_of_time():
+                break
+            target, answer = ctx.toward(step, 0.9 * sweep.clear_fraction)
+            if answer is None:
+                break
+            step = replace(step, target=target, answer=answer)
+        return step.refused(Status("collision", describe(
+            self.clearance.closest(ctx.joints), "held (the step's path would pass closer than "
+                                                "the stop distance)")))
+
+
+class ClearPath:
+    """Absolute mode's and homing's rule: a goal is taken only when it, and the straight joint
+    path the arm takes to it, keep the stop distance (or, from closer, come no closer)."""
+
+    def __init__(self, clearance: CellClearance, stop: float) -> None:
+        self.clearance = clearance
+        self.stop = stop
+
+    def blocked(self, q0: np.ndarray, q1: np.ndarray) -> Closest | None:
+        """The pair in the way from q0 to q1, or None when the path is clear."""
+        nearest = self.clearance.distance(q0)
+        end = self.clearance.closest(q1)
+        if end.distance < min(self.stop, nearest) - TOLERANCE:
+            return end
+        sweep = self.clearance.sweep(q0, q1, swept_margin(self.stop, nearest))
+        return None if sweep.clear_fraction >= 1.0 else sweep.limit
