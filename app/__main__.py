@@ -48,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
                                               "own, e.g. https://control-room.example (repeatable)")
     serve.add_argument("--max-clients", type=int,
                        help="teleop websocket connections at most (default 256)")
+    serve.add_argument("--cell", metavar="FILE|NAME",
+                       help="the arm's cell: a cell file (JSON or TOML) or a shipped cell's name "
+                            "(vessel); obstacles the arm keeps clear of (default: none)")
     serve.add_argument("--api-only", action="store_true", default=None,
                        help="REST IK only: no teleop session, no viser; stateless, for replicas")
 
@@ -203,7 +206,7 @@ def run_serve(args: argparse.Namespace) -> int:
 
     flags = {key: getattr(args, key) for key in (
         "host", "port", "robot", "operator_token", "workers", "state_dir", "observer_token",
-        "allowed_origins", "max_clients", "api_only")}
+        "allowed_origins", "max_clients", "api_only", "cell")}
     settings = Settings.load(args.config, **flags)
     return serve(settings, load_robot(None if settings.robot is None else str(settings.robot)))
 

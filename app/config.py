@@ -19,7 +19,16 @@ import typing
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationError, create_model, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    ValidationError,
+    create_model,
+    field_validator,
+    model_validator,
+)
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -49,6 +58,9 @@ TELEOP_DOCS = {
     "singularity_slow": "smallest singular value below which rate mode slows down",
     "singularity_stop": "smallest singular value at which it is slowed the most",
     "singularity_floor": "the fraction of the commanded speed kept there, in (0, 1]",
+    "slow_distance": "m: with a cell, a pair of the arm and an obstacle (or two links) closer "
+                     "than this approaches more slowly",
+    "stop_distance": "m: and stops approaching here (moving away or along is never slowed)",
 }
 PAD_DOCS = {
     "deadman": "button held for any motion", "estop": "button that latches the e-stop",
@@ -119,6 +131,9 @@ class Settings(BaseSettings):
         default_factory=list, description="browser origins allowed besides the station's own")
     max_clients: int = Field(256, ge=1, description="teleop websocket connections at most")
     api_only: bool = Field(False, description="REST IK only: no teleop, no viser, stateless")
+    cell: str | None = Field(None, description="the arm's cell: a shipped cell's name (`vessel`) "
+                                               "or a cell file (JSON, or TOML by its .toml "
+                                               "suffix); default none: no clearance checked")
     teleop: TeleopLimits = Field(default_factory=TeleopLimits,  # type: ignore[valid-type]
                                  description="the teleop session's limits (TeleopConfig)")
     pad: PadSettings = Field(default_factory=PadSettings,  # type: ignore[valid-type]
@@ -136,12 +151,23 @@ class Settings(BaseSettings):
         """Flags (init) over the environment over the TOML file (`load`'s `config`)."""
         return init_settings, env_settings, TomlConfigSettingsSource(settings_cls)
 
+    @field_validator("cell")
+    @classmethod
+    def _readable_cell(cls, value: str | None) -> str | None:
+        """A bad cell file refuses the settings, naming its line and field."""
+        if value is not None:
+            from app.cell import load_cell  # loads the compiled kernels: only when asked
+
+            load_cell(value)
+        return value
+
     @model_validator(mode="after")
     def _usable(self) -> Settings:
         t, p = self.teleop, self.pad
         for key in ("stale_after", "takeover_after", "default_dt", "max_dt", "solve_budget",
                     "min_solve_budget", "max_branch_jump", "tolerance_position",
-                    "tolerance_orientation", "singularity_stop", "singularity_floor"):
+                    "tolerance_orientation", "singularity_stop", "singularity_floor",
+                    "stop_distance"):
             if not getattr(t, key) > 0:
                 raise ValueError(f"teleop.{key} must be positive")
         if t.takeover_after <= t.stale_after:
@@ -150,6 +176,8 @@ class Settings(BaseSettings):
             raise ValueError("teleop.min_solve_budget must not exceed teleop.solve_budget")
         if t.singularity_slow <= t.singularity_stop:
             raise ValueError("teleop.singularity_slow must be above teleop.singularity_stop")
+        if t.slow_distance <= t.stop_distance:
+            raise ValueError("teleop.slow_distance must be above teleop.stop_distance")
         if t.singularity_floor > 1:
             raise ValueError("teleop.singularity_floor must be at most 1")
         for names, limit in ((BUTTONS, MAX_BUTTONS), (AXES, MAX_AXES)):

@@ -8,8 +8,10 @@ Beside the arm: the target (red, large, thin axes) and the actual (blue, small, 
 end-effector frames, each labelled; trails of the desired (red) and actual (blue) points like the
 paper's Fig. 7, drawn per viewer so that "Clear trail" clears only that viewer's; uPlot charts
 of the position (mm) and orientation (mrad) error like Figs. 5-6, their y axes scaled to what
-they show; and a panel with the status as every channel shows it (level colour, label, the
-server's message; the table is app/wire/statuses.py).
+they show; with a cell, its obstacles (see-through) and a line between the closest pair's
+points, green beyond slow_distance, amber inside it, red at stop_distance and closer; and a
+panel with the status as every channel shows it (level colour, label, the server's message; the
+table is app/wire/statuses.py).
 
 Cost control. The server side: viser's property setters cost ~25 us each, so only values that
 changed are written. The viewer side matters more: the 3D client renders on demand, one frame
@@ -34,8 +36,10 @@ import numpy as np
 import viser
 import viser.uplot
 
+from app.cell import Box, CellClearance, Cylinder, Plane, Sphere
 from app.pose import matrix_to_quaternion
 from app.robot import Robot
+from app.teleop.records import TeleopConfig
 from app.wire.statuses import MOVING, STATUSES
 from app.wire.teleop import PoseOut, StateMessage
 
@@ -49,6 +53,9 @@ FOV = math.radians(50.0)
 STEEL, JOINT, MAST, BASE = (150, 160, 175), (240, 140, 40), (200, 200, 205), (70, 75, 85)
 DESIRED, ACTUAL = (235, 50, 45), (45, 120, 245)
 LINK_RADIUS, JOINT_RADIUS = 0.07, 0.1
+OBSTACLE, OBSTACLE_OPACITY = (120, 130, 150), 0.45
+CLEAR, NEAR, STOPPED = (47, 191, 113), (240, 180, 41), (229, 72, 77)  # the closest pair's line
+BAND = (TeleopConfig.slow_distance, TeleopConfig.stop_distance)
 LEVEL_COLOURS = {"stop": "#e5484d", "warn": "#f0b429", "ok": "#2fbf71", "idle": "#8b95a5"}
 # The three views: direction the camera looks along, its up vector.
 VIEWS = {"default": ((-1.0, 1.0, -0.45), (0.0, 0.0, 1.0)),
@@ -118,8 +125,12 @@ class ArmScene:
     """Draws one robot in a viser server and mirrors teleop / solve states into it."""
 
     def __init__(self, server: viser.ViserServer, robot: Robot, reach: float,
-                 z_range: tuple[float, float]) -> None:
+                 z_range: tuple[float, float], clearance: CellClearance | None = None,
+                 band: tuple[float, float] = BAND) -> None:
+        """`clearance`: the arm in its cell (drawn with the closest pair's line, coloured by
+        `band`: slow_distance, stop_distance); None draws no cell."""
         self.server, self.robot = server, robot
+        self.clearance, self.band = clearance, band
         self._lock = threading.Lock()
         self._t0 = time.monotonic()
         self._last_slow = -math.inf
@@ -143,6 +154,7 @@ class ArmScene:
         server.initial_camera.position = tuple(position)
         server.initial_camera.look_at = tuple(look_at)
         self._build_static(z_range)
+        self._build_cell()
         self._build_arm()
         self._build_gui()
         server.on_client_connect(self._connect)
@@ -165,6 +177,37 @@ class ArmScene:
         self.ee_frame = scene.add_frame("/ee", axes_length=0.22, axes_radius=0.035,
                                         origin_radius=0.045, origin_color=ACTUAL)
         scene.add_label("/ee/label", "actual", position=(0.0, 0.0, -0.22))
+
+    def _build_cell(self) -> None:
+        """The obstacles, once, and the closest pair's line (moved by `update_arm`)."""
+        self.closest_line: viser.LineSegmentsHandle | None = None
+        if self.clearance is None:
+            return
+        scene = self.server.scene
+        look = {"color": OBSTACLE, "opacity": OBSTACLE_OPACITY, "cast_shadow": False}
+        for o in self.clearance.cell.obstacles:
+            name = f"/cell/{o.name}"
+            if isinstance(o, Plane):
+                scene.add_grid(name, width=2 * self._reach + 2, height=2 * self._reach + 2,
+                               position=o.point, wxyz=_z_to(np.array(o.normal)), cell_size=0.5,
+                               plane_color=OBSTACLE, plane_opacity=0.15, shadow_opacity=0.0)
+                continue
+            wxyz = matrix_to_quaternion(o.rotation)
+            if isinstance(o, Box):
+                scene.add_box(name, dimensions=o.size, position=o.center, wxyz=wxyz, **look)
+            elif isinstance(o, Sphere):
+                scene.add_icosphere(name, radius=o.radius, position=o.center, **look)
+            elif isinstance(o, Cylinder):
+                scene.add_cylinder(name, radius=o.radius, height=o.length, position=o.center,
+                                   wxyz=wxyz, **look)
+        self.closest_line = scene.add_line_segments("/cell/closest", np.zeros((1, 2, 3)), CLEAR,
+                                                    thickness=TRAIL_PIXELS,
+                                                    thickness_units="screen")
+
+    def closest_colour(self, distance: float) -> tuple[int, int, int]:
+        """The closest pair line's colour at `distance` (m)."""
+        slow, stop = self.band
+        return STOPPED if distance <= stop else NEAR if distance < slow else CLEAR
 
     def _build_arm(self) -> None:
         scene, robot = self.server.scene, self.robot
@@ -268,6 +311,13 @@ class ArmScene:
                 if visible:
                     self._set(cyl, "scale", (1.0, 1.0, abs(d)))
                     self._set(cyl, "position", (0.0, 0.0, d / 2))
+            if self.clearance is not None and self.closest_line is not None:
+                pair = self.clearance.closest(self._joints)
+                if pair.link:
+                    self._set(self.closest_line, "points",
+                              np.array([[pair.link_point, pair.other_point]]))
+                    self._set(self.closest_line, "colors", np.tile(
+                        np.array(self.closest_colour(pair.distance), dtype=np.uint8), (1, 2, 1)))
             self._set(self.ee_frame, "position", T[:3, 3])
             self._set(self.ee_frame, "wxyz", matrix_to_quaternion(T[:3, :3]))
             if target_pose is not None:

@@ -20,6 +20,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException
 
 from app import ik
+from app.cell import CellClearance, load_cell
 from app.config import Settings, SettingsError
 from app.errors import DpsoError
 from app.recording import Recorder
@@ -96,13 +97,14 @@ def create_app(robot: Robot, settings: Settings, access: Access | None = None) -
     remembers nothing. `access` overrides the one made from the settings (tests)."""
     if not settings.api_only:
         access = access or access_of(settings)
+    clearance = None if settings.cell is None else CellClearance(robot, load_cell(settings.cell))
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await asyncio.to_thread(ik.warm_up)
         pool, metrics = SolverPool(settings.workers), Metrics()
         if settings.api_only:
-            app.state.api = Api(robot, settings, Workspace.of(robot), pool, metrics)
+            app.state.api = Api(robot, settings, Workspace.of(robot), pool, metrics, clearance)
             try:
                 yield
             finally:
@@ -111,13 +113,15 @@ def create_app(robot: Robot, settings: Settings, access: Access | None = None) -
         saved, problem, persister = _restore(robot, settings.state_dir)
         if problem is not None:
             log.warning("starting with the e-stop latched: %s", problem)
-        await asyncio.to_thread(warm_up_session, robot, settings.teleop_config())
+        await asyncio.to_thread(warm_up_session, robot, settings.teleop_config(), clearance)
         session = TeleopSession(robot, settings.teleop_config(), saved,
-                                estop=_latch(saved, persister))
+                                estop=_latch(saved, persister), clearance=clearance)
         server = viser.ViserServer(host="127.0.0.1", port=0, label="DPSO teleop", verbose=False)
         ws = session.workspace
-        scene = ArmScene(server, robot, ws.radius, (ws.z_min, ws.z_max))
-        app.state.api = Api(robot, settings, ws, pool, metrics)
+        t = settings.teleop
+        scene = ArmScene(server, robot, ws.radius, (ws.z_min, ws.z_max), clearance,
+                         (t.slow_distance, t.stop_distance))
+        app.state.api = Api(robot, settings, ws, pool, metrics, clearance)
         recordings = settings.recordings_dir
         st = Station(robot=robot, access=access, session=session, pool=pool,
                      metrics=metrics, hub=Hub(), viser_server=server, scene=scene,

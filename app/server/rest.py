@@ -5,6 +5,7 @@ shuts down."""
 from __future__ import annotations
 
 import asyncio
+import functools
 import itertools
 import math
 import time
@@ -17,6 +18,7 @@ from fastapi.responses import PlainTextResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST
 
 from app import ik, urdf
+from app.cell import Cell, CellClearance
 from app.config import Settings
 from app.errors import DpsoError
 from app.pose import pose_dict
@@ -24,7 +26,16 @@ from app.robot import Robot
 from app.server.metrics import Metrics
 from app.server.pool import SHUTDOWN, PoolFull, SolverPool
 from app.teleop.workspace import Workspace
-from app.wire.rest import MAX_BATCH, BatchRequest, BatchResponse, FKRequest, SolveRequest, SolveResponse
+from app.wire.rest import (
+    MAX_BATCH,
+    BatchRequest,
+    BatchResponse,
+    CellResponse,
+    FKRequest,
+    FKResponse,
+    SolveRequest,
+    SolveResponse,
+)
 
 BATCH_CHUNK = 64  # targets solved between two looks at the batch's cancel flag
 BATCH_TIME_CAP = 30.0  # s a /solve/batch request may take in all, its wait for a thread included
@@ -47,7 +58,13 @@ class Api:
     workspace: Workspace
     pool: SolverPool
     metrics: Metrics
+    clearance: CellClearance | None = None  # the arm in its cell (None: no cell loaded)
     started: float = field(default_factory=time.monotonic)
+
+    @functools.cached_property
+    def shapes(self) -> CellClearance:
+        """The arm's capsules, in its cell or in an empty one (what /fk draws either way)."""
+        return self.clearance or CellClearance(self.robot, Cell("none", ()))
 
 
 def api(request: Request) -> Api:
@@ -177,12 +194,37 @@ async def solve_batch(batch: BatchRequest, request: Request) -> dict:
     return await _in_pool(request, _solve_batch, batch, batch=True, time_cap=BATCH_TIME_CAP)
 
 
-@router.post("/fk", tags=["kinematics"], responses=ERRORS, summary="Forward kinematics")
+@router.post("/fk", response_model=FKResponse, tags=["kinematics"], responses=ERRORS,
+             summary="Forward kinematics")
 async def fk(req: FKRequest, request: Request) -> dict:
-    robot = api(request).robot
+    """The pose, each link's capsule in world coordinates, and (with a cell) the closest pair."""
+    st = api(request)
+    robot = st.robot
     q = robot.check_joints(req.joints, "joints", within_limits=False)
     inside = bool(((q >= robot.lower) & (q <= robot.upper)).all())
-    return {"joints": q.tolist(), "pose": pose_dict(robot.fk(q)), "within_limits": inside}
+    ends = st.shapes.capsule_ends(q)
+    capsules = [{"link": c.link, "radius": c.radius, "a": a.tolist(), "b": b.tolist()}
+                for c, (a, b) in zip(st.shapes.capsules, ends, strict=True)]
+    clearance = None
+    if st.clearance is not None:
+        pair = st.clearance.closest(q)
+        clearance = {"distance": pair.distance, "link": pair.link, "other": pair.other}
+    return {"joints": q.tolist(), "pose": pose_dict(robot.fk(q)), "within_limits": inside,
+            "capsules": capsules, "clearance": clearance}
+
+
+@router.get("/cell", response_model=CellResponse, tags=["kinematics"],
+            summary="The cell's obstacles, the link capsules and the pairs checked")
+async def cell(request: Request) -> dict:
+    """Without a cell: `cell` null, no obstacles, no pairs (nothing is checked)."""
+    st = api(request)
+    t = st.settings.teleop
+    loaded = st.clearance
+    return {"cell": None if loaded is None else loaded.cell.name,
+            "obstacles": [] if loaded is None else [o.as_dict() for o in loaded.cell.obstacles],
+            "links": [{"link": c.link, "radius": c.radius} for c in st.shapes.capsules],
+            "slow_distance": t.slow_distance, "stop_distance": t.stop_distance,
+            "pairs": [] if loaded is None else loaded.pairs()}
 
 
 @router.get("/robot", tags=["kinematics"], summary="The robot model and its conventions")

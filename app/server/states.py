@@ -19,7 +19,8 @@ def state_fields(state: TeleopState, server_ms: float | None, notice: str | None
         "operator": state.operator, "sample_rate": state.sample_rate,
         "client_time": state.client_time, "server_ms": server_ms,
         "manipulability": state.manipulability, "min_singular_value": state.min_singular_value,
-        "notice": notice}
+        "notice": notice,
+        "clearance": None if state.clearance is None else state.clearance._asdict()}
 
 
 def state_message(state: TeleopState, server_ms: float | None = None,

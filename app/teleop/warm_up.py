@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from app import ik
+from app.cell import CellClearance
 from app.robot import Robot
 from app.teleop.mapping import Sample
 from app.teleop.persistence import SavedState
@@ -59,9 +60,12 @@ def drive(session: TeleopSession, samples: list[Sample], dt: float, client: str 
     return times
 
 
-def armed_session(robot: Robot, config: TeleopConfig, mode: str) -> TeleopSession:
-    """A session with an operator, nothing latched, the deadman armed (sample 0), in `mode`."""
-    session = TeleopSession(robot, config, SavedState(None, robot.home, mode), estop=EstopLatch())
+def armed_session(robot: Robot, config: TeleopConfig, mode: str,
+                  clearance: CellClearance | None = None) -> TeleopSession:
+    """A session with an operator, nothing latched, the deadman armed (sample 0), in `mode`
+    (in the cell of `clearance`, when given)."""
+    session = TeleopSession(robot, config, SavedState(None, robot.home, mode), estop=EstopLatch(),
+                            clearance=clearance)
     session.claim("warm-up", 1000.0)
     session.samples("warm-up", [released(0)], 1000.0)
     return session
@@ -71,12 +75,14 @@ def released(seq: int) -> Sample:
     return Sample(seq, (0.0,) * 4, (False,) * BUTTONS)
 
 
-def warm_up_session(robot: Robot, config: TeleopConfig) -> None:
-    """Load every kernel a control step can call (see the module's docstring)."""
+def warm_up_session(robot: Robot, config: TeleopConfig,
+                    clearance: CellClearance | None = None) -> None:
+    """Load every kernel a control step can call (see the module's docstring), the avoidance's
+    too when the station has a cell."""
     ik.warm_up()
     rng = np.random.default_rng(0)
     for mode in ("rate", "absolute"):
-        session = armed_session(robot, config, mode)
+        session = armed_session(robot, config, mode, clearance)
         drive(session, random_samples(config, rng, WARM_UP_STEPS), config.default_dt)
         session.command("warm-up", "home")
         session.samples("warm-up", [released(WARM_UP_STEPS + 1)], 2000.0)

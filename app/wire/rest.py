@@ -23,6 +23,7 @@ from app.solve_bounds import (
     PAPER_TOLERANCE_POSITION,
     POSITION_PRIORITY_METHODS,
 )
+from app.wire.teleop import ClearanceOut
 
 # Every number on the wire is a JSON number (strict: no "1", no true; ints are fine for floats),
 # finite, and within +-MAX_NUMBER: past that nothing about this arm makes sense, and squares of
@@ -173,9 +174,64 @@ class BatchResponse(BaseModel):
                                                  "time cap.")
 
 
+class CapsuleOut(BaseModel):
+    link: str = Field(description="The link: its joint's name.")
+    radius: float = Field(description="Metres around the segment a-b.")
+    a: list[float] = Field(description="[x, y, z] of the segment's first end, metres, world.")
+    b: list[float] = Field(description="[x, y, z] of its other end.")
+
+
+class LinkOut(BaseModel):
+    link: str
+    radius: float = Field(description="The capsule's radius, metres (the robot JSON's `radius`).")
+
+
+class ObstacleOut(BaseModel):
+    """One obstacle as the cell file gives it (the fields its kind has; the others null)."""
+
+    name: str
+    kind: Literal["box", "sphere", "cylinder", "plane"]
+    center: list[float] | None = Field(None, description="Solids: the centre, metres.")
+    size: list[float] | None = Field(None, description="Box: full edge lengths along its axes.")
+    rpy: list[float] | None = Field(None, description="Box, cylinder: orientation about the "
+                                                      "centre (intrinsic X-Y-Z, radians).")
+    radius: float | None = Field(None, description="Sphere, cylinder.")
+    length: float | None = Field(None, description="Cylinder: along its own z axis.")
+    point: list[float] | None = Field(None, description="Plane: a point on it.")
+    normal: list[float] | None = Field(None, description="Plane: the unit normal, towards the "
+                                                         "free side.")
+
+
+class CellResponse(BaseModel):
+    """The cell the station keeps the arm clear of. Without a cell (`serve` without `--cell`):
+    `cell` null, no obstacles and no pairs (nothing is checked); `links` and the distances are
+    still given (what a cell would use)."""
+
+    cell: str | None = Field(description="The cell's name; null: no cell loaded.")
+    obstacles: list[ObstacleOut]
+    links: list[LinkOut] = Field(description="The arm's link capsules, in chain order.")
+    slow_distance: float = Field(description="Metres: closer than this, a pair's approach is "
+                                             "slowed (teleop).")
+    stop_distance: float = Field(description="Metres: a pair's approach stops here; IK answers "
+                                             "keep every pair at least this far apart.")
+    pairs: list[tuple[str, str]] = Field(description="Every pair checked: (link, obstacle), then "
+                                                     "(link, link) for links that are not "
+                                                     "neighbours along the chain.")
+
+
 class FKRequest(Strict):
     model_config = ConfigDict(json_schema_extra={"examples": [{"joints": [5, 0, 0, 0.5, 0.5, 0]}]})
     joints: Joints = Field(description="[d1 (m), th2..th6 (rad)]. " + BOUNDS)
+
+
+class FKResponse(BaseModel):
+    joints: list[float] = Field(description="The joints asked, as given.")
+    pose: PoseOut = Field(description="The end effector's pose.")
+    within_limits: bool = Field(description="Every joint inside its limits.")
+    capsules: list[CapsuleOut] = Field(description="Each link's capsule at `joints`, in chain "
+                                                   "order (a link with no length has none).")
+    clearance: ClearanceOut | None = Field(description="The closest checked pair at `joints` "
+                                                       "(null without a cell).")
 
 
 def state_joint_count(spec: dict, dof: int) -> dict:

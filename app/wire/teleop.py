@@ -166,6 +166,15 @@ class PoseOut(_Out):
     quaternion: list[float] | None = Field(None, description="[w, x, y, z], w >= 0.")
 
 
+class ClearanceOut(_Out):
+    """The closest checked pair (with a cell): a link capsule and an obstacle or another link."""
+
+    distance: float = Field(description="Metres between their surfaces; <= 0 when they touch "
+                                        "or overlap (minus the depth).")
+    link: str = Field(description="The link (its joint's name) whose capsule is closest.")
+    other: str = Field(description="The obstacle's name, or the other link's.")
+
+
 class StateMessage(_Out):
     """One state of the session, sent to every client."""
 
@@ -195,6 +204,9 @@ class StateMessage(_Out):
                                                   "`joints` (rate mode slows down below 0.08).")
     notice: str | None = Field(None, description="What the station cannot do now that does not "
                                                  "stop the arm (e.g. recording has stopped).")
+    clearance: ClearanceOut | None = Field(None, description="The closest checked pair at "
+                                                             "`joints`, every control step "
+                                                             "(null without a cell).")
 
 
 
