@@ -43,7 +43,8 @@ DAMPING = 1e-3  # of the tool Jacobian's inverse near a singularity
 
 def describe(pair: Closest, what: str) -> str:
     """The operator's message: which link, how far from what, and what was done."""
-    return f"{pair.link} {max(pair.distance, 0.0):.2f} m from {pair.other}: {what}"
+    where = f"{pair.distance:.2f} m from" if pair.distance > 0 else "touching"
+    return f"{pair.link} {where} {pair.other}: {what}"
 
 
 @dataclass(frozen=True)
@@ -164,16 +165,19 @@ class ClearanceLimit(Limit):
     def apply(self, step: Step, ctx: StepContext) -> Step:
         q0, dt = ctx.joints, ctx.dt
         near = self._near(q0, dt)
-        if not near and self.clearance.distance(step.solved.joints) > self.band.slow:
-            return self._swept(step, ctx, np.inf)
         before = {_key(p): p.distance for p in near}
-        nearest = min(before.values(), default=np.inf)
+        margin = swept_margin(self.band.stop, min(before.values(), default=np.inf))
+        if not near and self.clearance.distance(step.solved.joints) > self.band.slow \
+                and self.clearance.sweep(q0, step.solved.joints, margin).clear_fraction >= 1.0:
+            return step  # the common case: nothing near, before or after
         twist = _twist(ctx.target, step.target)
-        geometry = Geometry(ctx.robot, self.clearance, q0)
         # The linear prediction: each near pair's approach within what the band allows.
-        rows = [(geometry.growth(p), self.band.floor(p.distance, dt) - p.distance) for p in near]
-        corrected = _project(twist, rows)
+        geometry = Geometry(ctx.robot, self.clearance, q0)
+        corrected = _project(twist, [(geometry.growth(p), self.band.floor(p.distance, dt)
+                                      - p.distance) for p in near])
         changed = not np.allclose(corrected, twist, atol=1e-12)
+        reason = "held (the step would come closer than the stop distance)"
+        blocking = self.clearance.closest(q0)
         for _ in range(TRIES):
             if changed:
                 target, answer = ctx.solver.local(_moved(ctx.target, corrected), q0,
@@ -182,44 +186,31 @@ class ClearanceLimit(Limit):
                     break
                 step = replace(step, target=target, answer=answer)
                 corrected = _twist(ctx.target, target)
-            faults = self._faults(before, step.solved.joints, dt)
-            if not faults:
-                limited = self._swept(step, ctx, nearest)
-                if limited.refusal is None and (changed or limited is not step):
-                    pair = min(self.clearance.within(limited.solved.joints, self.band.slow),
-                               key=lambda p: p.distance, default=None)
-                    if pair is not None:
-                        return limited.noted(Note("collision", describe(pair, "approach slowed")))
-                return limited
-            here = Geometry(ctx.robot, self.clearance, step.solved.joints)
-            rows = []
-            for pair, least in faults:
-                c = here.growth(pair)
-                rows.append((c, least - pair.distance + TOLERANCE / 2 + c @ corrected))
-            corrected, changed = _project(corrected, rows), True
+            q1 = step.solved.joints
+            faults = self._faults(before, q1, dt)
+            if faults:  # what the linear model missed, corrected from q1's own pairs
+                here = Geometry(ctx.robot, self.clearance, q1)
+                rows = []
+                for pair, least in faults:
+                    c = here.growth(pair)
+                    rows.append((c, least - pair.distance + TOLERANCE / 2 + c @ corrected))
+                corrected, blocking = _project(corrected, rows), faults[0][0]
+            else:
+                sweep = self.clearance.sweep(q0, q1, margin)
+                if sweep.clear_fraction >= 1.0:
+                    return self._noted(step) if changed else step
+                # The path dips between two clear ends (a thin wall): stop short of the dip.
+                corrected, blocking = 0.9 * sweep.clear_fraction * corrected, sweep.limit
+                reason = "held (the step's path would pass closer than the stop distance)"
+            changed = True
             if ctx.solver.out_of_time():
                 break
-        return step.refused(Status("collision", describe(
-            self.clearance.closest(q0), "held (the step would come closer than the stop "
-                                        "distance)")))
+        return step.refused(Status("collision", describe(blocking, reason)))
 
-    def _swept(self, step: Step, ctx: StepContext, nearest: float) -> Step:
-        """The step, or where its straight joint path stays clear (shortened along the
-        commanded path), or refused when even that is not clear."""
-        margin = swept_margin(self.band.stop, nearest)
-        for _ in range(TRIES):
-            sweep = self.clearance.sweep(ctx.joints, step.solved.joints, margin)
-            if sweep.clear_fraction >= 1.0:
-                return step
-            if ctx.solver.out_of_time():
-                break
-            target, answer = ctx.toward(step, 0.9 * sweep.clear_fraction)
-            if answer is None:
-                break
-            step = replace(step, target=target, answer=answer)
-        return step.refused(Status("collision", describe(
-            self.clearance.closest(ctx.joints), "held (the step's path would pass closer than "
-                                                "the stop distance)")))
+    def _noted(self, step: Step) -> Step:
+        """The corrected step, its note naming the nearest pair it ends at."""
+        pair = self.clearance.closest(step.solved.joints)
+        return step.noted(Note("collision", describe(pair, "approach slowed")))
 
 
 class ClearPath:

@@ -1,0 +1,129 @@
+"""The arm in its cell, teleop side: the session driven directly (no network), every distance
+checked again by coal on capsules from the Python FK (app.bench.cell.reference_pairs)."""
+
+import numpy as np
+import pytest
+
+from app.bench.cell import reference_pairs
+from app.cell import CellClearance, parse_cell
+from app.pose import Target
+from app.teleop.faults import Seams
+from app.teleop.mapping import PadMapping, Sample
+from app.teleop.motion.limits import ClearanceLimit, Step, StepContext
+from app.teleop.motion.solver import StepSolver
+from app.teleop.persistence import SavedState
+from app.teleop.records import TeleopConfig
+from app.teleop.session import TeleopSession
+
+STOP, SLOW = TeleopConfig().stop_distance, TeleopConfig().slow_distance
+DT = 0.05
+DOWN, UP, ALONG = (0, 0, 0, 1), (0, 0, 0, -1), (1, 0, 0, 0)  # the pad's z and x axes
+
+
+def slab(top: float, thickness: float = 0.1) -> str:
+    """A cell: one horizontal slab under the arm at home, its top face at z = top."""
+    return ('{"obstacles": [{"name": "slab", "kind": "box", "center": [1.3, 0.75, %r], '
+            '"size": [2, 2, %r]}]}' % (top - thickness / 2, thickness))
+
+
+class Driver:
+    """A session in a cell with an operator, the deadman armed; `send` steps it once."""
+
+    def __init__(self, robot, cell_text: str, mode: str = "rate") -> None:
+        self.clearance = CellClearance(robot, parse_cell(cell_text))
+        self.session = TeleopSession(robot, TeleopConfig(), SavedState(None, robot.home, mode),
+                                     clearance=self.clearance)
+        self.session.claim("op", 0.0)
+        self.seq, self.t = 0, 0.0
+        self.send(buttons=())
+
+    def send(self, axes=(0, 0, 0, 0), buttons=(4,)):
+        self.seq += 1
+        self.t += DT
+        pressed = tuple(i in buttons for i in range(17))
+        self.session.samples("op", [Sample(self.seq, tuple(map(float, axes)), pressed)], self.t)
+        return self.session.state()
+
+
+def coal_closest(clearance, q) -> tuple[float, str, str]:
+    return reference_pairs(clearance, q)[0]
+
+
+def test_a_stick_driven_into_a_wall_stops_at_the_stop_distance(robot):
+    d = Driver(robot, slab(-5.6))
+    states = [d.send(DOWN) for _ in range(80)]
+    for s in states:  # every state: its clearance is the pair coal finds, never under stop - 1 mm
+        distance, link, other = coal_closest(d.clearance, s.joints)
+        assert distance >= STOP - 1e-3
+        assert s.clearance.distance == pytest.approx(distance, abs=1e-6)
+        assert (s.clearance.link, s.clearance.other) == (link, other)
+    last = states[-1]
+    assert coal_closest(d.clearance, last.joints)[0] == pytest.approx(STOP, abs=1e-3)
+    assert last.status == "collision"
+    assert last.message == "elbow 0.02 m from slab: approach slowed"
+    # Braked smoothly: the approach per step shrinks inside the band, it never jumps to a stop.
+    gaps = np.array([s.clearance.distance for s in states])
+    inside = np.flatnonzero(gaps < SLOW)
+    approach = -np.diff(gaps[inside[0] - 1:])
+    assert np.all(approach[1:] <= approach[:-1] + 1e-4)
+
+
+def test_moving_away_or_along_is_not_slowed(robot):
+    d = Driver(robot, slab(-5.6))
+    for _ in range(80):
+        at_wall = d.send(DOWN)
+    speed = PadMapping().linear_speed
+    assert at_wall.clearance.distance == pytest.approx(STOP, abs=1e-3)
+    start = at_wall.target.position.copy()
+    for _ in range(10):
+        along = d.send(ALONG)
+    np.testing.assert_allclose(along.target.position - start, [speed * 10 * DT, 0, 0], atol=1e-9)
+    assert along.status == "moving" and along.position_error < 1e-3
+    start = along.target.position.copy()
+    for _ in range(10):
+        away = d.send(UP)
+    np.testing.assert_allclose(away.target.position - start, [0, 0, speed * 10 * DT], atol=1e-9)
+    assert away.status == "moving" and away.clearance.distance > STOP + 0.1
+
+
+def test_a_fast_step_does_not_pass_through_a_thin_wall(robot):
+    """A step that would take the arm from above a 1 cm sheet to below it in one go (both ends
+    clear of it) is shortened to where its path stays clear (the solver has time enough)."""
+    clearance = CellClearance(robot, parse_cell(slab(-5.6, thickness=0.01)))
+    q0 = np.array(robot.home)
+    q1 = q0 + np.array([1.2, 0, 0, 0, 0, 0])  # the mast 1.2 m further down
+    assert coal_closest(clearance, q0)[0] > SLOW and coal_closest(clearance, q1)[0] > SLOW
+    path = [q0 + t * (q1 - q0) for t in np.linspace(0, 1, 200)]
+    assert min(coal_closest(clearance, q)[0] for q in path) < 0  # the straight step passes it
+    solver = StepSolver(robot, (1e-4, 1e-3), 5.0, 0, Seams())
+    target0, target1 = Target.of_pose(robot.fk(q0)), Target.of_pose(robot.fk(q1))
+    answer = solver.solve(target1, q1)
+    ctx = StepContext(robot, q0, target0, q0, DT, solver)
+    limited = ClearanceLimit(clearance, SLOW, STOP).apply(Step(target1, answer), ctx)
+    assert limited.refusal is None and limited.status().name == "collision"
+    q = limited.solved.joints
+    assert 0 < q[0] - q0[0] < 1.2  # shortened, still downward
+    assert min(coal_closest(clearance, q0 + t * (q - q0))[0]
+               for t in np.linspace(0, 1, 200)) >= STOP - 1e-3
+
+
+def test_absolute_mode_holds_a_target_behind_a_thin_wall_at_the_last_clear_pose(robot):
+    sheet = ('{"obstacles": [{"name": "sheet", "kind": "box", "center": [1.6, 0.75, -5.0], '
+             '"size": [0.01, 1.0, 1.0]}]}')
+    d = Driver(robot, sheet, mode="absolute")
+    scale = 0.7 * d.session.workspace.radius  # the stick's square in the workspace
+    for _ in range(40):
+        clear = d.send((1.2 / scale, -0.75 / scale, 0, 0))
+    np.testing.assert_allclose(clear.pose[:3, 3], [1.2, 0.75, -5.0], atol=1e-3)
+    for _ in range(40):  # the stick points past the sheet: held where it was
+        held = d.send((2.0 / scale, -0.75 / scale, 0, 0))
+        assert coal_closest(d.clearance, held.joints)[0] >= STOP - 1e-3
+    assert held.status == "collision" and held.message.endswith(
+        "sheet: target held at the last clear pose")
+    np.testing.assert_allclose(held.target.position, clear.target.position)
+    np.testing.assert_allclose(held.joints, clear.joints, atol=1e-9)
+
+
+def test_without_a_cell_states_carry_no_clearance(robot):
+    session = TeleopSession(robot, TeleopConfig(), SavedState(None, robot.home))
+    assert session.state().clearance is None
