@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from app.bench.cell import reference_pairs
-from app.cell import CellClearance, parse_cell
+from app.cell import CellClearance, load_cell, parse_cell
 from app.pose import Target
 from app.teleop.faults import Seams
 from app.teleop.mapping import PadMapping, Sample
@@ -127,3 +127,14 @@ def test_absolute_mode_holds_a_target_behind_a_thin_wall_at_the_last_clear_pose(
 def test_without_a_cell_states_carry_no_clearance(robot):
     session = TeleopSession(robot, TeleopConfig(), SavedState(None, robot.home))
     assert session.state().clearance is None
+
+
+def test_the_teleop_bench_counts_no_violation_on_random_stick_paths(robot):
+    from app.bench.cell_teleop import teleop_figures
+
+    figures = teleop_figures(robot, CellClearance(robot, load_cell("vessel")), paths=3, seed=7)
+    for mode in ("rate", "absolute"):
+        assert figures[mode]["steps"] == 3 * figures["steps_per_path"]
+        assert figures[mode]["violations"] == 0
+        assert figures[mode]["least_distance_m"] >= STOP - 1e-3
+    assert set(figures["cost_us"]) == {"avoidance limit per rate step", "closest pair per state"}

@@ -1,5 +1,6 @@
 """`python -m app bench cell`: the cost of the clearance per control step and its agreement with
-coal, on random joints of the paper's arm in the vessel cell (30 obstacles).
+coal, on random joints of the paper's arm in the vessel cell (30 obstacles); then the teleop
+figure (`cell_teleop`: random stick paths through the session, checked by coal).
 
 Timing: every configuration is one compiled call (`CellClearance.distance`, what a control step
 pays) and one named answer (`closest`); the swept check is timed on steps of one 50 ms control
@@ -78,9 +79,28 @@ def distance(first: tuple, second: tuple) -> float:
                                coal.DistanceResult()))
 
 
-def reference_pairs(clearance: CellClearance, q: np.ndarray) -> list[tuple[float, str, str]]:
+def _bounding_gap(a: np.ndarray, b: np.ndarray, radius: float,
+                  obstacle: Box | Sphere | Cylinder | Plane) -> float:
+    """A lower bound of a capsule's distance to an obstacle: their bounding spheres' gap (a
+    plane's is exact)."""
+    if isinstance(obstacle, Plane):
+        n = np.array(obstacle.normal)
+        return float(min((a - obstacle.point) @ n, (b - obstacle.point) @ n)) - radius
+    if isinstance(obstacle, Sphere):
+        reach = obstacle.radius
+    elif isinstance(obstacle, Box):
+        reach = float(np.linalg.norm(obstacle.size)) / 2
+    else:
+        reach = float(np.hypot(obstacle.radius, obstacle.length / 2))
+    half = float(np.linalg.norm(b - a)) / 2
+    return float(np.linalg.norm((a + b) / 2 - obstacle.center)) - half - radius - reach
+
+
+def reference_pairs(clearance: CellClearance, q: np.ndarray, near: float = np.inf
+                    ) -> list[tuple[float, str, str]]:
     """Every checked pair measured by coal, closest first; the capsules are built from the
-    Python FK's frames (`Robot.frames`), not the kernels' own."""
+    Python FK's frames (`Robot.frames`), not the kernels' own. With `near`, an obstacle pair
+    whose bounding spheres are `near` m apart or more is left out (it is surely that far)."""
     frames = clearance.robot.frames(q)
     caps = []
     for c in clearance.capsules:
@@ -88,9 +108,10 @@ def reference_pairs(clearance: CellClearance, q: np.ndarray) -> list[tuple[float
         start, z = frames[j][:3, 3], frames[j][:3, 2]
         middle = start + (np.linalg.inv(frames[j]) @ frames[j + 1])[2, 3] * z
         a, b = (start, middle) if c.part == "d" else (middle, frames[j + 1][:3, 3])
-        caps.append((c.link, capsule(a, b, c.radius)))
+        caps.append((c.link, capsule(a, b, c.radius), (a, b, c.radius)))
     pairs = [(distance(cap, shape(o)), link, o.name)
-             for link, cap in caps for o in clearance.cell.obstacles]
+             for link, cap, ends in caps for o in clearance.cell.obstacles
+             if _bounding_gap(*ends, o) < near]
     pairs += [(distance(caps[k][1], caps[m][1]), caps[k][0], caps[m][0])
               for k in range(len(caps)) for m in range(k + 2, len(caps))]
     return sorted(pairs)
@@ -129,6 +150,8 @@ def _agreement(clearance: CellClearance, Q: np.ndarray) -> dict:
 
 
 def run_cell_bench(args: argparse.Namespace, robot: Robot) -> int:
+    from app.bench.cell_teleop import teleop_figures, teleop_report  # it imports this module
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cell = load_cell("vessel")
@@ -153,8 +176,9 @@ def run_cell_bench(args: argparse.Namespace, robot: Robot) -> int:
                "load_1min": os.getloadavg()[0],
                "timing_us": {k: {"median": float(np.median(v)), "p99": float(np.percentile(v, 99)),
                                  "max": float(v.max())} for k, v in timings.items()},
-               "coal_agreement": agreement}
-    report = _report(figures, args.quick)
+               "coal_agreement": agreement,
+               "teleop": teleop_figures(robot, clearance, 12 if args.quick else 10_000)}
+    report = _report(figures, args.quick) + "\n\n" + teleop_report(figures["teleop"])
     print(report)
     (out / "cell.md").write_text(report + "\n")
     (out / "cell.json").write_text(json.dumps(figures, indent=2))

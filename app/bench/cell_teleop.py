@@ -1,0 +1,173 @@
+"""`python -m app bench cell`, the teleop figure: random stick paths through the session in the
+vessel cell, in rate and in absolute mode, each state's joints measured again by coal.
+
+- Violations: steps whose state has any pair closer than stop_distance - 1 mm, by coal on
+  capsules from the Python FK (`cell.reference_pairs`), not the kernels: must be 0.
+- Away and along: each rate step that starts with a pair closer than slow_distance is also
+  taken without the cell (the same policy, other limits, seed and status memory, from the same
+  state); where that step brings no near pair closer, the cell's step must keep >= 95 % of its
+  motion: the ratio of the two target steps' lengths (translation, or the angle of a pure turn).
+- Cost: the avoidance limit's own time per rate step and the closest pair's per state (every
+  state carries it), median and p99.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from app.bench.cell import reference_pairs
+from app.bench.common import table
+from app.cell import CellClearance
+from app.pose import Target, geodesic_angle
+from app.robot import Robot
+from app.teleop.mapping import SPEEDS, Sample, rate_command
+from app.teleop.motion.hysteresis import StatusMemory
+from app.teleop.motion.limits import ClearanceLimit, StepContext
+from app.teleop.motion.outcome import Outcome
+from app.teleop.motion.policies import RatePolicy
+from app.teleop.motion.solver import StepSolver
+from app.teleop.persistence import SavedState
+from app.teleop.records import TeleopConfig
+from app.teleop.safety import EstopLatch
+from app.teleop.session import TeleopSession
+from app.teleop.warm_up import random_samples, released
+
+STEP_SECONDS = 0.05
+PATH_STEPS = 30  # 1.5 s of stick per path
+START_CLEARANCE = 0.05  # m: a path starts where every pair is at least this far apart
+KEPT = 0.95  # of the motion without the cell, for a step away from or along an obstacle
+VIOLATION = 1e-3  # m under stop_distance that counts as a violation
+CHECKED_WITHIN = 0.25  # m: coal measures the obstacle pairs whose bounding spheres are closer
+
+
+class Timed:
+    """A callable's own time per call, in microseconds."""
+
+    def __init__(self, call) -> None:
+        self.call, self.us = call, []
+
+    def __call__(self, *args):
+        start = time.perf_counter_ns()
+        try:
+            return self.call(*args)
+        finally:
+            self.us.append((time.perf_counter_ns() - start) / 1e3)
+
+
+def _starts(robot: Robot, clearance: CellClearance, rng: np.random.Generator, n: int
+            ) -> list[np.ndarray]:
+    """n random joint vectors with every pair START_CLEARANCE apart, away from singularities."""
+    out: list[np.ndarray] = []
+    while len(out) < n:
+        q = robot.random_joints(rng, 1)[0]
+        if clearance.distance(q) >= START_CLEARANCE and \
+                robot.singularity(q).min_singular_value > TeleopConfig().singularity_slow:
+            out.append(q)
+    return out
+
+
+def _free_step(session: TeleopSession, free: RatePolicy, sample: Sample, joints: np.ndarray,
+               target: Target, goal: np.ndarray, memory: StatusMemory) -> Outcome:
+    """The step the session's rate policy takes without the cell from the same state."""
+    c = session.config
+    solver = StepSolver(session.robot, (c.tolerance_position, c.tolerance_orientation),
+                        c.solve_budget, max(session.safety.seq, 0), session.seams)
+    ctx = StepContext(session.robot, joints, target, goal, STEP_SECONDS, solver)
+    return free.step(rate_command(c.mapping, sample, None, session.safety.speed), ctx, memory)
+
+
+def _length(start: Target, end: Target) -> float:
+    """A target step's length: its translation (m), or for a pure turn its angle (rad)."""
+    moved = float(np.linalg.norm(end.position - start.position))
+    if moved > 1e-9 or start.rotation is None or end.rotation is None:
+        return moved
+    return geodesic_angle(start.rotation, end.rotation)
+
+
+def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int = 2026) -> dict:
+    """The module's figures over `paths` random stick paths per mode."""
+    config = TeleopConfig()
+    rng = np.random.default_rng(seed)
+    stop, slow = config.stop_distance, config.slow_distance
+    out: dict = {"paths_per_mode": paths, "steps_per_path": PATH_STEPS,
+                 "step_seconds": STEP_SECONDS, "stop_distance": stop, "slow_distance": slow}
+    closest_us: list[float] = []
+    limit_us: list[float] = []
+    for mode in ("rate", "absolute"):
+        violations, steps, near, collision = 0, 0, 0, 0
+        ratios: list[float] = []
+        least = np.inf
+        for q in _starts(robot, clearance, rng, paths):
+            speed = SPEEDS[int(rng.integers(len(SPEEDS)))]
+            session = TeleopSession(robot, config, SavedState(None, tuple(q), mode, speed),
+                                    estop=EstopLatch(), clearance=clearance)
+            limit = next(x for x in session._rate.pose_limits if isinstance(x, ClearanceLimit))
+            limit.apply = timed_limit = Timed(limit.apply)  # type: ignore[method-assign]
+            free = RatePolicy(session.workspace, *(
+                tuple(x for x in limits if not isinstance(x, ClearanceLimit))
+                for limits in (session._rate.pose_limits, session._rate.position_limits)))
+            session.claim("bench", 0.0)
+            session.samples("bench", [released(0)], 0.0)
+            now = 0.0
+            for sample in random_samples(config, rng, PATH_STEPS):
+                joints, target, goal = session.joints, session.target, session.goal.copy()
+                memory = session._memory
+                d0 = {(p.link, p.other): p.distance for p in clearance.within(joints, slow)}
+                now += STEP_SECONDS
+                session.samples("bench", [sample], now)
+                state = session.state()
+                start = time.perf_counter_ns()
+                clearance.closest(state.joints)  # what the state paid for its clearance
+                closest_us.append((time.perf_counter_ns() - start) / 1e3)
+                steps += 1
+                distance = reference_pairs(clearance, state.joints, CHECKED_WITHIN)[0][0]
+                least = min(least, distance)
+                violations += distance < stop - VIOLATION
+                collision += state.status == "collision"
+                if mode != "rate" or not d0:
+                    continue
+                near += 1
+                free_step = _free_step(session, free, sample, joints, target, goal, memory)
+                after = {(p.link, p.other): p.distance
+                         for p in clearance.within(free_step.goal, 1.0)}
+                free_length = _length(target, free_step.target)
+                if free_length > 1e-9 and all(after.get(k, np.inf) >= d - 1e-4
+                                              for k, d in d0.items()):
+                    ratios.append(_length(target, state.target) / free_length)
+            limit_us += timed_limit.us
+        r = np.array(ratios)
+        out[mode] = {"steps": steps, "violations": int(violations), "least_distance_m": least,
+                     "steps_collision_status": collision, "steps_starting_near": near,
+                     "away_or_along_steps": len(r),
+                     "away_or_along_kept_95": float(np.mean(r >= KEPT)) if len(r) else None,
+                     "away_or_along_ratio_min": float(r.min()) if len(r) else None,
+                     "away_or_along_ratio_median": float(np.median(r)) if len(r) else None}
+    out["cost_us"] = {name: {"median": float(np.median(v)), "p99": float(np.percentile(v, 99))}
+                      for name, v in (("avoidance limit per rate step", limit_us),
+                                      ("closest pair per state", closest_us)) if v}
+    return out
+
+
+def teleop_report(f: dict) -> str:
+    """The teleop figure as Markdown."""
+    rows = []
+    for mode in ("rate", "absolute"):
+        m = f[mode]
+        kept = m["away_or_along_kept_95"]
+        rows.append([mode, str(m["steps"]), str(m["violations"]), f"{m['least_distance_m']:.4f}",
+                     str(m["steps_collision_status"]), str(m["away_or_along_steps"]),
+                     "-" if kept is None else f"{100 * kept:.1f} %",
+                     "-" if kept is None else f"{m['away_or_along_ratio_min']:.3f}"])
+    cost = [[k, f"{v['median']:.1f}", f"{v['p99']:.1f}"] for k, v in f["cost_us"].items()]
+    return "\n".join([
+        f"## Teleop in the cell: {f['paths_per_mode']} random stick paths per mode, "
+        f"{f['steps_per_path']} steps of {1000 * f['step_seconds']:.0f} ms each", "",
+        f"Violations: states with a pair closer than stop_distance - 1 mm "
+        f"({f['stop_distance'] - VIOLATION:.3f} m) by coal. Away or along: rate steps starting "
+        f"within slow_distance ({f['slow_distance']} m) that, taken without the cell, bring no "
+        "near pair closer; kept: their target step with the cell at >= 95 % of it without.", "",
+        table(["mode", "steps", "violations", "least m (coal)", "collision status",
+               "away/along steps", "kept >= 95 %", "least ratio"], rows), "",
+        table(["cost", "median us", "p99 us"], cost)])
