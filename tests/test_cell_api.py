@@ -1,6 +1,7 @@
 """The cell at the REST edge and at start: GET /cell, the capsules and clearance of POST /fk
 (against FK and coal computed apart from the station), and a bad --cell refused in one line."""
 
+import httpx
 import numpy as np
 import pytest
 from cli_runner import call_cli
@@ -115,3 +116,21 @@ def test_the_avoidance_distances_are_settings_checked_at_load():
         Settings.model_validate({"teleop": {"slow_distance": 0.02, "stop_distance": 0.05}})
     with pytest.raises(ValueError, match="stop_distance must be positive"):
         Settings.model_validate({"teleop": {"stop_distance": 0.0}})
+
+
+def test_a_station_with_a_cell_shows_the_closest_pair_in_its_states_and_scene(robot):
+    """The one live station here: the cell reaches the session, the states and the scene."""
+    from live_server import live_server
+    from teleop_client import Pad
+
+    with live_server(robot, cell="vessel") as live:
+        pad = Pad(live, role="observer")
+        state = pad.first["state"]
+        assert pad.first["statuses"]["collision"] == {"level": "warn", "label": "NEAR OBSTACLE"}
+        pad.client.close()
+        fk = httpx.post(f"{live.url}/fk", json={"joints": state["joints"]}).json()
+        assert state["clearance"] == fk["clearance"] and fk["clearance"]["distance"] > 0
+        assert httpx.get(f"{live.url}/cell").json()["cell"] == "vessel"
+        scene = live.station.scene
+        assert scene.closest_line is not None
+        assert scene.closest_colour(fk["clearance"]["distance"]) == (47, 191, 113)

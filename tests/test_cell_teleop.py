@@ -1,6 +1,8 @@
 """The arm in its cell, teleop side: the session driven directly (no network), every distance
 checked again by coal on capsules from the Python FK (app.bench.cell.reference_pairs)."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -22,8 +24,9 @@ DOWN, UP, ALONG = (0, 0, 0, 1), (0, 0, 0, -1), (1, 0, 0, 0)  # the pad's z and x
 
 def slab(top: float, thickness: float = 0.1) -> str:
     """A cell: one horizontal slab under the arm at home, its top face at z = top."""
-    return ('{"obstacles": [{"name": "slab", "kind": "box", "center": [1.3, 0.75, %r], '
-            '"size": [2, 2, %r]}]}' % (top - thickness / 2, thickness))
+    return json.dumps({"obstacles": [{"name": "slab", "kind": "box",
+                                      "center": [1.3, 0.75, top - thickness / 2],
+                                      "size": [2, 2, thickness]}]})
 
 
 class Driver:
