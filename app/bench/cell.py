@@ -16,6 +16,7 @@ The coal adapter here is the tests' oracle too (tests/test_cell_*.py).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import time
@@ -25,7 +26,7 @@ import coal
 import numpy as np
 
 from app.bench.common import table
-from app.cell import Box, CellClearance, Cylinder, Plane, Sphere, load_cell
+from app.cell import Box, Cell, CellClearance, Cylinder, Plane, Sphere, load_cell
 from app.robot import Robot
 
 APART = 1e-6  # m: below this either way, a pair is touching and only the sign is compared
@@ -57,6 +58,7 @@ def capsule(a: object, b: object, radius: float) -> tuple:
     return coal.Capsule(radius, length), _transform(R, (a + b) / 2)
 
 
+@functools.cache
 def shape(obstacle: Box | Sphere | Cylinder | Plane) -> tuple:
     """coal's (shape, pose) of an obstacle; a plane is its half-space n.x <= n.point."""
     if isinstance(obstacle, Plane):
@@ -79,28 +81,34 @@ def distance(first: tuple, second: tuple) -> float:
                                coal.DistanceResult()))
 
 
-def _bounding_gap(a: np.ndarray, b: np.ndarray, radius: float,
-                  obstacle: Box | Sphere | Cylinder | Plane) -> float:
-    """A lower bound of a capsule's distance to an obstacle: their bounding spheres' gap (a
-    plane's is exact)."""
-    if isinstance(obstacle, Plane):
-        n = np.array(obstacle.normal)
-        return float(min((a - obstacle.point) @ n, (b - obstacle.point) @ n)) - radius
+@functools.cache
+def _box_of(obstacle: Box | Sphere | Cylinder) -> tuple[np.ndarray, np.ndarray]:
+    """The low and high corners of the axis-aligned box that holds a solid."""
+    centre = np.array(obstacle.center)
     if isinstance(obstacle, Sphere):
-        reach = obstacle.radius
+        half = np.full(3, obstacle.radius)
     elif isinstance(obstacle, Box):
-        reach = float(np.linalg.norm(obstacle.size)) / 2
+        half = np.abs(obstacle.rotation) @ (np.array(obstacle.size) / 2)
     else:
-        reach = float(np.hypot(obstacle.radius, obstacle.length / 2))
-    half = float(np.linalg.norm(b - a)) / 2
-    return float(np.linalg.norm((a + b) / 2 - obstacle.center)) - half - radius - reach
+        axis = obstacle.rotation[:, 2]
+        half = obstacle.length / 2 * np.abs(axis) + obstacle.radius * np.sqrt(
+            np.clip(1 - axis**2, 0.0, 1.0))
+    return centre - half, centre + half
+
+
+@functools.cache
+def _boxes(cell: Cell) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) low and high corners of each obstacle's axis-aligned box (a plane's: all space)."""
+    rows = [(np.full(3, -np.inf), np.full(3, np.inf)) if isinstance(o, Plane) else _box_of(o)
+            for o in cell.obstacles]
+    return np.array([r[0] for r in rows]).reshape(-1, 3), np.array([r[1] for r in rows]).reshape(-1, 3)
 
 
 def reference_pairs(clearance: CellClearance, q: np.ndarray, near: float = np.inf
                     ) -> list[tuple[float, str, str]]:
     """Every checked pair measured by coal, closest first; the capsules are built from the
     Python FK's frames (`Robot.frames`), not the kernels' own. With `near`, an obstacle pair
-    whose bounding spheres are `near` m apart or more is left out (it is surely that far)."""
+    whose axis-aligned boxes are `near` m apart or more is left out (it is surely that far)."""
     frames = clearance.robot.frames(q)
     caps = []
     for c in clearance.capsules:
@@ -109,9 +117,14 @@ def reference_pairs(clearance: CellClearance, q: np.ndarray, near: float = np.in
         middle = start + (np.linalg.inv(frames[j]) @ frames[j + 1])[2, 3] * z
         a, b = (start, middle) if c.part == "d" else (middle, frames[j + 1][:3, 3])
         caps.append((c.link, capsule(a, b, c.radius), (a, b, c.radius)))
-    pairs = [(distance(cap, shape(o)), link, o.name)
-             for link, cap, ends in caps for o in clearance.cell.obstacles
-             if _bounding_gap(*ends, o) < near]
+    low, high = _boxes(clearance.cell)
+    pairs = []
+    for link, cap, (a, b, radius) in caps:
+        # A lower bound of each obstacle's distance: the gap between their axis-aligned boxes.
+        gaps = np.maximum(low - np.maximum(a, b) - radius, np.minimum(a, b) - radius - high)
+        pairs += [(distance(cap, shape(o)), link, o.name)
+                  for o, gap in zip(clearance.cell.obstacles, gaps.max(axis=1), strict=True)
+                  if gap < near]
     pairs += [(distance(caps[k][1], caps[m][1]), caps[k][0], caps[m][0])
               for k in range(len(caps)) for m in range(k + 2, len(caps))]
     return sorted(pairs)
