@@ -190,7 +190,7 @@ def run_cell_bench(args: argparse.Namespace, robot: Robot) -> int:
                "timing_us": {k: {"median": float(np.median(v)), "p99": float(np.percentile(v, 99)),
                                  "max": float(v.max())} for k, v in timings.items()},
                "coal_agreement": agreement,
-               "teleop": teleop_figures(robot, clearance, 12 if args.quick else 10_000)}
+               "teleop": teleop_figures(robot, clearance, 16 if args.quick else 10_000)}
     report = _report(figures, args.quick) + "\n\n" + teleop_report(figures["teleop"])
     print(report)
     (out / "cell.md").write_text(report + "\n")

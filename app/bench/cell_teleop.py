@@ -7,6 +7,8 @@ vessel cell, in rate and in absolute mode, each state's joints measured again by
   taken without the cell (the same policy, other limits, seed and status memory, from the same
   state); where that step brings no near pair closer, the cell's step must keep >= 95 % of its
   motion: the ratio of the two target steps' lengths (translation, or the angle of a pure turn).
+- Both get SOLVE_BUDGET of IK per step (the station's default is 4 ms), so that the comparison is
+  the cell's, not a loaded machine's.
 - Cost: the avoidance limit's own time per rate step and the closest pair's per state (every
   state carries it), median and p99.
 """
@@ -36,9 +38,13 @@ from app.teleop.warm_up import random_samples, released
 
 STEP_SECONDS = 0.05
 PATH_STEPS = 30  # 1.5 s of stick per path
-START_CLEARANCE = 0.05  # m: a path starts where every pair is at least this far apart
+# m: a path starts where the closest pair is this far apart, near enough to meet obstacles
+START_CLEARANCE = (0.03, 0.3)
 KEPT = 0.95  # of the motion without the cell, for a step away from or along an obstacle
 VIOLATION = 1e-3  # m under stop_distance that counts as a violation
+# s of IK per step, for the session and its twin without the cell alike: on a shared machine the
+# station's 4 ms is often cut short by other processes, and the comparison must not be the load's
+SOLVE_BUDGET = 0.02
 CHECKED_WITHIN = 0.25  # m: coal measures the obstacle pairs whose bounding spheres are closer
 
 
@@ -58,11 +64,13 @@ class Timed:
 
 def _starts(robot: Robot, clearance: CellClearance, rng: np.random.Generator, n: int
             ) -> list[np.ndarray]:
-    """n random joint vectors with every pair START_CLEARANCE apart, away from singularities."""
+    """n random joint vectors whose closest pair is START_CLEARANCE apart, away from
+    singularities."""
     out: list[np.ndarray] = []
+    low, high = START_CLEARANCE
     while len(out) < n:
         q = robot.random_joints(rng, 1)[0]
-        if clearance.distance(q) >= START_CLEARANCE and \
+        if low <= clearance.distance(q) <= high and \
                 robot.singularity(q).min_singular_value > TeleopConfig().singularity_slow:
             out.append(q)
     return out
@@ -88,7 +96,7 @@ def _length(start: Target, end: Target) -> float:
 
 def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int = 2026) -> dict:
     """The module's figures over `paths` random stick paths per mode."""
-    config = TeleopConfig()
+    config = TeleopConfig(solve_budget=SOLVE_BUDGET)
     rng = np.random.default_rng(seed)
     stop, slow = config.stop_distance, config.slow_distance
     out: dict = {"paths_per_mode": paths, "steps_per_path": PATH_STEPS,
