@@ -12,6 +12,7 @@ from app.pose import Target
 from app.teleop.faults import Seams
 from app.teleop.mapping import PadMapping, Sample
 from app.teleop.motion.limits import ClearanceLimit, Step, StepContext
+from app.teleop.motion.limits.clearance import MAX_APPROACH, Band
 from app.teleop.motion.solver import StepSolver
 from app.teleop.persistence import SavedState
 from app.teleop.records import TeleopConfig
@@ -141,3 +142,42 @@ def test_the_teleop_bench_counts_no_violation_on_random_stick_paths(robot):
         assert figures[mode]["violations"] == 0
         assert figures[mode]["least_distance_m"] >= STOP - 1e-3
     assert set(figures["cost_us"]) == {"avoidance limit per rate step", "closest pair per state"}
+
+
+@pytest.mark.parametrize("dt", [1 / 120, 1 / 60, 0.05])
+def test_the_band_brakes_each_pair_to_the_stop_distance_and_never_past_it(dt):
+    band = Band(SLOW, STOP)
+    gaps = [0.5]
+    for _ in range(400):  # a pair pushed straight in: as close as allowed each step
+        gaps.append(band.floor(gaps[-1], dt))
+    assert STOP < gaps[-1] < STOP + 1e-4  # it nears the stop distance, never reaches past it
+    approach = -np.diff([g for g in gaps if g < SLOW])
+    assert np.all(approach[1:] <= approach[:-1] + 1e-15)  # inside the band: braking throughout
+    assert band.floor(SLOW, dt) == pytest.approx(SLOW - min(MAX_APPROACH * dt, (SLOW - STOP) / 2))
+    assert band.floor(STOP, dt) == STOP and band.floor(0.01, dt) == 0.01  # no approach at all
+    assert band.keeps(0.05, 0.2, dt) and band.keeps(0.01, 0.012, dt)  # away: always
+    assert not band.keeps(0.03, 0.019, dt) and not band.keeps(0.01, 0.009, dt)
+
+
+def test_homing_through_a_wall_is_held_at_the_last_clear_pose(robot):
+    sheet = json.dumps({"obstacles": [{"name": "sheet", "kind": "box", "center": [1.6, 0.75, -5.0],
+                                       "size": [0.01, 1.0, 1.0]}]})
+    free = TeleopSession(robot, TeleopConfig(), SavedState(None, robot.home, "absolute"))
+    free.claim("op", 0.0)
+    scale = 0.7 * free.workspace.radius
+    for k in range(40):  # without the cell, put the arm behind where the sheet will be
+        pressed = tuple(i == 4 and k > 0 for i in range(17))
+        free.samples("op", [Sample(k, (2.0 / scale, -0.75 / scale, 0, 0), pressed)], k * DT)
+    behind = free.joints
+    assert robot.fk(behind)[0, 3] > 1.7
+    session = TeleopSession(robot, TeleopConfig(), SavedState(None, tuple(behind)),
+                            clearance=CellClearance(robot, parse_cell(sheet)))
+    session.claim("op", 0.0)
+    session.command("op", "home")
+    for k in range(20):
+        pressed = tuple(i == 4 and k > 0 for i in range(17))
+        session.samples("op", [Sample(k, (0, 0, 0, 0), pressed)], k * DT)
+    held = session.state()
+    assert held.status == "collision" and held.message.endswith(
+        "sheet: target held at the last clear pose")
+    np.testing.assert_allclose(held.joints, behind, atol=1e-9)

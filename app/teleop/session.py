@@ -260,7 +260,9 @@ class TeleopSession:
                 self.target = Target.of_pose(T)
 
     def _home_step(self, dt: float) -> None:
-        outcome = self._cleared(self._home.step(), self.arm.measured(), self.goal, self.target)
+        with self.seams.part("the arm backend"):
+            joints = self.arm.measured()
+        outcome = self._cleared(self._home.step(), joints, self.goal, self.target)
         self._memory = StatusMemory()
         self.goal, self.target = outcome.goal, outcome.target
         limited = self._arm_step(dt)
