@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from app.bench.cell import reference_pairs
-from app.cell import CellClearance, load_cell, parse_cell
+from app.cell import CellClearance, CellError, load_cell, parse_cell
 from app.pose import Target
 from app.teleop.faults import Seams
 from app.teleop.mapping import PadMapping, Sample
@@ -181,3 +181,10 @@ def test_homing_through_a_wall_is_held_at_the_last_clear_pose(robot):
     assert held.status == "collision" and held.message.endswith(
         "sheet: target held at the last clear pose")
     np.testing.assert_allclose(held.joints, behind, atol=1e-9)
+
+
+def test_an_obstacle_named_like_a_link_is_refused(robot):
+    cell = parse_cell(json.dumps({"obstacles": [{"name": "elbow", "kind": "sphere",
+                                                 "center": [0, 0, -20], "radius": 1}]}))
+    with pytest.raises(CellError, match="obstacle 'elbow' has the name of one of the arm's links"):
+        CellClearance(robot, cell)

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from app.cell import kernels as ck
-from app.cell.model import Box, Cell, Cylinder, Plane, Sphere
+from app.cell.model import Box, Cell, CellError, Cylinder, Plane, Sphere
 from app.cell.pairs import pairs_within
 from app.robot import Joint, Robot, RobotError
 
@@ -137,6 +137,10 @@ class CellClearance:
         self.robot = robot
         self.cell = cell
         self.capsules = link_capsules(robot)
+        taken = sorted({c.link for c in self.capsules} & {o.name for o in cell.obstacles})
+        if taken:  # a pair names its other by name alone: an obstacle must not pass for a link
+            raise CellError(f"cell {cell.name!r}: obstacle {taken[0]!r} has the name of one of "
+                            f"the arm's links; rename it")
         self._caps = np.array([[c.joint, ck.PART_D if c.part == "d" else ck.PART_A, c.radius]
                                for c in self.capsules], dtype=float).reshape(-1, 3)
         self._obstacles = np.array([_obstacle_row(o) for o in cell.obstacles],
