@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from cli_runner import call_cli
 from fastapi.testclient import TestClient
-from oracle import _rx, _rz, _tx, _tz
+from oracle import _dh
 
 from app.bench.cell import capsule, distance, shape
 from app.cell import load_cell
@@ -28,8 +28,9 @@ def vessel(robot):
 
 
 def oracle_capsules(robot, q):
-    """Each joint's segments from elementary transforms (tests/oracle.py's): along z_{i-1} by
-    d_i, then along x_i by a_i; a segment that can have no length left out."""
+    """Each joint's segments from the textbook DH transform (tests/oracle.py's), split at its
+    middle: along z_{i-1} by d_i, then along x_i by a_i; a segment that can have no length left
+    out."""
     T = np.eye(4)
     out = []
     for joint, qj in zip(robot.joints, q, strict=True):
@@ -37,9 +38,9 @@ def oracle_capsules(robot, q):
         theta = joint.theta + (sign * qj if joint.kind == "revolute" else 0.0)
         d = joint.d + (sign * qj if joint.kind == "prismatic" else 0.0)
         start = T[:3, 3].copy()
-        T = T @ _rz(theta) @ _tz(d)
+        T = T @ _dh(theta, d, 0.0, 0.0)  # Rz(theta) Tz(d)
         middle = T[:3, 3].copy()
-        T = T @ _tx(joint.a) @ _rx(joint.alpha)
+        T = T @ _dh(0.0, 0.0, joint.a, joint.alpha)  # Tx(a) Rx(alpha)
         if joint.d != 0.0 or joint.kind == "prismatic":
             out.append((joint.name, joint.radius, start, middle))
         if joint.a != 0.0:
