@@ -1,5 +1,6 @@
 """`python -m app bench cell`: the cost of the clearance per control step and its agreement with
-coal, on random joints of the paper's arm in the vessel cell (30 obstacles).
+coal, on random joints of the paper's arm in the vessel cell (30 obstacles); then the teleop
+figure (`cell_teleop`: random stick paths through the session, checked by coal).
 
 Timing: every configuration is one compiled call (`CellClearance.distance`, what a control step
 pays) and one named answer (`closest`); the swept check is timed on steps of one 50 ms control
@@ -17,6 +18,7 @@ IK: the collision-free rate and time of dpso with the cell in its search (app/be
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import time
@@ -27,7 +29,7 @@ import numpy as np
 
 from app.bench.cell_ik import ik_figures, ik_report
 from app.bench.common import table
-from app.cell import Box, CellClearance, Cylinder, Plane, Sphere, load_cell
+from app.cell import Box, Cell, CellClearance, Cylinder, Plane, Sphere, load_cell
 from app.robot import Robot
 
 APART = 1e-6  # m: below this either way, a pair is touching and only the sign is compared
@@ -59,6 +61,7 @@ def capsule(a: object, b: object, radius: float) -> tuple:
     return coal.Capsule(radius, length), _transform(R, (a + b) / 2)
 
 
+@functools.cache
 def shape(obstacle: Box | Sphere | Cylinder | Plane) -> tuple:
     """coal's (shape, pose) of an obstacle; a plane is its half-space n.x <= n.point."""
     if isinstance(obstacle, Plane):
@@ -81,9 +84,34 @@ def distance(first: tuple, second: tuple) -> float:
                                coal.DistanceResult()))
 
 
-def reference_pairs(clearance: CellClearance, q: np.ndarray) -> list[tuple[float, str, str]]:
+@functools.cache
+def _box_of(obstacle: Box | Sphere | Cylinder) -> tuple[np.ndarray, np.ndarray]:
+    """The low and high corners of the axis-aligned box that holds a solid."""
+    centre = np.array(obstacle.center)
+    if isinstance(obstacle, Sphere):
+        half = np.full(3, obstacle.radius)
+    elif isinstance(obstacle, Box):
+        half = np.abs(obstacle.rotation) @ (np.array(obstacle.size) / 2)
+    else:
+        axis = obstacle.rotation[:, 2]
+        half = obstacle.length / 2 * np.abs(axis) + obstacle.radius * np.sqrt(
+            np.clip(1 - axis**2, 0.0, 1.0))
+    return centre - half, centre + half
+
+
+@functools.cache
+def _boxes(cell: Cell) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) low and high corners of each obstacle's axis-aligned box (a plane's: all space)."""
+    rows = [(np.full(3, -np.inf), np.full(3, np.inf)) if isinstance(o, Plane) else _box_of(o)
+            for o in cell.obstacles]
+    return np.array([r[0] for r in rows]).reshape(-1, 3), np.array([r[1] for r in rows]).reshape(-1, 3)
+
+
+def reference_pairs(clearance: CellClearance, q: np.ndarray, near: float = np.inf
+                    ) -> list[tuple[float, str, str]]:
     """Every checked pair measured by coal, closest first; the capsules are built from the
-    Python FK's frames (`Robot.frames`), not the kernels' own."""
+    Python FK's frames (`Robot.frames`), not the kernels' own. With `near`, an obstacle pair
+    whose axis-aligned boxes are `near` m apart or more is left out (it is surely that far)."""
     frames = clearance.robot.frames(q)
     caps = []
     for c in clearance.capsules:
@@ -91,9 +119,15 @@ def reference_pairs(clearance: CellClearance, q: np.ndarray) -> list[tuple[float
         start, z = frames[j][:3, 3], frames[j][:3, 2]
         middle = start + (np.linalg.inv(frames[j]) @ frames[j + 1])[2, 3] * z
         a, b = (start, middle) if c.part == "d" else (middle, frames[j + 1][:3, 3])
-        caps.append((c.link, capsule(a, b, c.radius)))
-    pairs = [(distance(cap, shape(o)), link, o.name)
-             for link, cap in caps for o in clearance.cell.obstacles]
+        caps.append((c.link, capsule(a, b, c.radius), (a, b, c.radius)))
+    low, high = _boxes(clearance.cell)
+    pairs = []
+    for link, cap, (a, b, radius) in caps:
+        # A lower bound of each obstacle's distance: the gap between their axis-aligned boxes.
+        gaps = np.maximum(low - np.maximum(a, b) - radius, np.minimum(a, b) - radius - high)
+        pairs += [(distance(cap, shape(o)), link, o.name)
+                  for o, gap in zip(clearance.cell.obstacles, gaps.max(axis=1), strict=True)
+                  if gap < near]
     pairs += [(distance(caps[k][1], caps[m][1]), caps[k][0], caps[m][0])
               for k in range(len(caps)) for m in range(k + 2, len(caps))]
     return sorted(pairs)
@@ -132,6 +166,8 @@ def _agreement(clearance: CellClearance, Q: np.ndarray) -> dict:
 
 
 def run_cell_bench(args: argparse.Namespace, robot: Robot) -> int:
+    from app.bench.cell_teleop import teleop_figures, teleop_report  # it imports this module
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cell = load_cell("vessel")
@@ -158,8 +194,9 @@ def run_cell_bench(args: argparse.Namespace, robot: Robot) -> int:
                                  "max": float(v.max())} for k, v in timings.items()},
                "coal_agreement": agreement,
                "ik": ik_figures(robot, clearance, lambda q: reference_pairs(clearance, q)[0][0],
-                                args.quick)}
-    report = _report(figures, args.quick)
+                                args.quick),
+               "teleop": teleop_figures(robot, clearance, 16 if args.quick else 10_000)}
+    report = _report(figures, args.quick) + "\n\n" + teleop_report(figures["teleop"])
     print(report)
     (out / "cell.md").write_text(report + "\n")
     (out / "cell.json").write_text(json.dumps(figures, indent=2))

@@ -16,7 +16,8 @@ from typing import NamedTuple
 import numpy as np
 
 from app.cell import kernels as ck
-from app.cell.model import Box, Cell, Cylinder, Plane, Sphere
+from app.cell.model import Box, Cell, CellError, Cylinder, Plane, Sphere
+from app.cell.pairs import pairs_within
 from app.robot import Joint, Robot, RobotError
 
 SWEEP_STEPS = 200
@@ -136,6 +137,10 @@ class CellClearance:
         self.robot = robot
         self.cell = cell
         self.capsules = link_capsules(robot)
+        taken = sorted({c.link for c in self.capsules} & {o.name for o in cell.obstacles})
+        if taken:  # a pair names its other by name alone: an obstacle must not pass for a link
+            raise CellError(f"cell {cell.name!r}: obstacle {taken[0]!r} has the name of one of "
+                            f"the arm's links; rename it")
         self._caps = np.array([[c.joint, ck.PART_D if c.part == "d" else ck.PART_A, c.radius]
                                for c in self.capsules], dtype=float).reshape(-1, 3)
         self._obstacles = np.array([_obstacle_row(o) for o in cell.obstacles],
@@ -186,6 +191,14 @@ class CellClearance:
                             self._caps, self._obstacles, self._reach, float(margin), SWEEP_STEPS,
                             out)
         return Sweep(float(fraction), self._named(out))
+
+    def within(self, q: np.ndarray, bound: float) -> list[Closest]:
+        """Every checked pair closer than `bound` (m) for joints q, in no particular order."""
+        rows = np.empty((len(self._link_names) ** 2 + len(self._obstacles) * len(self._link_names),
+                         ck.OUT_SIZE))
+        count = pairs_within(self._joints(q), self.robot.model, self._caps, self._obstacles,
+                             float(bound), rows)
+        return [self._named(row) for row in rows[:count]]
 
     def _named(self, out: np.ndarray) -> Closest:
         if math.isinf(out[ck.DISTANCE]):  # no pair to check (no obstacles, no far links)
