@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from cli_runner import call_cli
 from fastapi.testclient import TestClient
-from oracle import _dh
+from oracle import _dh, oracle_fk
+from scipy.spatial.transform import Rotation
 
 from app.bench.cell import capsule, distance, shape
 from app.cell import load_cell
@@ -135,3 +136,27 @@ def test_a_station_with_a_cell_shows_the_closest_pair_in_its_states_and_scene(ro
         scene = live.station.scene
         assert scene.closest_line is not None
         assert scene.closest_colour(fk["clearance"]["distance"]) == (47, 191, 113)
+
+
+def test_solve_and_batch_keep_clear_of_the_cell_unless_a_call_turns_it_off(vessel, robot):
+    """Targets whose plain answer (that seed, no cell) collides: through /solve and /solve/batch
+    the station's answer reaches them (independent FK) clear of the cell (coal); with
+    `"clearance": false` the same call answers the plain, colliding joints."""
+    from test_cell_ik import COAL_SLACK, STOP, _blocked_targets, _coal_clearance
+
+    from app.cell import CellClearance
+
+    clearance = CellClearance(robot, load_cell("vessel"))
+    blocked = _blocked_targets(robot, clearance, 3)
+    bodies = [{"position": t.position.tolist(), "random_seed": seed,
+               "quaternion": np.roll(Rotation.from_matrix(t.rotation).as_quat(), 1).tolist()}
+              for seed, t in blocked]
+    batch = vessel.post("/solve/batch", json={"targets": bodies}).json()["results"]
+    for body, batched in zip(bodies, batch, strict=True):
+        for answer in (vessel.post("/solve", json=body).json(), batched):
+            assert answer["reached"] and answer["detail"] is None, answer
+            T = oracle_fk(robot, answer["joints"])
+            assert np.linalg.norm(T[:3, 3] - body["position"]) <= 0.005
+            assert _coal_clearance(clearance, np.array(answer["joints"])) >= STOP - COAL_SLACK
+        plain = vessel.post("/solve", json={**body, "clearance": False}).json()
+        assert _coal_clearance(clearance, np.array(plain["joints"])) < STOP - COAL_SLACK

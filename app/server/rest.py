@@ -62,6 +62,13 @@ class Api:
     started: float = field(default_factory=time.monotonic)
 
     @functools.cached_property
+    def keepout(self) -> ik.Keepout | None:
+        """What the solves keep clear of: the cell at the teleop's stop distance (None: no cell)."""
+        if self.clearance is None:
+            return None
+        return ik.Keepout(self.clearance, self.settings.teleop.stop_distance)
+
+    @functools.cached_property
     def shapes(self) -> CellClearance:
         """The arm's capsules, in its cell or in an empty one (what /fk draws either way)."""
         return self.clearance or CellClearance(self.robot, Cell("none", ()))
@@ -71,17 +78,20 @@ def api(request: Request) -> Api:
     return request.app.state.api
 
 
-def options_of(req: SolveRequest, cancel: ik.Cancel | None = None) -> ik.SolveOptions:
-    """A validated request's solver options (the CLI's too)."""
+def options_of(req: SolveRequest, cancel: ik.Cancel | None = None,
+               keepout: ik.Keepout | None = None) -> ik.SolveOptions:
+    """A validated request's solver options (the CLI's too); `keepout`, the station's cell,
+    unless the request turns it off (`"clearance": false`)."""
     return ik.SolveOptions(tolerance_position=req.tolerance.position,
                            tolerance_orientation=req.tolerance.orientation,
                            time_budget=req.time_budget, random_seed=req.random_seed,
                            seed_joints=None if req.seed_joints is None else list(req.seed_joints),
-                           cancel=cancel, priority=req.priority)
+                           cancel=cancel, priority=req.priority,
+                           clearance=keepout if req.clearance else None)
 
 
 def _solve(st: Api, req: SolveRequest, cancel: ik.Cancel) -> dict:
-    return _answer(st, ik.solve(st.robot, req.target(), req.method, options_of(req, cancel)))
+    return _answer(st, ik.solve(st.robot, req.target(), req.method, options_of(req, cancel, st.keepout)))
 
 
 def _answer(st: Api, result: ik.IKResult) -> dict:
@@ -102,7 +112,7 @@ def _solve_batch(st: Api, batch: BatchRequest, cancel: ik.Cancel) -> dict:
     for i, req in enumerate(batch.targets):
         try:
             targets.append(req.target())
-            options.append(options_of(req, cancel))
+            options.append(options_of(req, cancel, st.keepout))
             if req.seed_joints is not None:
                 st.robot.check_joints(req.seed_joints, "seed_joints")
         except DpsoError as exc:
