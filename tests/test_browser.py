@@ -26,6 +26,7 @@ from browser_support import (
     FAKE_PAD,
     TEST_HOOKS,
     overlap,
+    without_3d_view,
 )
 from live_server import TOKEN
 from oracle import oracle_fk
@@ -82,7 +83,7 @@ def context_2d(context):
     logic: headless Chromium renders viser's WebGL in software, the most CPU these tests use. The
     3D view is tested with the pages in the others (driving, the e-stop's keys, the camera, the
     layouts, nothing fetched off the machine)."""
-    context.route("**/viser/**", lambda route: route.abort())
+    without_3d_view(context)
     return context
 
 
@@ -303,12 +304,19 @@ def test_slow_input_loop_is_reported(server, context_2d):
     """A page whose main thread is blocked says so before the watchdog trips."""
     page = open_console(context_2d, server)
     wait_status(page, ["deadman_released"])
+    estop_box, view_box = page.locator("#btn-estop").bounding_box(), page.locator("#viewport").bounding_box()
     page.evaluate("""() => {
       const busy = () => { const t = performance.now(); while (performance.now() - t < 120) {} };
       window.__busy = setInterval(busy, 150);
     }""")
     page.wait_for_function("() => !document.querySelector('#loop-warning').hidden", timeout=5000)
     assert page.inner_text("#loop-warning").startswith("input loop slow: ")
+    assert page.is_visible("#loop-warning")
+    warning = page.locator("#loop-warning").bounding_box()
+    assert warning["width"] > 200 and warning["height"] > 10, warning
+    # It appears over what follows: the E-STOP under the operator's pointer and the 3D view stay.
+    assert page.locator("#btn-estop").bounding_box() == estop_box
+    assert page.locator("#viewport").bounding_box() == view_box
     page.evaluate("clearInterval(window.__busy)")
     page.wait_for_function("() => document.querySelector('#loop-warning').hidden", timeout=15000)
 
@@ -425,7 +433,7 @@ def test_dashboard_shows_the_state_stream(server, context_2d, browser):
                            timeout=10000)
     other = browser.new_context(viewport=LAPTOP)
     other.add_init_script(TEST_HOOKS)
-    other.route("**/viser/**", lambda route: route.abort())
+    without_3d_view(other)
     try:
         console = open_console(other, server)
         operator_id = console.evaluate("window.__teleop.clientId")
@@ -586,7 +594,7 @@ def test_the_test_hooks_exist_only_when_a_test_asks(server, browser):
             for path in ("/", "/observer"):
                 page = ctx.new_page()
                 page.on("pageerror", lambda exc, p=path: errors.append(f"{p}: {exc}"))
-                page.route("**/viser/**", lambda route: route.abort())
+                without_3d_view(page)
                 page.goto(f"{server.url}{path}")
                 # The welcome has been applied: the pill names the role the server granted.
                 page.wait_for_function("() => document.querySelector('#conn').textContent"
