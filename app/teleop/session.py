@@ -33,6 +33,7 @@ from app.teleop.faults import Seams
 from app.teleop.mapping import Sample, absolute_command, rate_command
 from app.teleop.motion.hysteresis import StatusMemory, at_speed_limits
 from app.teleop.motion.limits import (
+    SLOWED,
     BranchGuard,
     JointSpeedSlowDown,
     LagRule,
@@ -305,6 +306,8 @@ class TeleopSession:
         self.goal, self.target = outcome.goal, outcome.target
         self._memory = self._memory.after(outcome.status, dt)
         status = self._memory.shown()
+        if rate and self._shaper.slowed and status == MOVING:  # the ramp aimed below the stick
+            status = Status(SLOWED.status, SLOWED.text)
         if self._arm_step(dt, velocity, speeding):
             status = at_speed_limits(status, rate)
         elif status == HOLDING and not self.output.state.resting:  # on its way to the goal

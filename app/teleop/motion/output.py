@@ -298,12 +298,37 @@ class OutputStage:
             velocity = self._capped(goal, goal_velocity, up, down)
             behind = goal - self._state.position - velocity * dt
             wanted = velocity + TRACKING_GAIN * behind
-            inp.target_velocity = np.minimum(np.maximum(wanted, -down), up).tolist()
-            speeding = np.zeros(self.dof) if goal_acceleration is None else \
-                np.minimum(np.maximum(np.asarray(goal_acceleration, dtype=float), -self._a), self._a)
-            inp.target_acceleration = speeding.tolist()
+            aim = np.minimum(np.maximum(wanted, -down), up)
+            inp.target_velocity = aim.tolist()
+            inp.target_acceleration = self._speeding(aim, goal_acceleration, up, down, dt).tolist()
         self._current(inp, self._state)
         return inp
+
+    def _speeding(self, aim: np.ndarray, goal_acceleration: np.ndarray | None, up: np.ndarray,
+                  down: np.ndarray, dt: float) -> np.ndarray:
+        """The acceleration to arrive with at `aim`: the goal's, within the operating limit and
+        small enough that keeping it for the rest of the step (a trajectory shorter than dt ends
+        at it) and then bringing it to zero at the jerk limit (gaining a^2 / 2j of speed) stays
+        within the caps: a^2 / 2j + a dt <= the room to the cap. Arriving
+        faster would carry the joint past max_velocity: the velocity interface bounds
+        acceleration and jerk only."""
+        if goal_acceleration is None:
+            return np.zeros(self.dof)
+        acc = np.minimum(np.maximum(np.asarray(goal_acceleration, dtype=float), -self._a), self._a)
+        jdt = self._j * dt
+        rise = np.sqrt(jdt * jdt + 2 * self._j * np.maximum(up - aim, 0.0)) - jdt
+        fall = np.sqrt(jdt * jdt + 2 * self._j * np.maximum(aim + down, 0.0)) - jdt
+        acc = np.minimum(np.maximum(acc, -fall), rise)
+        # Turning the acceleration straight from a0 to `acc` at the jerk limit changes the speed
+        # by turn (acc^2 - a0^2) / 2j; where the speed must change by less, Ruckig would first
+        # turn it the other way (the joint moving away from the goal): arrive instead at the
+        # acceleration that turn reaches just as the speed reaches `aim`.
+        a0, change = self._state.acceleration, aim - self._state.velocity
+        turn = np.sign(acc - a0)
+        short = turn * change < (acc * acc - a0 * a0) / (2 * self._j)
+        reached = np.sign(acc) * np.sqrt(np.maximum(a0 * a0 + 2 * self._j * turn * change, 0.0))
+        reached = np.minimum(np.maximum(reached, np.minimum(a0, acc)), np.maximum(a0, acc))
+        return np.where(short, reached, acc)
 
     def _capped(self, goal: np.ndarray, goal_velocity: np.ndarray, up: np.ndarray,
                 down: np.ndarray) -> np.ndarray:

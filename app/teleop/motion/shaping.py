@@ -39,7 +39,7 @@ from ruckig import (
 
 from app.robot import Robot
 from app.teleop.mapping import Command
-from app.teleop.motion.output import OPERATING_FRACTION
+from app.teleop.motion.output import OPERATING_FRACTION, braking
 
 # of the operating acceleration and jerk: the ramp leaves the output stage this much headroom to
 # make up what the Jacobian's change along the path adds
@@ -72,6 +72,7 @@ class CommandShaper:
         self._trajectory = Trajectory(6)
         self._velocity, self._acceleration = np.zeros(6), np.zeros(6)
         self._inverse: np.ndarray | None = None  # the Jacobian's inverse at the last step
+        self.slowed = False  # the last step aimed below the stick for the joints' speeds
 
     @property
     def twist(self) -> np.ndarray:
@@ -82,13 +83,33 @@ class CommandShaper:
         """At rest: the target stopped (a hold, a refused step) and ramps up again from zero."""
         self._velocity, self._acceleration = np.zeros(6), np.zeros(6)
         self._inverse = None
+        self.slowed = False
+
+    def _load(self, inverse: np.ndarray, twist: np.ndarray) -> float:
+        """The most loaded joint's speed for `twist` over its headroom."""
+        return float((np.abs(inverse @ twist) / self._speed).max())
+
+    def _inverse_ahead(self, inverse: np.ndarray, joints: np.ndarray) -> np.ndarray:
+        """The Jacobian's inverse where the joints, going on at the shaped twist's speeds, would
+        be once the ramp has brought that twist to rest: an aim that falls there falls in time
+        for the ramp to follow it."""
+        q_dot = inverse @ self._velocity
+        share = np.abs(q_dot)
+        loaded = share > 0
+        rates = (np.min((1 - DRIFT_SHARE) * self._a[loaded] / share[loaded]),
+                 np.min(self._j[loaded] / share[loaded]))
+        horizon = float(braking(np.ones(1), *rates)[0][0])
+        ahead = np.clip(joints + q_dot * horizon, self.robot.lower, self.robot.upper)
+        return np.linalg.pinv(self.robot.jacobian(ahead), rcond=1e-6)
 
     def step(self, cmd: Command, joints: np.ndarray, dt: float) -> Command:
         """The twist `dt` seconds on towards the one `cmd` asks, ramping at the rates the
         joints allow at `joints`."""
         inverse = np.linalg.pinv(self.robot.jacobian(joints), rcond=1e-6)
         wanted = np.concatenate([cmd.linear, cmd.angular])
-        over = float((np.abs(inverse @ wanted) / self._speed).max())
+        over = self._load(inverse, wanted)
+        if self._velocity.any():  # and where the arm will be by the time the ramp could stop
+            over = max(over, self._load(self._inverse_ahead(inverse, joints), wanted))
         drift = np.zeros(self.robot.dof)
         if self._inverse is not None and self._velocity.any():
             # the joints' acceleration from the Jacobian's change alone at the twist now (it
@@ -96,6 +117,7 @@ class CommandShaper:
             drift = np.abs((inverse - self._inverse) @ self._velocity) / max(dt, 1e-3)
             over = max(over, math.sqrt(float((drift / (DRIFT_SHARE * self._a)).max())))
         self._inverse = inverse
+        self.slowed = over > 1
         if over > 1:  # the stick asks more than the joints' speeds: aim at what they allow
             wanted = wanted / over
         if np.array_equal(wanted, self._velocity) and not self._acceleration.any():
