@@ -11,20 +11,22 @@ from oracle import oracle_errors, oracle_fk, oracle_singular_values
 from app.ik import IKResult
 from app.pose import Target
 from app.teleop.faults import Seams
+from app.teleop.mapping import Command
 from app.teleop.motion.limits import (
     BranchGuard,
     JointSpeedSlowDown,
     LagRule,
     Limit,
     Note,
-    SingularitySlowDown,
     Step,
     StepContext,
     WorkspaceClamp,
     apply,
 )
+from app.teleop.motion.limits.singularity import SingularitySlowDown, scaled
 from app.teleop.motion.outcome import Status
 from app.teleop.motion.output import OPERATING_FRACTION, OutputStage
+from app.teleop.motion.shaping import CommandShaper
 from app.teleop.motion.solver import StepSolver
 from app.teleop.records import TeleopConfig
 from app.teleop.workspace import Workspace
@@ -203,32 +205,38 @@ def near_singular(robot, gap):
     return np.array([5.0, 0.0, 0.0, 0.4, gap - 0.4, 0.0])
 
 
-def test_singularity_slow_down_shortens_a_step_towards_the_surface(robot):
+def test_singularity_slow_down_scales_the_stick_towards_the_surface(robot):
+    """Rate mode's shaper aims at the band's scale of a twist that takes the joints towards the
+    surface (the slow-down scales the stick before the ramp, so the ramp follows it), and the
+    status names the scale."""
     q0 = near_singular(robot, 0.1)
     now = oracle_singular_values(robot, q0)[-1]
     assert CONFIG.singularity_stop < now < CONFIG.singularity_slow
-    ctx = context(robot, q0)
-    proposed = Target.of_pose(oracle_fk(robot, near_singular(robot, 0.09)))
-    first = ctx.solver.solve(proposed, q0)
-    assert first.reached and first.min_singular_value < now
-    step = singularity_limit().apply(Step(proposed, first), ctx)
-    scale = band_scale(now)
-    assert step.notes[0].scale == pytest.approx(scale, rel=1e-6)
-    expected = ctx.target.position + scale * (proposed.position - ctx.target.position)
-    np.testing.assert_allclose(step.target.position, expected, atol=1e-12)
-    assert max(oracle_errors(robot, step.answer.joints, step.target.position,
-                             step.target.rotation)) <= TOLERANCES[1]
-    status = step.status()
-    assert status.name == "singularity" and f"speed scaled to {100 * scale:.0f} %" in status.message
-    assert f"smallest singular value {step.answer.min_singular_value:.3f}" in status.message
+    joint_step = near_singular(robot, 0.099) - q0  # th5 decreasing: towards the surface
+    assert oracle_singular_values(robot, q0 + joint_step)[-1] < now
+    slow_down = singularity_limit()
+    assert slow_down.twist_scale(robot, q0, joint_step) == pytest.approx(band_scale(now), rel=1e-6)
+    twist = robot.jacobian(q0) @ (joint_step / DT)
+    shaper = CommandShaper(robot, slow_down)
+    stick = Command(linear=twist[:3], angular=twist[3:])
+    for _ in range(600):  # the joints held at q0: the ramp settles on its aim
+        shaped = shaper.step(stick, q0, DT)
+    assert shaper.singular_scale == pytest.approx(band_scale(now), rel=1e-6)
+    aimed = np.concatenate([shaped.linear, shaped.angular])
+    # along the stick, at the scale (or less, where a joint's speed headroom asks for less)
+    np.testing.assert_allclose(aimed / np.linalg.norm(aimed), twist / np.linalg.norm(twist),
+                               atol=1e-9)
+    assert np.linalg.norm(aimed) <= band_scale(now) * np.linalg.norm(twist) * (1 + 1e-9)
+    status = scaled(now, band_scale(now))
+    assert status.name == "singularity"
+    assert f"speed scaled to {100 * band_scale(now):.0f} %" in status.message
 
 
 def test_singularity_slow_down_never_scales_a_step_away_from_the_surface(robot):
     q0 = near_singular(robot, 0.05)
-    ctx = context(robot, q0, solver=NoSolves())
-    away = Step(Target.of_pose(oracle_fk(robot, near_singular(robot, 0.06))),
-                answer(robot, near_singular(robot, 0.06)))
-    assert singularity_limit().apply(away, ctx) is away
+    away = near_singular(robot, 0.06) - q0
+    assert oracle_singular_values(robot, q0 + away)[-1] > oracle_singular_values(robot, q0)[-1]
+    assert singularity_limit().twist_scale(robot, q0, away) == 1.0
 
 
 # ----- the interface -----------------------------------------------------------------------------

@@ -3,10 +3,11 @@
 Layers, each knowing nothing of the ones above it:
 - `safety.Safety` decides whether the arm may move this step (e-stop, deadman, watchdog, control);
 - `mapping` turns the newest pad sample into a command (velocities, or an absolute pose);
-  `motion.shaping` ramps rate mode's velocities so the joints can follow them;
+  `motion.shaping` ramps rate mode's velocities so the joints can follow them (slowed near
+  singularities and where the joints' speeds would not allow them, before the ramp);
 - `motion`: the mode's policy (rate, absolute, home) turns the command into an outcome (the goal
   joints, the target, the status) under the motion limits (workspace clamp, branch guard and lag
-  rule, singularity and joint speed slow-downs), with one IK deadline per step;
+  rule, joint speed slow-down), with one IK deadline per step;
 - `motion.output`: the jerk-limited output stage between the goal and the arm: the commanded
   joint state within every joint's velocity, acceleration and jerk limits;
 - here: the wiring (safety's verdict -> the mode's policy, with the limits it applies -> the
@@ -37,9 +38,9 @@ from app.teleop.motion.limits import (
     BranchGuard,
     JointSpeedSlowDown,
     LagRule,
-    SingularitySlowDown,
     StepContext,
 )
+from app.teleop.motion.limits.singularity import SingularitySlowDown, scaled
 from app.teleop.motion.outcome import HOLDING, MOVING, Status
 from app.teleop.motion.output import OutputStage
 from app.teleop.motion.policies import AbsolutePolicy, HomePolicy, RatePolicy
@@ -64,6 +65,8 @@ AT_HOME = Status("holding", "at home")
 LATE = Status("holding", "held: a latch or hold came during this step")
 STOPPING = "controlled stop: braking along the path to rest"
 SETTLED = 1e-4  # m/s or rad/s: an arm slower than this on every joint has settled
+# statuses a slow-down of the shaped stick outranks (motion.limits.limit.PRECEDENCE)
+SHAPED = ("moving", "joint_speed_limit", "workspace_limit")
 SPEED_LIMITED = 0.999  # of max_velocity: a commanded joint this fast is at its speed limit
 
 
@@ -84,15 +87,14 @@ class TeleopSession:
         self.workspace = Workspace.of(robot)
         # The motion limits, in the order they judge a rate step (see motion.limits.limit).
         guard, lag, joint_speed = BranchGuard(c.max_branch_jump), LagRule(), JointSpeedSlowDown()
-        singularity = SingularitySlowDown(c.singularity_slow, c.singularity_stop,
-                                          c.singularity_floor)
-        self._rate = RatePolicy(self.workspace, (guard, singularity, joint_speed, lag),
-                                (guard, joint_speed, lag))
+        self._rate = RatePolicy(self.workspace, (guard, joint_speed, lag), (guard, joint_speed, lag))
         self._absolute, self._home = AbsolutePolicy(self.workspace), HomePolicy(robot)
         saved = saved or SavedState(latched_start("no saved safety state"), robot.home)
         self.arm = arm or SimulatedArm(robot, np.array(saved.joints))
         self.output = OutputStage(robot, self._inside(self.arm.measured()))
-        self._shaper = CommandShaper(robot)  # rate mode's stick, ramped as the joints can follow
+        # rate mode's stick, slowed near singularities and ramped as the joints can follow
+        self._shaper = CommandShaper(robot, SingularitySlowDown(
+            c.singularity_slow, c.singularity_stop, c.singularity_floor))
         self._goal_speed: np.ndarray | None = None  # the goal's joint velocities (rate mode)
         self._now = 0.0  # the station's clock at the newest step (s)
         self.safety = Safety(c.mapping, SafetyConfig(c.stale_after, c.takeover_after, robot.home),
@@ -306,8 +308,12 @@ class TeleopSession:
         self.goal, self.target = outcome.goal, outcome.target
         self._memory = self._memory.after(outcome.status, dt)
         status = self._memory.shown()
-        if rate and self._shaper.slowed and status == MOVING:  # the ramp aimed below the stick
-            status = Status(SLOWED.status, SLOWED.text)
+        if rate and status.name in SHAPED:  # the shaper's own slow-downs, by PRECEDENCE
+            if self._shaper.singular_scale < 1:
+                status = scaled(self.robot.singularity(self.goal).min_singular_value,
+                                self._shaper.singular_scale)
+            elif self._shaper.slowed and status == MOVING:  # it aimed below the stick
+                status = Status(SLOWED.status, SLOWED.text)
         if self._arm_step(dt, velocity, speeding):
             status = at_speed_limits(status, rate)
         elif status == HOLDING and not self.output.state.resting:  # on its way to the goal

@@ -354,9 +354,10 @@ class OutputStage:
 
     def _stop_from(self, state: JointState, emergency: bool) -> Trajectory:
         """The stop from `state`: every joint at rest together at the operating limits, or each
-        on its own at the maximum (`emergency`). Where Ruckig finds no synchronised stop, each
-        joint stops on its own at the operating limits (still a valid stop, just not along the
-        path)."""
+        on its own at the maximum (`emergency`). Where Ruckig finds no synchronised stop, or the
+        synchronised one (slower for every joint but the slowest) would carry a joint past a
+        limit, each joint stops on its own at the operating limits (the stop the velocity caps
+        are sized for: still a valid stop, just not along the path)."""
         inp = self._stop_inputs[emergency]
         self._current(inp, state)
         syncs = (Synchronization.No,) if emergency else (Synchronization.Phase,
@@ -364,7 +365,8 @@ class OutputStage:
         for sync in syncs:
             inp.synchronization = sync
             trajectory = self._calculate(inp)
-            if trajectory is not None:
+            if trajectory is not None and (sync is Synchronization.No
+                                           or self._inside(trajectory, state)):
                 return trajectory
         raise RuntimeError(f"Ruckig found no stop from {state}")
 

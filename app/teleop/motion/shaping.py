@@ -39,6 +39,7 @@ from ruckig import (
 
 from app.robot import Robot
 from app.teleop.mapping import Command
+from app.teleop.motion.limits.singularity import SingularitySlowDown
 from app.teleop.motion.output import OPERATING_FRACTION, braking
 
 # of the operating acceleration and jerk: the ramp leaves the output stage this much headroom to
@@ -59,8 +60,11 @@ class CommandShaper:
     Not thread-safe: the session owns it.
     """
 
-    def __init__(self, robot: Robot, fraction: float = OPERATING_FRACTION) -> None:
+    def __init__(self, robot: Robot, singularity: SingularitySlowDown | None = None,
+                 fraction: float = OPERATING_FRACTION) -> None:
+        """`singularity`: the slow-down that scales the stick's twist near a singular surface."""
         self.robot = robot
+        self.singularity = singularity
         scale = SHAPING_FRACTION * fraction
         self._a, self._j = scale * robot.max_acceleration, scale * robot.max_jerk
         self._speed = SPEED_HEADROOM * robot.max_velocity
@@ -73,6 +77,7 @@ class CommandShaper:
         self._velocity, self._acceleration = np.zeros(6), np.zeros(6)
         self._inverse: np.ndarray | None = None  # the Jacobian's inverse at the last step
         self.slowed = False  # the last step aimed below the stick for the joints' speeds
+        self.singular_scale = 1.0  # and the singularity slow-down's scale of it
 
     @property
     def twist(self) -> np.ndarray:
@@ -83,7 +88,7 @@ class CommandShaper:
         """At rest: the target stopped (a hold, a refused step) and ramps up again from zero."""
         self._velocity, self._acceleration = np.zeros(6), np.zeros(6)
         self._inverse = None
-        self.slowed = False
+        self.slowed, self.singular_scale = False, 1.0
 
     def _load(self, inverse: np.ndarray, twist: np.ndarray) -> float:
         """The most loaded joint's speed for `twist` over its headroom."""
@@ -107,6 +112,11 @@ class CommandShaper:
         joints allow at `joints`."""
         inverse = np.linalg.pinv(self.robot.jacobian(joints), rcond=1e-6)
         wanted = np.concatenate([cmd.linear, cmd.angular])
+        self.singular_scale = 1.0
+        if self.singularity is not None and wanted.any():
+            self.singular_scale = self.singularity.twist_scale(self.robot, joints,
+                                                               inverse @ wanted * dt)
+            wanted = wanted * self.singular_scale
         over = self._load(inverse, wanted)
         if self._velocity.any():  # and where the arm will be by the time the ramp could stop
             over = max(over, self._load(self._inverse_ahead(inverse, joints), wanted))

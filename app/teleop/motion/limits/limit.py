@@ -9,8 +9,10 @@ changed the step leaves a `Note` on it; the step's status comes from its notes.
 
 Where the next limits go, without changing this interface (the session lists the limits of
 each rate step in order):
-- collision clearance (issue 18): a slow-down like `SingularitySlowDown`: a speed scale from the
-  minimum distance to obstacles at the answer, the step shortened by it (`ctx.toward`), a note.
+- collision clearance (issue 18): a speed scale from the minimum distance to obstacles, applied
+  like the singularity slow-down's to the stick before the command shaping (`motion.shaping`:
+  a step shortened after the ramp changes the target's speed at once, and a jerk-limited arm
+  falls behind it), with a status of its own.
 The jerk-limited output stage (issue 17, `motion.output`) sits after every limit, between the
 step's goal and the arm; the limits read it through `ctx.motion`: the branch guard judges the
 time the arm's trajectory really needs to reach an answer, the lag rule how far an answer leads

@@ -1,29 +1,25 @@
-"""The singularity slow-down (rate mode, MoveIt Servo's idea; the band is TeleopConfig's)."""
+"""The singularity slow-down (rate mode, MoveIt Servo's idea; the band is TeleopConfig's).
+
+It scales the stick's twist before rate mode's command shaping (`motion.shaping`) rather than a
+solved step after it: the ramp then follows the scale at rates the joints can follow, on the
+way in and, when the step turns away from the surface and the scale jumps back to 1, on the way
+out (a step cut after the ramp would change the target's speed at once, and a jerk-limited arm
+would fall behind it).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import numpy as np
 
-from app import ik
-from app.teleop.motion.limits.limit import Limit, Note, Step, StepContext
-
-
-@dataclass(frozen=True)
-class SpeedScaled(Note):
-    """The step was shortened to `scale` of itself near a singularity."""
-
-    scale: float = 1.0
-
-    def message(self, answer: ik.IKResult) -> str:
-        return (f"near a singularity (smallest singular value {answer.min_singular_value:.3f}): "
-                f"speed scaled to {100 * self.scale:.0f} %")
+from app.robot import Robot
+from app.teleop.motion.outcome import Status
 
 
-class SingularitySlowDown(Limit):
+class SingularitySlowDown:
     """While a step would bring the Jacobian's smallest singular value further down, below
-    `slow` the step is scaled linearly down to `floor` of itself at `stop`, and held there, so
+    `slow` the twist is scaled linearly down to `floor` of itself at `stop`, and held there, so
     the arm creeps through the singular surface instead of lunging. A step away from the
-    singularity is never scaled, and neither is one whose shortened solve leaves the branch."""
+    singularity is never scaled."""
 
     def __init__(self, slow: float, stop: float, floor: float) -> None:
         """The band as `app.config` checked it: 0 <= stop < slow, 0 < floor <= 1."""
@@ -36,14 +32,17 @@ class SingularitySlowDown(Limit):
         band = (now - self.stop) / (self.slow - self.stop)
         return self.floor + (1.0 - self.floor) * min(max(band, 0.0), 1.0)
 
-    def apply(self, step: Step, ctx: StepContext) -> Step:
-        after = step.solved.min_singular_value
-        if after >= self.slow:  # the common case: no singular value of the joints needed
-            return step
-        scale = self.scale(ctx.robot.singularity(ctx.joints).min_singular_value, after)
-        if scale >= 1.0:
-            return step
-        target, answer = ctx.toward(replace(step, priority="pose"), scale)
-        if answer is None:
-            return step
-        return step.noted(SpeedScaled("singularity", scale=scale), target=target, answer=answer)
+    def twist_scale(self, robot: Robot, joints: np.ndarray, joint_step: np.ndarray) -> float:
+        """The scale of a twist that moves `joints` by `joint_step` in one step (its first-order
+        joint motion): no singular value computed outside the band's reach."""
+        now = robot.singularity(joints).min_singular_value
+        if now >= self.slow:
+            return 1.0
+        after = np.clip(joints + joint_step, robot.lower, robot.upper)
+        return self.scale(now, robot.singularity(after).min_singular_value)
+
+
+def scaled(min_singular_value: float, scale: float) -> Status:
+    """The status of a step slowed to `scale` near a singularity."""
+    return Status("singularity", f"near a singularity (smallest singular value "
+                                 f"{min_singular_value:.3f}): speed scaled to {100 * scale:.0f} %")
