@@ -70,24 +70,39 @@ def test_absolute_mode_reaches_every_point_of_the_square(robot):
 
 def test_rate_mode_follows_the_position_when_the_turn_is_out_of_reach(robot):
     """Stick right and roll held: past the reachable rolls the target keeps moving along x, its
-    orientation stops at the arm's, and the arm stays on it at its joint speed limits."""
+    orientation stops at the arm's, and the arm stays on it at its joint speed limits.
+
+    Where the roll runs out the wrist brakes into its limit (it no longer stops dead there) and
+    the other joints take over the turn at their acceleration limits: the arm falls behind the
+    target for a moment (under 3 cm) and closes the gap again; everywhere else it stays within
+    the tight tolerance."""
     d = Driver(robot)
-    states = [d.send(axes=(0.6, 0, 0, 0), buttons=(4, 14)) for _ in range(360)]
+    states, goals = [], []  # goals: the IK answers the arm is driven to
+    for _ in range(360):
+        states.append(d.send(axes=(0.6, 0, 0, 0), buttons=(4, 14)))
+        goals.append(d.session.goal.copy())
     statuses = [s.status for s in states]
     assert "unreachable" not in statuses
     assert statuses.count("orientation_limited") >= 30
     limit = robot.max_velocity * DT + 1e-9
     assert np.all(np.abs(np.diff([s.joints for s in states], axis=0)) <= limit)
     start = states[0].target.position
-    for s in states:
+    hand_over = statuses.index("orientation_limited") - 10  # the wrist braking into its limit
+    for i, s in enumerate(states):
         assert np.allclose(s.pose, oracle_fk(robot, s.joints))
         assert np.allclose(s.target.position[1:], start[1:], atol=1e-9)  # along x only
-        assert s.position_error < 0.002 and s.orientation_error < 0.003, s.status
+        if i < hand_over:
+            assert s.position_error < 0.002 and s.orientation_error < 0.003, s.status
+        else:
+            assert s.position_error < 0.03 and s.orientation_error < 0.025, s.status
+    late = [s.position_error for s in states[-30:]]
+    assert np.all(np.diff(late) < 0) and late[-1] < 0.005  # the gap closes
     dx = np.diff([s.target.position[0] for s in states])
-    free = np.median([d for d, s in zip(dx, states[1:], strict=True) if s.status == "moving"])
+    free = np.median([d for d, s in zip(dx, states[1:], strict=True)
+                      if s.status in ("moving", "joint_speed_limit")])
     held = [d for d, s in zip(dx, states[1:], strict=True) if s.status == "orientation_limited"]
     assert free > 0 and np.median(held) >= 0.5 * free  # the position still follows the stick
-    for s in states:
-        if s.status == "orientation_limited":  # the orientation asked is the arm's own
-            assert oracle_errors(robot, s.joints, s.target.position,
+    for s, goal in zip(states, goals, strict=True):
+        if s.status == "orientation_limited":  # the orientation asked is the arm's goal's own
+            assert oracle_errors(robot, goal, s.target.position,
                                  s.target.rotation)[1] <= TOLERANCE[1]
