@@ -375,7 +375,7 @@ class OutputStage:
         trajectory = Trajectory(self.dof)
         try:
             result = self._otg.calculate(inp, trajectory)
-        except RuckigError:
+        except (RuckigError, ValueError):  # ValueError: a result code the binding does not name
             return None
         return trajectory if result in (Result.Working, Result.Finished) else None
 

@@ -141,14 +141,16 @@ class CommandShaper:
         rates = (np.min(room[loaded] / share[loaded]), np.min(self._j[loaded] / share[loaded])) \
             if loaded.any() else (1.0, 1.0)
         size = np.maximum(np.abs(change), _FLOOR)
-        inp.max_acceleration = (rates[0] * size).tolist()
+        # never below the acceleration the twist already has (Ruckig refuses a start beyond its
+        # limits; an axis whose change is small may still be turning from an earlier one)
+        inp.max_acceleration = np.maximum(rates[0] * size, np.abs(self._acceleration)).tolist()
         inp.max_jerk = (rates[1] * size).tolist()
         inp.current_velocity = self._velocity.tolist()
         inp.current_acceleration = self._acceleration.tolist()
         inp.target_velocity = wanted.tolist()
         try:
             result = self._otg.calculate(inp, self._trajectory)
-        except RuckigError:
+        except (RuckigError, ValueError):  # ValueError: a result code the binding does not name
             result = Result.Error
         if result in (Result.Working, Result.Finished) and self._trajectory.duration <= dt:
             self._velocity, self._acceleration = wanted, np.zeros(6)
