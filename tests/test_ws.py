@@ -213,7 +213,11 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
         _check_pose_is_fk(robot, s)
         assert np.hypot(*s["target"]["position"][:2]) <= radius + 1e-9
         if s["status"] in ("unreachable", "workspace_limit", "moving"):
-            assert s["position_error"] < 0.005, (s["status"], s["message"], s["mode"])  # arm at target
+            # The arm at its target, or braking to it: a step refused while the arm moves is a
+            # controlled stop (it no longer stops dead), its target the pose where the stop ends.
+            rest = oracle_fk(robot, s["stop_joints"])[:3, 3]
+            braking = np.linalg.norm(rest - s["target"]["position"]) < 1e-3
+            assert s["position_error"] < 0.005 or braking, (s["status"], s["message"], s["mode"])
     operator.command("speed", value="normal")
 
 

@@ -199,7 +199,7 @@ class TeleopSession:
         T = self.robot.fk(joints)
         pos_err, ori_err = self.target.errors(T)
         status, message = s.status() or (self._status.name, self._status.message)
-        if self.output.stopping and status not in ("estop", "stale"):
+        if self.output.stopping and self._held and status not in ("estop", "stale"):
             status, message = "stopping", STOPPING
         singularity = self.robot.singularity(joints)
         return TeleopState(
@@ -269,14 +269,20 @@ class TeleopSession:
         if not self._held:
             self._held = True
             self._memory = StatusMemory()
-            self._shaper.reset()
-            self._goal_speed = None
-            self.goal = self.output.rest_joints()
-            T = self.robot.fk(self.goal)
-            pos_err, ori_err = self.target.errors(T)
-            if pos_err > self.config.tolerance_position \
-                    or ori_err > self.config.tolerance_orientation:
-                self.target = Target.of_pose(T)
+            self._rest_goal()
+
+    def _rest_goal(self) -> None:
+        """The goal becomes the joints where a controlled stop now brings the arm to rest, the
+        target their pose unless that is on the target (then the operator's target stays
+        exact), and the stick ramps up again from rest."""
+        self._shaper.reset()
+        self._goal_speed = None
+        self.goal = self.output.rest_joints()
+        T = self.robot.fk(self.goal)
+        pos_err, ori_err = self.target.errors(T)
+        if pos_err > self.config.tolerance_position \
+                or ori_err > self.config.tolerance_orientation:
+            self.target = Target.of_pose(T)
 
     def _home_step(self, dt: float) -> None:
         outcome = self._home.step()
@@ -301,6 +307,16 @@ class TeleopSession:
             outcome = self._rate.step(cmd, ctx, self._memory)
         else:
             outcome = self._absolute.step(absolute_command(m, sample, pad1), ctx, self._memory)
+        if outcome.refused and not self.output.state.resting:
+            # The target is held while the arm moves: it stops as for a hold (a controlled stop
+            # along its path, the target its rest pose) rather than chasing the held goal and
+            # coming back to it. The steps after it brake on until the arm is near enough.
+            self._memory = self._memory.after(outcome.status, dt)
+            self._status = self._memory.shown()
+            if not self.output.stopping:
+                self._rest_goal()
+            self._stop_step(dt)
+            return
         velocity = self._goal_velocity(outcome.target, outcome.goal, dt) if rate else None
         speeding = None if velocity is None or self._goal_speed is None else \
             (velocity - self._goal_speed) / max(dt, 1e-3)

@@ -32,3 +32,4 @@ class Outcome:
     goal: np.ndarray  # the joints the arm steps towards (an IK answer, or where it already was)
     target: Target  # the pose shown as the operator's target
     status: Status  # the step's verdict (the motion layer's, before the arm's say)
+    refused: bool = False  # the step could not be taken: the target is held where it was

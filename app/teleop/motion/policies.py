@@ -99,7 +99,7 @@ class RatePolicy(TargetPolicy):
                 return Outcome(position.solved.joints, position.target, ORIENTATION_STOPPED)
         # Held: why the pose answer was refused, else why the position answer was, else neither.
         refusal = next((s.refusal for s in (pose, position) if s is not None), None)
-        return Outcome(ctx.goal, ctx.target, refusal or OUTSIDE)
+        return Outcome(ctx.goal, ctx.target, refusal or OUTSIDE, refused=True)
 
 
 class AbsolutePolicy(TargetPolicy):
@@ -126,7 +126,7 @@ class AbsolutePolicy(TargetPolicy):
                                            < result.orientation_error - BRANCH_GAIN):
                 result = wider
         if not result.position_reached:
-            return Outcome(ctx.goal, ctx.target, POINT_OUTSIDE)
+            return Outcome(ctx.goal, ctx.target, POINT_OUTSIDE, refused=True)
         if result.reached:
             return Outcome(result.joints, proposed.target,
                            replace(proposed, answer=result).status())
