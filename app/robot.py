@@ -47,8 +47,8 @@ class Singularity(NamedTuple):
 class Joint:
     """One DH row with its joint type, position limits and the drive's limits: speed (m/s or
     rad/s), acceleration (/s^2) and jerk (/s^3). max_acceleration and max_jerk are the most any
-    commanded step ever asks (an e-stop brakes at them); omitted, they follow from max_velocity
-    (ACCELERATION_PER_VELOCITY, JERK_PER_ACCELERATION). `radius` (m) is its link's capsule's."""
+    commanded step ever asks (an e-stop brakes just short of them); omitted, they follow from
+    max_velocity (ACCELERATION_PER_VELOCITY, JERK_PER_ACCELERATION). `radius` (m) is its link's capsule's."""
 
     name: str
     kind: str

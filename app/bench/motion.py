@@ -1,6 +1,8 @@
 """`python -m app bench motion`: the jerk-limited output stage's cost per control step, Ruckig's
-two ways of stepping a variable dt, the stopping figures checked by a simulated stop, and rate
-mode's tracking through the whole session (the stick pushed, held, let go).
+two ways of stepping a variable dt, the stopping figures checked by a simulated stop (the stage
+alone, and through the session: `motion_stops`), rate mode's tracking through the whole session
+(the stick pushed, held, let go), and the soak's check of every step against every joint's
+limits (`motion_soak`).
 
 Goals follow a stick-like path (a smooth wander with jumps) at irregular dt, as samples arrive.
 Figures are medians of per-step wall times on this machine (the load average is noted: another
@@ -19,6 +21,9 @@ import numpy as np
 from ruckig import InputParameter, OutputParameter, Ruckig, Trajectory
 
 from app.bench.common import table
+from app.bench.motion_soak import check_limits, soak
+from app.bench.motion_stops import STEP as STOP_STEP
+from app.bench.motion_stops import session_stops
 from app.robot import Robot
 from app.teleop.mapping import PadMapping, Sample
 from app.teleop.motion.output import OutputStage, stopping_figures
@@ -29,6 +34,7 @@ STEP_DT = (0.008, 0.03)  # s: the spread of sample intervals (a 60 Hz pad, jitte
 PAD_RATE = 60.0  # Hz: the tracking runs' samples
 PUSH, COAST = 2.5, 1.5  # s: the stick held deflected, then released (the deadman still held)
 UP_TO_SPEED = 1.5  # s into the push: the ramp (the slowest joint's, 1.25 s) is over
+SOAK_SECONDS = 60.0  # s of the session's clock
 STICKS = {"-x": (-1.0, 0.0, 0.0, 0.0), "diagonal": (-0.6, 0.5, 0.6, 0.0)}
 
 
@@ -193,13 +199,23 @@ def run_motion_bench(args: argparse.Namespace, robot: Robot) -> int:
     goals, dts = goal_path(robot, n)
     cost, stepping = stage_cost(robot, goals, dts), stepping_cost(robot, goals, dts)
     stops = simulated_stops(robot)
+    through_session = session_stops(robot)
     tracks = [{"stick": name, **tracking(robot, speed, axes)} for name, axes in STICKS.items()
               for speed in ("normal", "fast")]
+    seconds = 10.0 if args.quick else SOAK_SECONDS
+    limits = check_limits(robot, soak(robot, seconds, seed=1))
     figures = {"steps": n, "stage": cost, "ruckig": stepping, "stops": stops,
-               "tracking": tracks, "load_1min": os.getloadavg()[0]}
-    rows = [[s["joint"], *(f"{s[k][f]:.3f}" for k in ("controlled_stop", "estop")
-                           for f in ("time", "measured_time", "distance", "measured_distance"))]
-            for s in stops]
+               "session_stops": through_session, "tracking": tracks,
+               "soak": {"seconds": seconds, **limits.as_dict()},
+               "load_1min": os.getloadavg()[0]}
+    rows, session_rows = ([[s["joint"], *(f"{s[k][f]:.3f}" for k in ("controlled_stop", "estop")
+                                          for f in ("time", "measured_time", "distance",
+                                                    "measured_distance"))]
+                           for s in table_of] for table_of in (stops, through_session))
+    shares = "; ".join(f"{how}: " + ", ".join(f"{name} {100 * share:.2f} %"
+                                             for name, share in limits_of.items())
+                       for how, limits_of in (("from velocities", limits.from_velocities),
+                                              ("from joints", limits.from_joints)))
     header = ["joint", *(f"{k} {f}" for k in ("controlled", "e-stop")
                          for f in ("time s", "measured s", "distance", "measured"))]
     report = "\n".join([
@@ -210,6 +226,13 @@ def run_motion_bench(args: argparse.Namespace, robot: Robot) -> int:
         f" us, update with delta_time {stepping['update_delta_time']['median_us']:.1f} us "
         "(median)", "", "Stops from full speed (distance in m or rad), reported vs simulated through "
         "the stage at 5 ms steps:", "", table(header, rows), "",
+        f"The same stops through the session (each joint alone homing at full speed, then the "
+        f"deadman let go or the e-stop pressed; samples every {1000 * STOP_STEP:.1f} ms):", "",
+        table(header, session_rows), "",
+        f"Soak: {seconds:g} s of random stick paths at 60 Hz through the session (deadman "
+        "releases, e-stops, mode and speed changes, changes of hands), "
+        f"{limits.steps} steps; share within every joint's limits, {shares}; position-limit "
+        f"overshoots: {limits.overshoots}", "",
         f"Rate mode through the session (stick held {PUSH} s then let go, {PAD_RATE:g} Hz): "
         f"errors once up to speed (from {UP_TO_SPEED} s), median / max in mm; the tool past "
         "the target's final position after the release; per step, the session's median wall "

@@ -10,12 +10,12 @@ speed is small (samples arrive irregularly, so no fixed cycle: `calculate` + `at
 than `update` with a per-step delta_time, `python -m app bench motion` measures both).
 
 Operating limits: motion and the controlled stop use OPERATING_FRACTION of each joint's
-max_acceleration and max_jerk (and its full max_velocity); the e-stop uses the full maximum, so an
-e-stop really stops sooner, and no step ever asks more than the model's maximum.
+max_acceleration and max_jerk (and its full max_velocity); the e-stop uses ESTOP_FRACTION of the
+maximum, so an e-stop really stops sooner, and no step ever asks more than the model's maximum.
 
 Stops: a controlled stop (IEC 60204-1 category 2) brings every joint to rest at the same moment
 (phase-synchronised: along the path) at the operating limits, then holds; an e-stop brakes each
-joint on its own at the maximum. Position limits (Ruckig's community edition does not enforce
+joint on its own at (nearly) the maximum. Position limits (Ruckig's community edition does not enforce
 them): each joint's velocity is capped so that a jerk-limited stop from it ends before its limit,
 and a tracking step is only taken when the controlled stop from where it ends stays inside every
 limit; otherwise the stage brakes along that stop instead. Starting at rest inside the limits,
@@ -46,6 +46,10 @@ from app.robot import Robot
 # gain times the distance to it (a lag decays as about exp(-gain t)).
 TRACKING_GAIN = 3.0
 OPERATING_FRACTION = 0.5  # of max_acceleration and max_jerk: the rest is the e-stop's reserve
+# of max_acceleration and max_jerk: an e-stop's braking, short of the maximum by what a drive's
+# following adds to its command where the jerk switches (the simulated servo: under 1 %), so the
+# arm's own motion never exceeds the maximum either
+ESTOP_FRACTION = 0.98
 LIMIT_MARGIN = 1e-6  # m or rad: stops aim this far inside a position limit (rounding)
 _AT_REST = 1e-9  # /s: a speed below this is rest
 
@@ -115,11 +119,11 @@ class StoppingFigures:
 
 def stopping_figures(robot: Robot, fraction: float = OPERATING_FRACTION) -> tuple[StoppingFigures,
                                                                                     ...]:
-    """Per joint, the controlled stop (operating limits) and the e-stop (the maximum) from full
-    speed, the joint moving alone."""
+    """Per joint, the controlled stop (operating limits) and the e-stop (ESTOP_FRACTION of the
+    maximum) from full speed, the joint moving alone."""
     v, a, j = robot.max_velocity, robot.max_acceleration, robot.max_jerk
     c_time, c_dist = braking(v, fraction * a, fraction * j)
-    e_time, e_dist = braking(v, a, j)
+    e_time, e_dist = braking(v, ESTOP_FRACTION * a, ESTOP_FRACTION * j)
     return tuple(StoppingFigures(joint.name, float(ct), float(cd), float(et), float(ed))
                  for joint, ct, cd, et, ed in zip(robot.joints, c_time, c_dist, e_time, e_dist,
                                                   strict=True))
@@ -342,22 +346,24 @@ class OutputStage:
 
     def _stop_input(self, emergency: bool) -> InputParameter:
         """A stop's input: every joint to zero velocity, at the operating limits or (an
-        e-stop) at the maximum."""
+        e-stop) at ESTOP_FRACTION of the maximum."""
         inp = InputParameter(self.dof)
         inp.control_interface = ControlInterface.Velocity
         inp.target_velocity = [0.0] * self.dof
         inp.max_velocity = self._v.tolist()
-        limits = (self.robot.max_acceleration, self.robot.max_jerk) if emergency else \
+        limits = (ESTOP_FRACTION * self.robot.max_acceleration,
+                  ESTOP_FRACTION * self.robot.max_jerk) if emergency else \
             (self._a, self._j)
         inp.max_acceleration, inp.max_jerk = limits[0].tolist(), limits[1].tolist()
         return inp
 
     def _stop_from(self, state: JointState, emergency: bool) -> Trajectory:
         """The stop from `state`: every joint at rest together at the operating limits, or each
-        on its own at the maximum (`emergency`). Where Ruckig finds no synchronised stop, or the
-        synchronised one (slower for every joint but the slowest) would carry a joint past a
-        limit, each joint stops on its own at the operating limits (the stop the velocity caps
-        are sized for: still a valid stop, just not along the path)."""
+        on its own at ESTOP_FRACTION of the maximum (`emergency`). Where Ruckig finds no
+        synchronised stop, or the synchronised one (slower for every joint but the slowest)
+        would carry a joint past a limit, each joint stops on its own at the operating limits
+        (the stop the velocity caps are sized for: still a valid stop, just not along the
+        path)."""
         inp = self._stop_inputs[emergency]
         self._current(inp, state)
         syncs = (Synchronization.No,) if emergency else (Synchronization.Phase,
