@@ -300,39 +300,47 @@ class OutputStage:
         else:  # a moving goal: its velocity, and closing the distance to it
             inp = self._follow_input
             velocity = self._capped(goal, goal_velocity, up, down)
-            behind = goal - self._state.position - velocity * dt
-            wanted = velocity + TRACKING_GAIN * behind
-            aim = np.minimum(np.maximum(wanted, -down), up)
-            inp.target_velocity = aim.tolist()
-            inp.target_acceleration = self._speeding(aim, goal_acceleration, up, down, dt).tolist()
+            speeding = [0.0] * self.dof if goal_acceleration is None else \
+                np.asarray(goal_acceleration, dtype=float).tolist()
+            inp.target_velocity, inp.target_acceleration = self._follow_targets(
+                (goal - self._state.position - velocity * dt).tolist(), velocity.tolist(),
+                speeding, up.tolist(), down.tolist(), dt)
         self._current(inp, self._state)
         return inp
 
-    def _speeding(self, aim: np.ndarray, goal_acceleration: np.ndarray | None, up: np.ndarray,
-                  down: np.ndarray, dt: float) -> np.ndarray:
-        """The acceleration to arrive with at `aim`: the goal's, within the operating limit and
-        small enough that keeping it for the rest of the step (a trajectory shorter than dt ends
-        at it) and then bringing it to zero at the jerk limit (gaining a^2 / 2j of speed) stays
-        within the caps: a^2 / 2j + a dt <= the room to the cap. Arriving
-        faster would carry the joint past max_velocity: the velocity interface bounds
-        acceleration and jerk only."""
-        if goal_acceleration is None:
-            return np.zeros(self.dof)
-        acc = np.minimum(np.maximum(np.asarray(goal_acceleration, dtype=float), -self._a), self._a)
-        jdt = self._j * dt
-        rise = np.sqrt(jdt * jdt + 2 * self._j * np.maximum(up - aim, 0.0)) - jdt
-        fall = np.sqrt(jdt * jdt + 2 * self._j * np.maximum(aim + down, 0.0)) - jdt
-        acc = np.minimum(np.maximum(acc, -fall), rise)
-        # Turning the acceleration straight from a0 to `acc` at the jerk limit changes the speed
-        # by turn (acc^2 - a0^2) / 2j; where the speed must change by less, Ruckig would first
-        # turn it the other way (the joint moving away from the goal): arrive instead at the
-        # acceleration that turn reaches just as the speed reaches `aim`.
-        a0, change = self._state.acceleration, aim - self._state.velocity
-        turn = np.sign(acc - a0)
-        short = turn * change < (acc * acc - a0 * a0) / (2 * self._j)
-        reached = np.sign(acc) * np.sqrt(np.maximum(a0 * a0 + 2 * self._j * turn * change, 0.0))
-        reached = np.minimum(np.maximum(reached, np.minimum(a0, acc)), np.maximum(a0, acc))
-        return np.where(short, reached, acc)
+    def _follow_targets(self, behind: list[float], velocity: list[float], speeding: list[float],
+                        up: list[float], down: list[float], dt: float
+                        ) -> tuple[list[float], list[float]]:
+        """Per joint, the velocity to aim at (the goal's, plus TRACKING_GAIN times the distance
+        it will still be `behind` after the step, within the caps) and the acceleration to
+        arrive with: the goal's `speeding`, within the operating limit and small enough that
+        keeping it for the rest of the step (a trajectory shorter than dt ends at it) and then
+        bringing it to zero at the jerk limit (gaining a^2 / 2j of speed) stays within the caps,
+        a^2 / 2j + a dt <= the room to the cap: the velocity interface bounds acceleration and
+        jerk only, and arriving faster would carry the joint past max_velocity. Where turning
+        the acceleration straight from a0 to that one at the jerk limit (a change of speed of
+        turn (acc^2 - a0^2) / 2j) would overshoot the speed asked, Ruckig would first turn it
+        the other way (the joint moving away from the goal): it arrives instead at the
+        acceleration that turn reaches just as the speed reaches the aim. (In Python floats:
+        this runs every step, and numpy's per-call cost on six numbers is more than the sums.)"""
+        aims, accelerations = [], []
+        for gap, v, acc, high, low, a, j, v0, a0 in zip(
+                behind, velocity, speeding, up, down, *self._limits,
+                self._state.velocity.tolist(), self._state.acceleration.tolist(), strict=True):
+            aim = min(max(v + TRACKING_GAIN * gap, -low), high)
+            jdt = j * dt
+            rise = math.sqrt(jdt * jdt + 2 * j * max(high - aim, 0.0)) - jdt
+            fall = math.sqrt(jdt * jdt + 2 * j * max(aim + low, 0.0)) - jdt
+            acc = min(max(acc, -a, -fall), a, rise)
+            turn = (acc > a0) - (acc < a0)
+            change = aim - v0
+            if turn * change < (acc * acc - a0 * a0) / (2 * j):
+                reached = math.copysign(math.sqrt(max(a0 * a0 + 2 * j * turn * change, 0.0)),
+                                        acc)
+                acc = min(max(reached, min(a0, acc)), max(a0, acc))
+            aims.append(aim)
+            accelerations.append(acc)
+        return aims, accelerations
 
     def _capped(self, goal: np.ndarray, goal_velocity: np.ndarray, up: np.ndarray,
                 down: np.ndarray) -> np.ndarray:
@@ -371,7 +379,7 @@ class OutputStage:
         for sync in syncs:
             inp.synchronization = sync
             trajectory = self._calculate(inp)
-            if trajectory is not None and (sync is Synchronization.No
+            if trajectory is not None and (sync is Synchronization.No or self._far(state)
                                            or self._inside(trajectory, state)):
                 return trajectory
         raise RuntimeError(f"Ruckig found no stop from {state}")
