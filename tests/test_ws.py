@@ -48,16 +48,18 @@ def test_deadman_and_stick_move_the_arm_then_release_stops(server, robot, operat
     # The target moved along +x, and the arm followed it.
     assert states[-1]["target"]["position"][0] > states[0]["target"]["position"][0] + 0.05
     assert states[-1]["position_error"] < 0.005
-    released = operator.drive(15, axes=(0.9, 0, 0, 0), buttons=())
-    assert {s["status"] for s in released} == {"deadman_released"}
-    assert np.allclose(released[-1]["joints"], released[0]["joints"])
+    # Released: a controlled stop ("stopping" while it brakes) to the rest pose it began with.
+    released = operator.drive(90, axes=(0.9, 0, 0, 0), buttons=())
+    assert {s["status"] for s in released} <= {"stopping", "deadman_released"}
+    assert released[-1]["status"] == "deadman_released"
+    assert np.allclose(released[-1]["joints"], released[0]["stop_joints"], atol=1e-6)
     assert np.allclose(released[0]["joints"], moved, atol=0.05)
 
 
 def test_released_stick_stops_the_target(operator):
     operator.drive(10, axes=(0, -0.8, 0, 0))
-    a = operator.drive(10)
-    assert np.allclose(a[-1]["target"]["position"], a[0]["target"]["position"], atol=1e-9)
+    a = operator.drive(120)  # the shaped command ramps down (at most the ramp's 1.5 s), then stops
+    assert np.allclose(a[-1]["target"]["position"], a[-10]["target"]["position"], atol=1e-9)
     assert a[-1]["status"] == "holding"
 
 
@@ -66,10 +68,11 @@ def test_watchdog_reports_stale_on_its_own(operator):
     operator.drive(5, axes=(0.3, 0, 0, 0))
     stale = operator.recv_until(lambda m: m["type"] == "state" and m["status"] == "stale",
                                 timeout=5.0)
-    held = np.array(stale["joints"])
-    # Resuming needs the deadman pressed afresh, then motion continues from where it held.
+    rest = np.array(stale["stop_joints"])
+    # Resuming needs the deadman pressed afresh; the arm brakes on to where the stop ends.
     s = operator.sample((0.3, 0, 0, 0), (DEADMAN,))
-    assert s["status"] == "deadman_released" and np.allclose(s["joints"], held)
+    assert s["status"] in ("stopping", "deadman_released") and s["needs_rearm"]
+    assert np.allclose(s["stop_joints"], rest)
     operator.sample()
     assert operator.drive(10, axes=(0.3, 0, 0, 0))[-1]["status"] in ("moving", "joint_speed_limit")
 
@@ -142,9 +145,10 @@ def test_dropped_socket_holds_the_arm(server):
     pad.close()
     s = watcher.recv_until(lambda m: m["type"] == "state" and m["status"] == "no_operator")
     assert s["operator"] is None
-    held = np.array(s["joints"])
+    # a controlled stop, braking on the control loop's ticks to the rest pose it began with
+    rest = np.array(s["stop_joints"])
     time.sleep(0.4)
-    assert np.allclose(server.state()["joints"], held)
+    assert np.allclose(server.state()["joints"], rest, atol=1e-5)
     watcher.close()
 
 
@@ -202,7 +206,7 @@ def test_absolute_mode_never_freezes_on_a_reachable_point(server, robot, operato
 def test_workspace_boundary_holds_the_target(robot, operator, server):
     operator.command("speed", value="fast")
     operator.sample()  # a speed change needs a fresh deadman press
-    states = operator.drive(150, axes=(1, 0, 0, 0))
+    states = operator.drive(300, axes=(1, 0, 0, 0))  # the shaped stick ramps up first
     statuses = {s["status"] for s in states}
     assert statuses & {"workspace_limit", "unreachable"}
     radius = Workspace.of(robot).radius  # what the station computes from the same arm
@@ -210,13 +214,18 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
         _check_pose_is_fk(robot, s)
         assert np.hypot(*s["target"]["position"][:2]) <= radius + 1e-9
         if s["status"] in ("unreachable", "workspace_limit", "moving"):
-            assert s["position_error"] < 0.005, (s["status"], s["message"], s["mode"])  # arm at target
+            # The arm at its target, or braking to it: a step refused while the arm moves is a
+            # controlled stop (it no longer stops dead), its target the pose where the stop ends.
+            rest = oracle_fk(robot, s["stop_joints"])[:3, 3]
+            braking = np.linalg.norm(rest - s["target"]["position"]) < 1e-3
+            assert s["position_error"] < 0.005 or braking, (s["status"], s["message"], s["mode"])
 
 
 def test_home_command_returns_home_smoothly(robot, operator):
     operator.drive(20, axes=(0.6, 0.6, 0, 0))
     operator.command("home")
-    asked = operator.recv_until(lambda m: m["type"] == "state")
+    # a controlled stop first ("stopping"), then the request to press afresh
+    asked = operator.recv_until(lambda m: m["type"] == "state" and m["status"] != "stopping")
     assert asked["status"] == "deadman_released" and "home" in asked["message"]
     operator.sample()  # homing needs a fresh deadman press
     states = operator.drive(60)
@@ -246,9 +255,10 @@ def test_speed_buttons_and_two_pad_layout(operator):
 
 def test_viser_scene_matches_the_last_state(local_server, robot):
     operator = operator_pad(local_server)
-    last = operator.drive(10, axes=(0, 0.4, 0, 0))[-1]
+    operator.drive(10, axes=(0, 0.4, 0, 0))
     operator.close()
-    time.sleep(0.05)
+    time.sleep(1.0)  # the controlled stop its leaving began has ended: the scene is still
+    last = local_server.state()
     scene = local_server.station.scene
     assert np.allclose(scene.ee_frame.position, last["pose"]["position"], atol=1e-6)
     assert np.allclose(scene.target_frame.position, last["target"]["position"], atol=1e-6)

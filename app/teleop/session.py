@@ -3,18 +3,24 @@
 Layers, each knowing nothing of the ones above it:
 - `safety.Safety` decides whether the arm may move this step (e-stop, deadman, watchdog, control);
 - `mapping` turns the newest pad sample into a command (velocities, or an absolute pose);
+  `motion.shaping` ramps rate mode's velocities so the joints can follow them (slowed near
+  singularities and where the joints' speeds would not allow them, before the ramp);
 - `motion`: the mode's policy (rate, absolute, home) turns the command into an outcome (the goal
   joints, the target, the status) under the motion limits (workspace clamp, branch guard and lag
-  rule, singularity and joint speed slow-downs), with one IK deadline per step;
+  rule, joint speed slow-down), with one IK deadline per step;
+- `motion.output`: the jerk-limited output stage between the goal and the arm: the commanded
+  joint state within every joint's velocity, acceleration and jerk limits;
 - here: the wiring (safety's verdict -> the mode's policy, with the limits it applies -> the
-  arm), one bounded step of the arm (`arm.Arm`) per control step, and the status the motion
-  layer keeps between steps;
+  output stage -> the arm), one commanded state of the arm (`arm.Arm`) per control step, and
+  the status the motion layer keeps between steps;
+- a step the safety rules do not allow drops the goal: the arm makes a controlled stop
+  (IEC 60204-1 category 2; an e-stop latch: at the maximum deceleration), which goes on at the
+  control loop's ticks when no samples come, and the target becomes its pose at rest (so a new
+  mode or a fresh deadman press starts from there). An arm that cannot follow latches.
 - with a cell (`clearance`), the rate steps' limits include the avoidance (`ClearanceLimit`),
-  absolute mode and homing take a goal only when the straight joint path to it is clear
-  (`ClearPath`: else the target is held at the last clear pose), and the arm is stepped along
-  that straight joint path, which is what the swept checks proved clear;
-- a step the safety rules do not allow drops the goal: the arm holds where it is, and the target
-  becomes its actual pose (so a new mode or a fresh deadman press starts from there).
+  and absolute mode and homing take a goal only when the straight joint path to it is clear
+  (`ClearPath`: else the target is held at the last clear pose). The output stage then tracks
+  that goal: the arm's path departs from the checked straight line by its tracking lag only.
 Not thread-safe, by design: the control loop (`teleop.control`) is the one thread that calls it.
 Nothing here knows HTTP or websockets; callers pass parsed samples and a monotonic `now`.
 """
@@ -26,24 +32,27 @@ from collections import deque
 import numpy as np
 
 from app.cell import CellClearance
-from app.pose import Target
+from app.pose import Target, rotation_log
 from app.robot import Robot
 from app.teleop.arm import Arm, SimulatedArm
 from app.teleop.faults import Seams
 from app.teleop.mapping import Sample, absolute_command, rate_command
 from app.teleop.motion.hysteresis import StatusMemory, at_speed_limits
 from app.teleop.motion.limits import (
+    SLOWED,
     BranchGuard,
     ClearanceLimit,
     ClearPath,
     JointSpeedSlowDown,
     LagRule,
-    SingularitySlowDown,
     StepContext,
 )
 from app.teleop.motion.limits.clearance import describe
-from app.teleop.motion.outcome import HOLDING, Outcome, Status
+from app.teleop.motion.limits.singularity import SingularitySlowDown, scaled
+from app.teleop.motion.outcome import HOLDING, MOVING, Outcome, Status
+from app.teleop.motion.output import OutputStage
 from app.teleop.motion.policies import AbsolutePolicy, HomePolicy, RatePolicy
+from app.teleop.motion.shaping import CommandShaper
 from app.teleop.motion.solver import StepSolver
 from app.teleop.persistence import SavedState
 from app.teleop.records import Clearance, TeleopConfig, TeleopState
@@ -62,6 +71,11 @@ from app.teleop.workspace import Workspace
 ACTIONS = ("home", "estop", "reset", "mode", "speed", "release", "take")
 AT_HOME = Status("holding", "at home")
 LATE = Status("holding", "held: a latch or hold came during this step")
+STOPPING = "controlled stop: braking along the path to rest"
+SETTLED = 1e-4  # m/s or rad/s: an arm slower than this on every joint has settled
+# statuses a slow-down of the shaped stick outranks (motion.limits.limit.PRECEDENCE)
+SHAPED = ("moving", "joint_speed_limit", "workspace_limit")
+SPEED_LIMITED = 0.999  # of max_velocity: a commanded joint this fast is at its speed limit
 
 
 class Late(Exception):
@@ -81,17 +95,21 @@ class TeleopSession:
         self.workspace = Workspace.of(robot)
         # The motion limits, in the order they judge a rate step (see motion.limits.limit).
         guard, lag, joint_speed = BranchGuard(c.max_branch_jump), LagRule(), JointSpeedSlowDown()
-        singularity = SingularitySlowDown(c.singularity_slow, c.singularity_stop,
-                                          c.singularity_floor)
         self.clearance = clearance
         avoid: tuple[ClearanceLimit, ...] = () if clearance is None else (
             ClearanceLimit(clearance, c.slow_distance, c.stop_distance),)
         self._clear_path = None if clearance is None else ClearPath(clearance, c.stop_distance)
-        self._rate = RatePolicy(self.workspace, (guard, singularity, joint_speed, *avoid, lag),
+        self._rate = RatePolicy(self.workspace, (guard, joint_speed, *avoid, lag),
                                 (guard, joint_speed, *avoid, lag))
         self._absolute, self._home = AbsolutePolicy(self.workspace), HomePolicy(robot)
         saved = saved or SavedState(latched_start("no saved safety state"), robot.home)
         self.arm = arm or SimulatedArm(robot, np.array(saved.joints))
+        self.output = OutputStage(robot, self._inside(self.arm.measured()))
+        # rate mode's stick, slowed near singularities and ramped as the joints can follow
+        self._shaper = CommandShaper(robot, SingularitySlowDown(
+            c.singularity_slow, c.singularity_stop, c.singularity_floor))
+        self._goal_speed: np.ndarray | None = None  # the goal's joint velocities (rate mode)
+        self._now = 0.0  # the station's clock at the newest step (s)
         self.safety = Safety(c.mapping, SafetyConfig(c.stale_after, c.takeover_after, robot.home),
                              estop=estop or EstopLatch(saved.estop_reason), mode=saved.mode,
                              speed=saved.speed)
@@ -154,8 +172,14 @@ class TeleopSession:
             raise ValueError(f"unknown action {action!r}")
 
     def tick(self, now: float) -> bool:
-        """The watchdog (R4); True when the link has just gone stale."""
-        return self.safety.tick(now)
+        """The watchdog (R4), and a stop under way braking on when no samples come, until the
+        arm has settled where it stopped; True when the state changed (the link has just gone
+        stale, or the arm moved)."""
+        stale = self.safety.tick(now)
+        if (self._held or self.safety.latched) and not self._settled():
+            self._stop_step(self._dt(now))
+            return True
+        return stale
 
     def hold(self) -> None:
         """R8 after a fault (R12): the motion layer drops its goal; the latch does the rest."""
@@ -184,9 +208,12 @@ class TeleopSession:
         generation = s.estop.generation  # read first: the state is at least this new
         with self.seams.part("the arm backend"):
             joints = self.arm.measured()
+            velocities = self.arm.velocities()
         T = self.robot.fk(joints)
         pos_err, ori_err = self.target.errors(T)
         status, message = s.status() or (self._status.name, self._status.message)
+        if self.output.stopping and self._held and status not in ("estop", "stale"):
+            status, message = "stopping", STOPPING
         singularity = self.robot.singularity(joints)
         return TeleopState(
             seq=s.seq, joints=joints, target=self.target, pose=T,
@@ -198,6 +225,7 @@ class TeleopSession:
             operator=s.operator, sample_rate=round(self._sample_rate(), 1),
             client_time=self._client_time, manipulability=singularity.manipulability,
             min_singular_value=singularity.min_singular_value, generation=generation,
+            velocities=velocities, time=self._now, stop_joints=self.output.rest_joints(),
             clearance=self._closest(joints))
 
     def _closest(self, joints: np.ndarray) -> Clearance | None:
@@ -213,11 +241,17 @@ class TeleopSession:
         return SavedState(s.estop_reason, tuple(self.arm.measured().tolist()), s.mode, s.speed)
 
     # ----- the control step --------------------------------------------------------------------
-    def _step(self, sample: Sample | None, now: float) -> None:
+    def _dt(self, now: float) -> float:
+        """This step's length (the default after a change of hands, never over max_dt)."""
         c = self.config
         dt = c.default_dt if self._last_step_at is None else \
             min(max(now - self._last_step_at, 0.0), c.max_dt)
-        self._last_step_at = now
+        self._last_step_at, self._now = now, now
+        return dt
+
+    def _step(self, sample: Sample | None, now: float) -> None:
+        c = self.config
+        dt = self._dt(now)
         self._ticket = self.safety.estop.ticket()
         solver = StepSolver(self.robot, (c.tolerance_position, c.tolerance_orientation),
                             self._solve_budget(dt), max(self.safety.seq, 0), self.seams)
@@ -229,11 +263,14 @@ class TeleopSession:
     def _drive(self, sample: Sample | None, now: float, dt: float, solver: StepSolver) -> None:
         """Safety's verdict, then the mode's policy, then the arm."""
         verdict = self.safety.verdict()
-        if sample is None or not verdict.go:
+        if sample is None or not verdict.go or (self.output.emergency and self.output.stopping):
             self._hold()
             if not verdict.go:
                 self._status = Status(verdict.status, verdict.message)
+            self._stop_step(dt)
             return
+        if self.output.emergency:  # an e-stop that was reset: start again from where it rested
+            self.output.reset(self.output.state.position)
         self._held = False
         pad1 = self.safety.pad1(now)
         try:
@@ -244,20 +281,29 @@ class TeleopSession:
         except Late:
             self._hold()
             self._status = LATE
+            self._stop_step(dt)
 
     def _hold(self) -> None:
-        """R8: stop where the arm is: the goal becomes its joints, and the target its pose
-        unless the arm is already on the target (then the operator's target stays exact)."""
+        """R8: a controlled stop: the goal becomes the joints where it brings the arm to rest,
+        and the target their pose unless that is on the target (then the operator's target
+        stays exact)."""
         if not self._held:
             self._held = True
             self._memory = StatusMemory()
-            with self.seams.part("the arm backend"):
-                self.goal = self.arm.measured()
-            T = self.robot.fk(self.goal)
-            pos_err, ori_err = self.target.errors(T)
-            if pos_err > self.config.tolerance_position \
-                    or ori_err > self.config.tolerance_orientation:
-                self.target = Target.of_pose(T)
+            self._rest_goal()
+
+    def _rest_goal(self) -> None:
+        """The goal becomes the joints where a controlled stop now brings the arm to rest, the
+        target their pose unless that is on the target (then the operator's target stays
+        exact), and the stick ramps up again from rest."""
+        self._shaper.reset()
+        self._goal_speed = None
+        self.goal = self.output.rest_joints()
+        T = self.robot.fk(self.goal)
+        pos_err, ori_err = self.target.errors(T)
+        if pos_err > self.config.tolerance_position \
+                or ori_err > self.config.tolerance_orientation:
+            self.target = Target.of_pose(T)
 
     def _home_step(self, dt: float) -> None:
         with self.seams.part("the arm backend"):
@@ -265,10 +311,11 @@ class TeleopSession:
         outcome = self._cleared(self._home.step(), joints, self.goal, self.target)
         self._memory = StatusMemory()
         self.goal, self.target = outcome.goal, outcome.target
-        limited = self._arm_step(dt)
+        limited = self._arm_step(dt, None)
         with self.seams.part("the arm backend"):
             joints = self.arm.measured()
-        if limited or outcome.status.name == "collision" or not self.safety.homed(joints):
+        if limited or outcome.status.name == "collision" or not self.output.state.resting \
+                or not self.safety.homed(joints):
             self._status = outcome.status
         else:
             self._status = AT_HOME
@@ -277,17 +324,41 @@ class TeleopSession:
         s, m = self.safety, self.config.mapping
         with self.seams.part("the arm backend"):
             joints = self.arm.measured()
-        ctx = StepContext(self.robot, joints, self.target, self.goal, dt, solver)
-        if s.mode == "rate":
-            outcome = self._rate.step(rate_command(m, sample, pad1, s.speed), ctx, self._memory)
+        ctx = StepContext(self.robot, joints, self.target, self.goal, dt, solver, self.output)
+        rate = s.mode == "rate"
+        if rate:
+            cmd = self._shaper.step(rate_command(m, sample, pad1, s.speed), self.goal, dt)
+            outcome = self._rate.step(cmd, ctx, self._memory)
         else:
             outcome = self._cleared(self._absolute.step(absolute_command(m, sample, pad1), ctx,
                                                         self._memory), joints, ctx.goal, ctx.target)
+        if outcome.refused and not self.output.state.resting:
+            # The target is held while the arm moves: it stops as for a hold (a controlled stop
+            # along its path, the target its rest pose) rather than chasing the held goal and
+            # coming back to it. The steps after it brake on until the arm is near enough.
+            self._memory = self._memory.after(outcome.status, dt)
+            self._status = self._memory.shown()
+            if not self.output.stopping:
+                self._rest_goal()
+            self._stop_step(dt)
+            return
+        velocity = self._goal_velocity(outcome.target, outcome.goal, dt) if rate else None
+        speeding = None if velocity is None or self._goal_speed is None else \
+            (velocity - self._goal_speed) / max(dt, 1e-3)
+        self._goal_speed = velocity
         self.goal, self.target = outcome.goal, outcome.target
         self._memory = self._memory.after(outcome.status, dt)
         status = self._memory.shown()
-        if self._arm_step(dt):
-            status = at_speed_limits(status, s.mode == "rate")
+        if rate and status.name in SHAPED:  # the shaper's own slow-downs, by PRECEDENCE
+            if self._shaper.singular_scale < 1:
+                status = scaled(self.robot.singularity(self.goal).min_singular_value,
+                                self._shaper.singular_scale)
+            elif self._shaper.slowed and status == MOVING:  # it aimed below the stick
+                status = Status(SLOWED.status, SLOWED.text)
+        if self._arm_step(dt, velocity, speeding):
+            status = at_speed_limits(status, rate)
+        elif status == HOLDING and not self.output.state.resting:  # on its way to the goal
+            status = MOVING
         self._status = status
 
     def _cleared(self, outcome: Outcome, joints: np.ndarray, goal: np.ndarray, target: Target
@@ -302,24 +373,56 @@ class TeleopSession:
         return Outcome(goal, target, Status("collision", describe(
             pair, "target held at the last clear pose")))
 
-    def _arm_step(self, dt: float) -> bool:
-        """One bounded step of the arm towards the goal (True: speed-limited), unless a latch or
-        hold came since this step began (safety R10: raises Late)."""
+    def _goal_velocity(self, target: Target, goal: np.ndarray, dt: float) -> np.ndarray | None:
+        """Rate mode: the joint velocities of the target's motion this step (its twist through
+        the Jacobian at the goal), the output stage's feed-forward; None for a target that
+        stood still (the arm then comes to rest at the goal, and the stick ramps up again)."""
+        twist = np.concatenate([target.position - self.target.position,
+                                rotation_log(target.rotation @ self.target.rotation.T)]) / max(dt, 1e-3)
+        if not twist.any():
+            self._shaper.reset()
+            self._goal_speed = None
+            return None
+        return np.linalg.lstsq(self.robot.jacobian(goal), twist, rcond=1e-6)[0]
+
+    def _arm_step(self, dt: float, goal_velocity: np.ndarray | None,
+                  goal_acceleration: np.ndarray | None = None) -> bool:
+        """One jerk-limited step of the arm towards the goal (True: a joint at its speed limit),
+        unless a latch or hold came since this step began (safety R10: raises Late)."""
         with self.safety.estop.permit(self._ticket) as allowed:
             if not allowed:
                 raise Late
+            command = self.output.track(self.goal, goal_velocity, dt, goal_acceleration)
             with self.seams.part("the arm backend"):
-                if self.clearance is None:
-                    return self.arm.step(self.goal, dt)
-                return self._straight_step(dt)
+                self.arm.follow(command, dt)
+        self._check_following()
+        return bool(np.any(np.abs(command.velocity) >= SPEED_LIMITED * self.robot.max_velocity))
 
-    def _straight_step(self, dt: float) -> bool:
-        """With a cell: one step along the straight joint line to the goal, every joint slowed
-        alike to the slowest one's share (the line the swept checks cleared)."""
-        joints = self.arm.measured()
-        share = float(np.max(np.abs(self.goal - joints) / (self.robot.max_velocity * max(dt, 1e-3))))
-        self.arm.step(joints + (self.goal - joints) / max(share, 1.0), dt)
-        return share > 1.0 + 1e-9
+    def _stop_step(self, dt: float) -> None:
+        """One step of the stop under way (never refused: braking is always allowed): an e-stop
+        while latched, else a controlled stop."""
+        command = self.output.stop(dt, emergency=self.safety.latched)
+        with self.seams.part("the arm backend"):
+            self.arm.follow(command, dt)
+        self._check_following()
+
+    def _check_following(self) -> None:
+        """An arm that cannot follow its commands latches the e-stop, naming the joint."""
+        with self.seams.part("the arm backend"):
+            error = self.arm.following_error()
+        if error is not None:
+            self.safety.latch(error.message)
+
+    def _settled(self) -> bool:
+        """The stop is over and the arm's servo has caught up with it."""
+        if not self.output.state.resting:
+            return False
+        with self.seams.part("the arm backend"):
+            return bool(np.all(np.abs(self.arm.velocities()) < SETTLED))
+
+    def _inside(self, joints: np.ndarray) -> np.ndarray:
+        """Measured joints (encoder noise included) inside the limits, for the output stage."""
+        return np.minimum(np.maximum(joints, self.robot.lower), self.robot.upper)
 
     def _solve_budget(self, dt: float) -> float:
         """Half the step, within [min_solve_budget, solve_budget]: an unreachable target must

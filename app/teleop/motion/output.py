@@ -2,18 +2,20 @@
 is commanded each step, within every joint's velocity, acceleration and jerk limits.
 
 Built on Ruckig (the field's online trajectory generator): each step computes the time-optimal
-trajectory from the commanded state (position, velocity, acceleration) to the goal, arriving with
-the goal's velocity so a moving goal is tracked with a small lag, and commands its state `dt`
-later (samples arrive irregularly, so no fixed cycle: `calculate` + `at_time(dt)` is also cheaper
+trajectory from the commanded state (position, velocity, acceleration) and commands its state
+`dt` later: to a goal at rest, the move there; to a moving goal, the goal's velocity plus
+TRACKING_GAIN times the distance to it (Ruckig's velocity interface: aiming at the goal's
+position with its velocity would back away first when the goal is close), so the lag once up to
+speed is small (samples arrive irregularly, so no fixed cycle: `calculate` + `at_time(dt)` is also cheaper
 than `update` with a per-step delta_time, `python -m app bench motion` measures both).
 
 Operating limits: motion and the controlled stop use OPERATING_FRACTION of each joint's
-max_acceleration and max_jerk (and its full max_velocity); the e-stop uses the full maximum, so an
-e-stop really stops sooner, and no step ever asks more than the model's maximum.
+max_acceleration and max_jerk (and its full max_velocity); the e-stop uses ESTOP_FRACTION of the
+maximum, so an e-stop really stops sooner, and no step ever asks more than the model's maximum.
 
 Stops: a controlled stop (IEC 60204-1 category 2) brings every joint to rest at the same moment
 (phase-synchronised: along the path) at the operating limits, then holds; an e-stop brakes each
-joint on its own at the maximum. Position limits (Ruckig's community edition does not enforce
+joint on its own at (nearly) the maximum. Position limits (Ruckig's community edition does not enforce
 them): each joint's velocity is capped so that a jerk-limited stop from it ends before its limit,
 and a tracking step is only taken when the controlled stop from where it ends stays inside every
 limit; otherwise the stage brakes along that stop instead. Starting at rest inside the limits,
@@ -40,7 +42,14 @@ from ruckig import (
 
 from app.robot import Robot
 
+# 1/s: a moving goal is tracked through the velocity interface, at the goal's velocity plus this
+# gain times the distance to it (a lag decays as about exp(-gain t)).
+TRACKING_GAIN = 3.0
 OPERATING_FRACTION = 0.5  # of max_acceleration and max_jerk: the rest is the e-stop's reserve
+# of max_acceleration and max_jerk: an e-stop's braking, short of the maximum by what a drive's
+# following adds to its command where the jerk switches (the simulated servo: under 1 %), so the
+# arm's own motion never exceeds the maximum either
+ESTOP_FRACTION = 0.98
 LIMIT_MARGIN = 1e-6  # m or rad: stops aim this far inside a position limit (rounding)
 _AT_REST = 1e-9  # /s: a speed below this is rest
 
@@ -64,8 +73,8 @@ class JointState:
 
     @property
     def resting(self) -> bool:
-        return bool(np.all(np.abs(self.velocity) < _AT_REST)
-                    and np.all(np.abs(self.acceleration) < _AT_REST))
+        return bool((np.abs(self.velocity) < _AT_REST).all()
+                    and (np.abs(self.acceleration) < _AT_REST).all())
 
 
 def braking(velocity: np.ndarray, acceleration: np.ndarray, jerk: np.ndarray
@@ -110,11 +119,11 @@ class StoppingFigures:
 
 def stopping_figures(robot: Robot, fraction: float = OPERATING_FRACTION) -> tuple[StoppingFigures,
                                                                                     ...]:
-    """Per joint, the controlled stop (operating limits) and the e-stop (the maximum) from full
-    speed, the joint moving alone."""
+    """Per joint, the controlled stop (operating limits) and the e-stop (ESTOP_FRACTION of the
+    maximum) from full speed, the joint moving alone."""
     v, a, j = robot.max_velocity, robot.max_acceleration, robot.max_jerk
     c_time, c_dist = braking(v, fraction * a, fraction * j)
-    e_time, e_dist = braking(v, a, j)
+    e_time, e_dist = braking(v, ESTOP_FRACTION * a, ESTOP_FRACTION * j)
     return tuple(StoppingFigures(joint.name, float(ct), float(cd), float(et), float(ed))
                  for joint, ct, cd, et, ed in zip(robot.joints, c_time, c_dist, e_time, e_dist,
                                                   strict=True))
@@ -136,11 +145,22 @@ class OutputStage:
         self._upper = robot.upper - LIMIT_MARGIN
         self._v = robot.max_velocity
         self._a, self._j = fraction * robot.max_acceleration, fraction * robot.max_jerk
+        self._limits = (self._a.tolist(), self._j.tolist())  # _far's, as floats
+        self._bounds = (self._lower.tolist(), self._upper.tolist())
         # Farther than this from both limits, a joint may move at max_velocity (no cap to compute).
         self._free = braking(self._v, self._a, self._j)[1]
         self._otg = Ruckig(self.dof)
         # Ruckig's inputs, their fixed parts set once (the step only sets what changes).
         self._track_input = InputParameter(self.dof)
+        # Each joint tracks its own goal: synchronising them would slow every joint to the
+        # slowest one's time and let a moving goal run ahead.
+        self._track_input.synchronization = Synchronization.No
+        self._follow_input = InputParameter(self.dof)
+        self._follow_input.control_interface = ControlInterface.Velocity
+        self._follow_input.synchronization = Synchronization.No
+        self._follow_input.max_velocity = self._v.tolist()
+        self._follow_input.max_acceleration = self._a.tolist()
+        self._follow_input.max_jerk = self._j.tolist()
         self._track_input.max_acceleration = self._a.tolist()
         self._track_input.max_jerk = self._j.tolist()
         self._stop_inputs = {emergency: self._stop_input(emergency) for emergency in (False, True)}
@@ -148,7 +168,8 @@ class OutputStage:
         self._stop: Trajectory | None = None  # the stop under way, followed from its start
         self._stop_elapsed = 0.0
         self._emergency = False
-        self._rest: np.ndarray = self._state.position  # where a controlled stop now would end
+        # where a controlled stop now would end (None: not computed yet for this state)
+        self._rest: np.ndarray | None = self._state.position
 
     # ----- what the session reads ------------------------------------------------------------
     @property
@@ -156,18 +177,26 @@ class OutputStage:
         return self._state
 
     @property
+    def emergency(self) -> bool:
+        """An e-stop is under way or holding (until `reset`)."""
+        return self._emergency
+
+    @property
     def stopping(self) -> bool:
         """A stop is under way and the arm is not at rest yet."""
         return self._stop is not None and not self._state.resting
 
     def rest_joints(self) -> np.ndarray:
-        """The joints where a controlled stop started now would bring the arm to rest."""
+        """The joints where a controlled stop started now would bring the arm to rest (computed
+        when first asked after a step that did not need the stop)."""
+        if self._rest is None:
+            self._rest = _end(self._stop_from(self._state, emergency=False))
         return self._rest.copy()
 
-    def time_to(self, goal: np.ndarray, goal_velocity: np.ndarray | None = None) -> float:
-        """Seconds the trajectory from the commanded state needs to reach `goal` (moving at
-        `goal_velocity`): what the lag rule and the branch guard judge."""
-        inp = self._tracking_input(self._goal(goal), goal_velocity)
+    def time_to(self, goal: np.ndarray) -> float:
+        """Seconds the trajectory from the commanded state needs to reach `goal` and rest there:
+        what the branch guard judges."""
+        inp = self._tracking_input(self._goal(goal), None)
         trajectory = self._calculate(inp)
         return math.inf if trajectory is None else float(trajectory.duration)
 
@@ -178,16 +207,21 @@ class OutputStage:
         self._stop, self._emergency = None, False
         self._rest = self._state.position
 
-    def track(self, goal: np.ndarray, goal_velocity: np.ndarray | None, dt: float) -> JointState:
-        """The next commanded state towards `goal` (moving at `goal_velocity`, per second)
-        `dt` seconds on; it ends any controlled stop (never an e-stop: `reset` does)."""
+    def track(self, goal: np.ndarray, goal_velocity: np.ndarray | None, dt: float,
+              goal_acceleration: np.ndarray | None = None) -> JointState:
+        """The next commanded state towards `goal`, where the arm should be `dt` seconds on
+        (moving at `goal_velocity`, per second, and speeding up at `goal_acceleration`, per
+        second squared); it ends any controlled stop (never an e-stop: `reset` does)."""
         if self._emergency:
             return self.stop(dt, emergency=True)
         goal = self._goal(goal)
-        inp = self._tracking_input(goal, goal_velocity)
+        inp = self._tracking_input(goal, goal_velocity, dt, goal_acceleration)
         trajectory = self._calculate(inp)
         if trajectory is not None:
             candidate = _state_at(trajectory, dt)
+            if self._far(candidate):  # no stop from it can reach a limit: no stop to check
+                self._stop, self._state, self._rest = None, candidate, None
+                return candidate
             stop = self._stop_from(candidate, emergency=False)
             if self._inside(stop, candidate):
                 self._stop = None
@@ -251,42 +285,92 @@ class OutputStage:
         inp.current_velocity = state.velocity.tolist()
         inp.current_acceleration = state.acceleration.tolist()
 
-    def _tracking_input(self, goal: np.ndarray, goal_velocity: np.ndarray | None
+    def _tracking_input(self, goal: np.ndarray, goal_velocity: np.ndarray | None,
+                        dt: float = 0.0, goal_acceleration: np.ndarray | None = None
                         ) -> InputParameter:
         """Ruckig's input towards `goal`, its velocity capped so that the arm can stop from it
-        before a limit, and the velocity limits capped where the arm is now."""
+        before a limit, and the velocity limits capped where the arm is now. A moving goal is
+        where the arm should be `dt` on: the distance closed is the one left after this step at
+        the goal's velocity (closing the whole distance now would lead the goal by a step)."""
         up, down = self._caps(self._state.position)
-        if goal_velocity is None:
-            velocity = np.zeros(self.dof)
-        else:
-            velocity = np.asarray(goal_velocity, dtype=float)
-            if velocity.shape != (self.dof,) or not np.isfinite(velocity).all():
-                raise MotionError(f"the goal's velocity must be {self.dof} finite numbers")
-            goal_up, goal_down = self._caps(goal)
-            velocity = np.minimum(np.maximum(velocity, -np.minimum(down, goal_down)),
-                                  np.minimum(up, goal_up))
-        inp = self._track_input
+        if goal_velocity is None:  # a goal at rest: the time-optimal move there
+            inp = self._track_input
+            inp.target_position, inp.target_velocity = goal.tolist(), [0.0] * self.dof
+            inp.max_velocity, inp.min_velocity = up.tolist(), (-down).tolist()
+        else:  # a moving goal: its velocity, and closing the distance to it
+            inp = self._follow_input
+            velocity = self._capped(goal, goal_velocity, up, down)
+            speeding = [0.0] * self.dof if goal_acceleration is None else \
+                np.asarray(goal_acceleration, dtype=float).tolist()
+            inp.target_velocity, inp.target_acceleration = self._follow_targets(
+                (goal - self._state.position - velocity * dt).tolist(), velocity.tolist(),
+                speeding, up.tolist(), down.tolist(), dt)
         self._current(inp, self._state)
-        inp.target_position, inp.target_velocity = goal.tolist(), velocity.tolist()
-        inp.max_velocity, inp.min_velocity = up.tolist(), (-down).tolist()
         return inp
+
+    def _follow_targets(self, behind: list[float], velocity: list[float], speeding: list[float],
+                        up: list[float], down: list[float], dt: float
+                        ) -> tuple[list[float], list[float]]:
+        """Per joint, the velocity to aim at (the goal's, plus TRACKING_GAIN times the distance
+        it will still be `behind` after the step, within the caps) and the acceleration to
+        arrive with: the goal's `speeding`, within the operating limit and small enough that
+        keeping it for the rest of the step (a trajectory shorter than dt ends at it) and then
+        bringing it to zero at the jerk limit (gaining a^2 / 2j of speed) stays within the caps,
+        a^2 / 2j + a dt <= the room to the cap: the velocity interface bounds acceleration and
+        jerk only, and arriving faster would carry the joint past max_velocity. Where turning
+        the acceleration straight from a0 to that one at the jerk limit (a change of speed of
+        turn (acc^2 - a0^2) / 2j) would overshoot the speed asked, Ruckig would first turn it
+        the other way (the joint moving away from the goal): it arrives instead at the
+        acceleration that turn reaches just as the speed reaches the aim. (In Python floats:
+        this runs every step, and numpy's per-call cost on six numbers is more than the sums.)"""
+        aims, accelerations = [], []
+        for gap, v, acc, high, low, a, j, v0, a0 in zip(
+                behind, velocity, speeding, up, down, *self._limits,
+                self._state.velocity.tolist(), self._state.acceleration.tolist(), strict=True):
+            aim = min(max(v + TRACKING_GAIN * gap, -low), high)
+            jdt = j * dt
+            rise = math.sqrt(jdt * jdt + 2 * j * max(high - aim, 0.0)) - jdt
+            fall = math.sqrt(jdt * jdt + 2 * j * max(aim + low, 0.0)) - jdt
+            acc = min(max(acc, -a, -fall), a, rise)
+            turn = (acc > a0) - (acc < a0)
+            change = aim - v0
+            if turn * change < (acc * acc - a0 * a0) / (2 * j):
+                reached = math.copysign(math.sqrt(max(a0 * a0 + 2 * j * turn * change, 0.0)),
+                                        acc)
+                acc = min(max(reached, min(a0, acc)), max(a0, acc))
+            aims.append(aim)
+            accelerations.append(acc)
+        return aims, accelerations
+
+    def _capped(self, goal: np.ndarray, goal_velocity: np.ndarray, up: np.ndarray,
+                down: np.ndarray) -> np.ndarray:
+        """The goal's velocity within the caps here (`up`, `down`) and at the goal."""
+        velocity = np.asarray(goal_velocity, dtype=float)
+        if velocity.shape != (self.dof,) or not np.isfinite(velocity).all():
+            raise MotionError(f"the goal's velocity must be {self.dof} finite numbers")
+        goal_up, goal_down = self._caps(goal)
+        return np.minimum(np.maximum(velocity, -np.minimum(down, goal_down)),
+                          np.minimum(up, goal_up))
 
     def _stop_input(self, emergency: bool) -> InputParameter:
         """A stop's input: every joint to zero velocity, at the operating limits or (an
-        e-stop) at the maximum."""
+        e-stop) at ESTOP_FRACTION of the maximum."""
         inp = InputParameter(self.dof)
         inp.control_interface = ControlInterface.Velocity
         inp.target_velocity = [0.0] * self.dof
         inp.max_velocity = self._v.tolist()
-        limits = (self.robot.max_acceleration, self.robot.max_jerk) if emergency else \
+        limits = (ESTOP_FRACTION * self.robot.max_acceleration,
+                  ESTOP_FRACTION * self.robot.max_jerk) if emergency else \
             (self._a, self._j)
         inp.max_acceleration, inp.max_jerk = limits[0].tolist(), limits[1].tolist()
         return inp
 
     def _stop_from(self, state: JointState, emergency: bool) -> Trajectory:
         """The stop from `state`: every joint at rest together at the operating limits, or each
-        on its own at the maximum (`emergency`). Where Ruckig finds no synchronised stop, each
-        joint stops on its own at the operating limits (still a valid stop, just not along the
+        on its own at ESTOP_FRACTION of the maximum (`emergency`). Where Ruckig finds no
+        synchronised stop, or the synchronised one (slower for every joint but the slowest)
+        would carry a joint past a limit, each joint stops on its own at the operating limits
+        (the stop the velocity caps are sized for: still a valid stop, just not along the
         path)."""
         inp = self._stop_inputs[emergency]
         self._current(inp, state)
@@ -295,7 +379,8 @@ class OutputStage:
         for sync in syncs:
             inp.synchronization = sync
             trajectory = self._calculate(inp)
-            if trajectory is not None:
+            if trajectory is not None and (sync is Synchronization.No or self._far(state)
+                                           or self._inside(trajectory, state)):
                 return trajectory
         raise RuntimeError(f"Ruckig found no stop from {state}")
 
@@ -304,9 +389,24 @@ class OutputStage:
         trajectory = Trajectory(self.dof)
         try:
             result = self._otg.calculate(inp, trajectory)
-        except RuckigError:
+        except (RuckigError, ValueError):  # ValueError: a result code the binding does not name
             return None
         return trajectory if result in (Result.Working, Result.Finished) else None
+
+    def _far(self, start: JointState) -> bool:
+        """No controlled stop from `start` can reach a position limit: each joint first brings
+        its acceleration to zero (|a| / j, gaining at most a^2 / 2j of speed), then brakes (in
+        at most v / a + a / j); the synchronised stop lasts as long as the slowest joint's, and
+        along it no joint is faster than |v| + a^2 / 2j. (In Python floats: this runs every
+        step, and numpy's per-call cost on six numbers is more than the sums.)"""
+        peaks, longest = [], 0.0
+        for v, acc, a, j in zip(start.velocity.tolist(), start.acceleration.tolist(),
+                                self._limits[0], self._limits[1], strict=True):
+            peak = abs(v) + acc * acc / (2 * j)
+            longest = max(longest, abs(acc) / j + peak / a + a / j)
+            peaks.append(peak)
+        return all(min(q - low, high - q) > peak * longest for q, low, high, peak in
+                   zip(start.position.tolist(), *self._bounds, peaks, strict=True))
 
     def _inside(self, stop: Trajectory, start: JointState) -> bool:
         """The stop stays inside every position limit. Only the joints it could carry to a
