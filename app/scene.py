@@ -6,7 +6,9 @@ so a state update writes just six relative transforms (plus the mast's length), 
 way: along z_{i-1} by d_i (attached to frame i-1), then along x_i by a_i (attached to frame i).
 Beside the arm: the target (red, large, thin axes) and the actual (blue, small, thick axes)
 end-effector frames, each labelled; trails of the desired (red) and actual (blue) points like the
-paper's Fig. 7, drawn per viewer so that "Clear trail" clears only that viewer's; uPlot charts
+paper's Fig. 7, drawn per viewer so that "Clear trail" clears only that viewer's; a ghost of
+the stopping pose (a translucent copy of the arm at the state's `stop_joints`, where a controlled
+stop started now would bring it to rest), shown only while that differs from the arm; uPlot charts
 of the position (mm) and orientation (mrad) error like Figs. 5-6, their y axes scaled to what
 they show; and a panel with the status as every channel shows it (level colour, label, the
 server's message; the table is app/wire/statuses.py).
@@ -16,7 +18,8 @@ changed are written. The viewer side matters more: the 3D client renders on dema
 per batch of changes, and in a page that embeds it (the console) those frames share the page's
 main thread with the gamepad loop. So the arm is redrawn at most ARM_REFRESH_HZ times a second
 and the charts, trails and panel at most SLOW_REFRESH_HZ (the newest state waits and `flush()`
-writes it), and shadows are off. The control panel starts minimised: the view is for
+writes it), and shadows are off. The ghost is the arm's own geometry, translucent, rewritten
+only when it moves by more than GHOST_STEP. The control panel starts minimised: the view is for
 the arm; a viewer opens the panel with its button.
 """
 
@@ -49,6 +52,9 @@ FOV = math.radians(50.0)
 STEEL, JOINT, MAST, BASE = (150, 160, 175), (240, 140, 40), (200, 200, 205), (70, 75, 85)
 DESIRED, ACTUAL = (235, 50, 45), (45, 120, 245)
 LINK_RADIUS, JOINT_RADIUS = 0.07, 0.1
+TOOL_SIZE = 0.12
+GHOST, GHOST_OPACITY = (120, 205, 255), 0.3
+GHOST_STEP = 1e-3  # m: the ghost shows, and is redrawn, only when it moves this far
 LEVEL_COLOURS = {"stop": "#e5484d", "warn": "#f0b429", "ok": "#2fbf71", "idle": "#8b95a5"}
 # The three views: direction the camera looks along, its up vector.
 VIEWS = {"default": ((-1.0, 1.0, -0.45), (0.0, 0.0, 1.0)),
@@ -114,6 +120,28 @@ class _Viewer:
     drawn: int = -1
 
 
+@dataclass
+class ArmNodes:
+    """One drawn arm: the kinematic tree's frames (frame i in frame i-1) and the cylinders along
+    each z_{i-1} whose length is the joint's d (the mast's varies), under one root node."""
+
+    root: viser.FrameHandle
+    frames: list[viser.FrameHandle]
+    axial: list[viser.CylinderHandle]
+
+
+def arm_marks(frames: np.ndarray) -> np.ndarray:
+    """Points that move whenever any part of the drawn arm does: every frame's origin and a
+    corner of the tool (the last joint turns the tool about its own origin)."""
+    tip = frames[-1, :3, :3] @ np.array([TOOL_SIZE / 2, TOOL_SIZE / 2, 0.0]) + frames[-1, :3, 3]
+    return np.vstack([frames[:, :3, 3], tip])
+
+
+def _apart(a: np.ndarray, b: np.ndarray) -> float:
+    """How far the farthest of two arms' marks are apart (m)."""
+    return float(np.max(np.linalg.norm(arm_marks(a) - arm_marks(b), axis=1)))
+
+
 class ArmScene:
     """Draws one robot in a viser server and mirrors teleop / solve states into it."""
 
@@ -143,7 +171,11 @@ class ArmScene:
         server.initial_camera.position = tuple(position)
         server.initial_camera.look_at = tuple(look_at)
         self._build_static(z_range)
-        self._build_arm()
+        self.arm = self._build_arm("/arm")
+        self.frames = self.arm.frames  # the arm's kinematic tree, frame i in frame i-1
+        self.ghost = self._build_arm("/ghost", GHOST_OPACITY, GHOST)
+        self.ghost.root.visible = False
+        self._ghost_drawn: np.ndarray | None = None  # the ghost's frames as last written
         self._build_gui()
         server.on_client_connect(self._connect)
         server.on_client_disconnect(lambda client: self._viewers.pop(client.client_id, None))
@@ -166,30 +198,34 @@ class ArmScene:
                                         origin_radius=0.045, origin_color=ACTUAL)
         scene.add_label("/ee/label", "actual", position=(0.0, 0.0, -0.22))
 
-    def _build_arm(self) -> None:
+    def _build_arm(self, root: str, opacity: float | None = None,
+                   tint: tuple[int, int, int] | None = None) -> ArmNodes:
+        """The arm's geometry at the home pose under `root`: solid, or every part in `tint` at
+        `opacity` (the ghost)."""
         scene, robot = self.server.scene, self.robot
         local = _dh_local(robot.frames(np.array(robot.home)))
-        self.frames: list[viser.FrameHandle] = []
-        self.axial: list[viser.CylinderHandle] = []
-        path = "/arm/f0"
+        colour = (lambda c: c) if tint is None else (lambda c: tint)
+        style = {"opacity": opacity, "cast_shadow": False} if opacity is not None else {}
+        nodes = ArmNodes(scene.add_frame(root, show_axes=False), [], [])
+        path = f"{root}/f0"
         scene.add_frame(path, show_axes=False)
         for j, (joint, T) in enumerate(zip(robot.joints, local, strict=True)):
             parent = path
             path = f"{path}/f{j + 1}"
-            frame = scene.add_frame(path, show_axes=False, position=T[:3, 3],
-                                    wxyz=matrix_to_quaternion(T[:3, :3]))
-            self.frames.append(frame)
+            nodes.frames.append(scene.add_frame(path, show_axes=False, position=T[:3, 3],
+                                                wxyz=matrix_to_quaternion(T[:3, :3])))
             radius = JOINT_RADIUS * (1.6 if joint.kind == "prismatic" else 1.0)
-            color = MAST if joint.kind == "prismatic" else STEEL
+            color = colour(MAST if joint.kind == "prismatic" else STEEL)
             # Along z_{j-1} by d (length varies for a prismatic joint: scaled on update).
-            self.axial.append(scene.add_cylinder(f"{parent}/axial{j + 1}", radius=radius * 0.7,
-                                                 height=1.0, color=color))
-            scene.add_icosphere(f"{parent}/joint{j + 1}", radius=radius, color=JOINT)
+            nodes.axial.append(scene.add_cylinder(f"{parent}/axial{j + 1}", radius=radius * 0.7,
+                                                  height=1.0, color=color, **style))
+            scene.add_icosphere(f"{parent}/joint{j + 1}", radius=radius, color=colour(JOINT), **style)
             if abs(joint.a) > 1e-9:  # along x_j by a, fixed in frame j
                 scene.add_cylinder(f"{path}/link{j + 1}", radius=LINK_RADIUS, height=abs(joint.a),
-                                   color=STEEL, position=(-joint.a / 2, 0.0, 0.0),
-                                   wxyz=_z_to(np.array([1.0, 0.0, 0.0])))
-        scene.add_box(f"{path}/tool", color=JOINT, dimensions=(0.12, 0.12, 0.12))
+                                   color=colour(STEEL), position=(-joint.a / 2, 0.0, 0.0),
+                                   wxyz=_z_to(np.array([1.0, 0.0, 0.0])), **style)
+        scene.add_box(f"{path}/tool", color=colour(JOINT), dimensions=(TOOL_SIZE,) * 3, **style)
+        return nodes
 
     def _build_gui(self) -> None:
         gui = self.server.gui
@@ -251,23 +287,40 @@ class ArmScene:
             self._written[key] = flat
             setattr(handle, attr, value)
 
-    def update_arm(self, q: np.ndarray, target_pose: PoseOut | None) -> None:
-        """Move the arm (and the target frame) to joints q in one atomic group."""
-        frames = self.robot.frames(q)
+    def _pose(self, nodes: ArmNodes, frames: np.ndarray) -> None:
+        """Write an arm's kinematic tree for these world frames (caller holds the lock)."""
         local = _dh_local(frames)
+        for frame, Tl in zip(nodes.frames, local, strict=True):
+            self._set(frame, "position", Tl[:3, 3])
+            self._set(frame, "wxyz", matrix_to_quaternion(Tl[:3, :3]))
+        for cyl, Tl in zip(nodes.axial, local, strict=True):
+            d = float(Tl[2, 3])  # the offset along z_{j-1}
+            visible = abs(d) > 1e-9
+            self._set(cyl, "visible", visible)
+            if visible:
+                self._set(cyl, "scale", (1.0, 1.0, abs(d)))
+                self._set(cyl, "position", (0.0, 0.0, d / 2))
+
+    def _show_ghost(self, frames: np.ndarray, rest: np.ndarray | None) -> None:
+        """The ghost at the rest joints: shown while it is more than GHOST_STEP from the arm,
+        rewritten only when it moved that far since it was last written (caller holds the lock)."""
+        ghost = None if rest is None else self.robot.frames(rest)
+        shown = ghost is not None and _apart(ghost, frames) > GHOST_STEP
+        if shown and (self._ghost_drawn is None or _apart(ghost, self._ghost_drawn) > GHOST_STEP):
+            self._pose(self.ghost, ghost)
+            self._ghost_drawn = ghost
+        self._set(self.ghost.root, "visible", shown)
+
+    def update_arm(self, q: np.ndarray, target_pose: PoseOut | None,
+                   rest: np.ndarray | None = None) -> None:
+        """Move the arm (and the target frame) to joints q, and the ghost to the rest joints
+        (none: hidden), in one atomic group."""
+        frames = self.robot.frames(q)
         T = frames[-1]
         with self._lock, self.server.atomic():
             self._joints = np.array(q, dtype=float)
-            for frame, Tl in zip(self.frames, local, strict=True):
-                self._set(frame, "position", Tl[:3, 3])
-                self._set(frame, "wxyz", matrix_to_quaternion(Tl[:3, :3]))
-            for cyl, Tl in zip(self.axial, local, strict=True):
-                d = float(Tl[2, 3])  # the offset along z_{j-1}
-                visible = abs(d) > 1e-9
-                self._set(cyl, "visible", visible)
-                if visible:
-                    self._set(cyl, "scale", (1.0, 1.0, abs(d)))
-                    self._set(cyl, "position", (0.0, 0.0, d / 2))
+            self._pose(self.arm, frames)
+            self._show_ghost(frames, rest)
             self._set(self.ee_frame, "position", T[:3, 3])
             self._set(self.ee_frame, "wxyz", matrix_to_quaternion(T[:3, :3]))
             if target_pose is not None:
@@ -299,7 +352,7 @@ class ArmScene:
             for viewer in self._viewers.values():
                 viewer.cleared_at, viewer.drawn = 0, -1
             self._pending = self._pending_slow = None
-        self.update_arm(np.asarray(state.joints), shown_target(state))
+        self.update_arm(np.asarray(state.joints), shown_target(state), np.asarray(state.stop_joints))
         self._refresh_slow(state)
 
     def _add_trail_point(self, state: StateMessage) -> None:
@@ -321,7 +374,8 @@ class ArmScene:
         state = self._pending
         if state is not None and now - self._last_arm >= 1.0 / ARM_REFRESH_HZ:
             self._pending, self._last_arm = None, now
-            self.update_arm(np.asarray(state.joints), shown_target(state))
+            self.update_arm(np.asarray(state.joints), shown_target(state),
+                            np.asarray(state.stop_joints))
         state = self._pending_slow
         if state is not None and now - self._last_slow >= 1.0 / SLOW_REFRESH_HZ:
             self._pending_slow, self._last_slow = None, now

@@ -1,0 +1,111 @@
+"""The operator sees and feels the motion (issue 17, part 5): the 3D scene's ghost of the stopping
+pose, and in a real browser the console's joint-velocity readout and the pad's rumble when a
+stop starts.
+
+The ghost is checked against kinematics computed apart from the scene's (app.robot.frames): the
+compiled chain kernel's frame origins and the tests' own oracle FK of the tool."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import viser
+from oracle import oracle_fk
+from scipy.spatial.transform import Rotation
+
+from app import dh_kernels
+from app.scene import GHOST_STEP, ArmScene
+from app.server.states import state_message
+from app.teleop.session import TeleopSession
+
+
+@pytest.fixture(scope="module")
+def scene(robot):
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        yield ArmScene(server, robot, 2.0, (-10.0, 0.0))
+    finally:
+        server.stop()
+
+
+def _local(handle) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(np.roll(handle.wxyz, -1)).as_matrix()
+    T[:3, 3] = handle.position
+    return T
+
+
+def ghost_frames(scene) -> list[np.ndarray]:
+    """The ghost's world frames 0..6, composed from its kinematic tree's nodes."""
+    out = [_local(scene.ghost.root)]
+    for frame in scene.ghost.frames:
+        out.append(out[-1] @ _local(frame))
+    return out
+
+
+def chain_origins(robot, q) -> np.ndarray:
+    """Origins of frames 0..6 from the compiled chain kernel."""
+    fz, fo = np.empty((robot.dof, 3)), np.empty((robot.dof, 3))
+    tip = dh_kernels.chain(np.asarray(q, float), robot.model, fz, fo)
+    return np.vstack([fo, tip[9:]])
+
+
+def a_state(robot, joints, stop_joints):
+    base = state_message(TeleopSession(robot).state())
+    return base.model_copy(update={"joints": list(joints), "stop_joints": list(stop_joints)})
+
+
+def assert_ghost_at(scene, robot, rest):
+    frames = ghost_frames(scene)
+    origins = chain_origins(robot, rest)
+    np.testing.assert_allclose([T[:3, 3] for T in frames], origins, atol=1e-9)
+    np.testing.assert_allclose(frames[-1], oracle_fk(robot, rest), atol=1e-9)
+    # Each joint's cylinder along z_{j-1} starts at frame j-1's origin and ends |a_j| short of
+    # frame j's (the fixed link along x_j spans the rest): the drawn links join up.
+    for j, (cylinder, joint) in enumerate(zip(scene.ghost.axial, robot.joints, strict=True)):
+        if not cylinder.visible:
+            assert np.linalg.norm(origins[j + 1] - origins[j]) == pytest.approx(abs(joint.a))
+            continue
+        T = frames[j] @ _local(cylinder)
+        half = 0.5 * float(np.asarray(cylinder.scale)[2])  # of a unit-height cylinder along z
+        ends = [(T @ [0.0, 0.0, side * half, 1.0])[:3] for side in (-1.0, 1.0)]
+        start, end = sorted(ends, key=lambda p: float(np.linalg.norm(p - origins[j])))
+        np.testing.assert_allclose(start, origins[j], atol=1e-9)
+        assert np.linalg.norm(origins[j + 1] - end) == pytest.approx(abs(joint.a), abs=1e-9)
+
+
+def test_the_ghost_is_the_arm_at_its_stopping_pose(scene, robot, rng):
+    for joints, rest in zip(robot.random_joints(rng, 5), robot.random_joints(rng, 5), strict=True):
+        scene.show_state(a_state(robot, joints, rest), moving=True)
+        scene.flush(time.monotonic() + 1.0)
+        assert scene.ghost.root.visible
+        assert_ghost_at(scene, robot, rest)
+        # The arm itself stays where its joints put it.
+        arm = np.eye(4)
+        for frame in scene.frames:
+            arm = arm @ _local(frame)
+        np.testing.assert_allclose(arm, oracle_fk(robot, joints), atol=1e-9)
+
+
+def test_the_ghost_hides_at_rest_and_moves_only_by_more_than_a_step(scene, robot, rng):
+    joints, rest = robot.random_joints(rng, 2)
+    scene.update_arm(joints, None, rest)
+    assert scene.ghost.root.visible
+    # A rest pose under GHOST_STEP away is not redrawn (the mast's tip moves by exactly dq).
+    nudged = rest + np.r_[0.4 * GHOST_STEP, np.zeros(robot.dof - 1)]
+    scene.update_arm(joints, None, nudged)
+    assert_ghost_at(scene, robot, rest)
+    moved = rest + np.r_[3 * GHOST_STEP, np.zeros(robot.dof - 1)]
+    scene.update_arm(joints, None, moved)
+    assert_ghost_at(scene, robot, moved)
+    # At rest the stopping pose is the arm's own: no ghost; nor when none is known.
+    scene.update_arm(moved, None, moved)
+    assert not scene.ghost.root.visible
+    scene.update_arm(moved + np.r_[0.4 * GHOST_STEP, np.zeros(robot.dof - 1)], None, moved)
+    assert not scene.ghost.root.visible
+    scene.update_arm(joints, None, rest)
+    assert scene.ghost.root.visible
+    scene.update_arm(joints, None, None)
+    assert not scene.ghost.root.visible
