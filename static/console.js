@@ -2,7 +2,8 @@
  * the samples to the teleop websocket; shows what the server says the arm is doing. Every safety
  * decision (deadman, re-arm, watchdog, e-stop, limits) is the server's: this page reports the
  * inputs faithfully, keeps sending while an input is active so the watchdog stays fed, and shows
- * the server's status as the server states it. */
+ * the server's status as the server states it (and rumbles the pad when a stop starts or a
+ * limit slows the arm: js/rumble.js). */
 import { showConnection } from "./js/connection.js";
 import { $, $$, fmt, setText } from "./js/dom.js";
 import { wireEstop } from "./js/estop.js";
@@ -11,6 +12,7 @@ import { DRIVE_KEYS, pressed, readInputs } from "./js/gamepad.js";
 import { FixedRateLoop, SEND_HZ } from "./js/input-loop.js";
 import { TeleopLink } from "./js/link.js";
 import { buttonName, labelButtons, PadView } from "./js/pad-view.js";
+import { Rumble } from "./js/rumble.js";
 import { deadmanView, StatusBanner } from "./js/status-banner.js";
 import { Telemetry } from "./js/telemetry.js";
 import { exposeForTests } from "./js/test-hooks.js";
@@ -40,6 +42,7 @@ const ui = {
 const log = new EventLog($("#log"), $("#errorbox"));
 const telemetry = new Telemetry(document);
 const banner = new StatusBanner($("#status"));
+const rumble = new Rumble();
 const padView = new PadView({ pads: $("#pads"), svg: $("#padsvg"), mapping: $("#mapping tbody") });
 const keys = new Set();
 const sentAt = new Set(); // client times of samples in flight, for the round trip
@@ -66,6 +69,7 @@ const link = new TeleopLink({
     staleAfterMs = msg.stale_after_ms;
     takeoverAfter = `${Number((msg.takeover_after_ms / 1000).toFixed(1))} s`;
     banner.setTable(msg.statuses);
+    rumble.reset();
     padView.buildMapping(mapping);
     labelButtons(document, mapping);
     ui.control.title = `Take control with the token (displaces an operator whose link is stale for more than ${takeoverAfter}), or give it back`;
@@ -90,6 +94,7 @@ const link = new TeleopLink({
     }
     telemetry.update(s);
     banner.showState(s);
+    rumble.follow(s.status);
     if (sentAt.delete(s.client_time)) {
       const r = performance.now() - s.client_time;
       rtt = rtt === null ? r : 0.8 * rtt + 0.2 * r;
@@ -121,6 +126,8 @@ const dbg = exposeForTests({
 // ----- the input loop: 60 Hz, on its own timer ------------------------------------------------
 const loop = new FixedRateLoop(SEND_HZ, (now) => {
   inputs = readInputs(ui.source.value, keys, mapping);
+  const driving = inputs.find((i) => i.pad === 0);
+  rumble.play(link.isOperator() && driving ? driving.actuator : null, now);
   if (!link.isOperator() || !inputs.length || document.visibilityState !== "visible") return;
   if (link.buffered() > MAX_BUFFERED) return;
   // Pad 1 first: the server keeps it, then applies pad 0 with the fresh orientation pad.

@@ -7,11 +7,14 @@ compiled chain kernel's frame origins and the tests' own oracle FK of the tool."
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 import pytest
 import viser
+from browser_support import BROWSER_ARGS, CHROMIUM, FAKE_PAD, TEST_HOOKS, without_3d_view
+from live_server import TOKEN
 from oracle import oracle_fk
 from scipy.spatial.transform import Rotation
 
@@ -109,3 +112,90 @@ def test_the_ghost_hides_at_rest_and_moves_only_by_more_than_a_step(scene, robot
     assert scene.ghost.root.visible
     scene.update_arm(joints, None, None)
     assert not scene.ghost.root.visible
+
+
+# ----- in the browser ----------------------------------------------------------------------------
+# The fake pad gets an actuator that records what it is asked to play.
+ACTUATOR = """
+window.__fakePad.pad.vibrationActuator = {
+  effects: ["dual-rumble"], calls: [],
+  playEffect(type, params) { this.calls.push({type, params}); return Promise.resolve("complete"); },
+};
+"""
+RUMBLES = "window.__fakePad.pad.vibrationActuator.calls.length"
+# Every status the banner shows, with its label and note, recorded as it changes.
+BANNER_LOG = """
+window.addEventListener("DOMContentLoaded", () => {
+  const box = document.querySelector("#status");
+  if (!box) return;  // a frame (the 3D view's)
+  window.__banner = [];
+  new MutationObserver(() => window.__banner.push({status: box.dataset.status,
+    label: box.querySelector(".label").textContent, note: box.querySelector(".note").textContent}))
+    .observe(box, {attributes: true, attributeFilter: ["data-status"], subtree: true,
+                   childList: true, characterData: true});
+});
+"""
+STATUS_IS = "(s) => window.__teleop.state && s.includes(window.__teleop.state.status)"
+# What the joints table shows, read in one task so it is all of one redraw.
+READOUT = """() => ({
+  state: window.__teleop.telemetry.drawn,
+  values: Array.from(document.querySelectorAll("[data-velocity]"), (n) => n.dataset.value),
+  units: Array.from(document.querySelectorAll("[data-velocity]"), (n) => n.nextSibling.textContent),
+  shares: Array.from(document.querySelectorAll(".vbar"), (n) => n.dataset.share),
+})"""
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(not os.path.exists(CHROMIUM), reason=f"{CHROMIUM} is not installed")
+def test_the_console_shows_the_velocities_and_a_release_rumbles_once(local_server, robot):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=BROWSER_ARGS)
+        try:
+            context = browser.new_context(viewport={"width": 1280, "height": 720})
+            context.add_init_script(TEST_HOOKS)
+            context.add_init_script(FAKE_PAD)
+            context.add_init_script(ACTUATOR)
+            context.add_init_script(BANNER_LOG)
+            without_3d_view(context)
+            page = context.new_page()
+            errors: list[str] = []
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            page.goto(f"{local_server.url}/#token={TOKEN}")
+            page.wait_for_function("() => window.__teleop.role === 'operator'", timeout=10000)
+            page.wait_for_function("() => window.__teleop.state", timeout=5000)
+            if page.evaluate("window.__teleop.state.estop"):  # a test station starts latched
+                page.click("#btn-reset")
+            page.wait_for_function(STATUS_IS, arg=["deadman_released"], timeout=5000)
+
+            # Deadman held, left stick left: once up to speed the table shows the velocities.
+            page.evaluate("window.__fakePad.set([-1, 0, 0, 0], [4])")
+            page.wait_for_function(STATUS_IS, arg=["moving", "joint_speed_limit"], timeout=5000)
+            page.wait_for_function("() => Math.max(...window.__teleop.telemetry.drawn.velocities"
+                                   ".map(Math.abs)) > 0.05", timeout=5000)
+            shown = page.evaluate(READOUT)
+            assert not errors, errors
+            velocities = np.array(shown["state"]["velocities"])
+            np.testing.assert_array_equal([float(v) for v in shown["values"]], velocities)
+            np.testing.assert_allclose([float(v) for v in shown["shares"]],
+                                       np.clip(velocities / robot.max_velocity, -1, 1), atol=1e-12)
+            assert shown["units"] == ["m/s"] + ["rad/s"] * (robot.dof - 1)
+
+            # Released while moving: the banner says STOPPING and why, and the pad rumbles once.
+            before = page.evaluate(RUMBLES)
+            shown_before = page.evaluate("window.__banner.length")
+            page.evaluate("window.__fakePad.set([-1, 0, 0, 0], [])")
+            page.wait_for_function(STATUS_IS, arg=["deadman_released"], timeout=5000)
+            banner = page.evaluate("window.__banner")[shown_before:]
+            stopping = [b for b in banner if b["status"] == "stopping"]
+            assert stopping, banner
+            assert stopping[-1]["label"] == "STOPPING"
+            assert stopping[-1]["note"].startswith("why: deadman released"), stopping
+            page.wait_for_timeout(300)  # a second cue would be played by now
+            calls = page.evaluate("window.__fakePad.pad.vibrationActuator.calls")[before:]
+            assert len(calls) == 1, calls
+            assert calls[0]["type"] == "dual-rumble" and calls[0]["params"]["strongMagnitude"] > 0
+            assert not errors, errors
+        finally:
+            browser.close()

@@ -1,6 +1,7 @@
 /* Reading the operator's inputs: up to two standard-mapping gamepads, or the keyboard as a
  * synthetic pad (Space = deadman, WASD = left stick, ...). A sample is what the server gets:
- * {pad, axes, buttons: [{pressed, value}]} plus a description for the page. The keyboard's pad
+ * {pad, axes, buttons: [{pressed, value}]} plus a description for the page (and a pad's
+ * vibrationActuator, for the rumble). The keyboard's pad
  * follows the server's mapping (the welcome's `mapping`), so it exists only once that is known. */
 
 export const DRIVE_KEYS = new Set(["Space", "KeyW", "KeyA", "KeyS", "KeyD", "KeyR", "KeyF", "KeyQ",
@@ -25,7 +26,8 @@ function padSample(g, slot) {
     const value = Number.isFinite(b && b.value) ? b.value : 0;
     return { pressed: !!(b && b.pressed), value };
   });
-  return { pad: slot, axes, buttons, kind: "gamepad", id: g.id || "gamepad", mapping: g.mapping };
+  return { pad: slot, axes, buttons, kind: "gamepad", id: g.id || "gamepad", mapping: g.mapping,
+    actuator: g.vibrationActuator || null };
 }
 
 function keyboardSample(keys, m) {

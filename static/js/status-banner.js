@@ -20,10 +20,12 @@ export class StatusBanner {
     return this.table[status].level;
   }
 
-  /** The server's state: status -> level colour and label, its message, the e-stop's reason. */
+  /** The server's state: status -> level colour and label, its message, the e-stop's reason
+   * (or, while a controlled stop brakes the arm, what in the state started it). */
   showState(s) {
     const { level, label } = this.table[s.status];
-    const reason = s.estop && s.estop_reason ? `reason: ${s.estop_reason}` : "";
+    const reason = s.estop && s.estop_reason ? `reason: ${s.estop_reason}`
+      : s.status === "stopping" ? stopNote(s) : "";
     this._show(s.status, level, label, s.message || "", reason);
   }
 
@@ -43,6 +45,14 @@ export class StatusBanner {
     $(".text", this.box).title = message;
     setText($(".note", this.box), note);
   }
+}
+
+/** Why a controlled stop runs, from the state's own fields, and where the arm will rest. */
+function stopNote(s) {
+  const cause = !s.operator ? "no operator" : !s.deadman ? "deadman released"
+    : s.needs_rearm ? "the deadman must be pressed afresh" : "";
+  const rest = "it rests at the ghost in the 3D view";
+  return cause ? `why: ${cause} · ${rest}` : rest;
 }
 
 /**

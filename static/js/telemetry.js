@@ -1,5 +1,6 @@
 /* Telemetry views shared by the console and the dashboard: metric cells ([data-m]), key/value
- * cells ([data-kv]), the joints table (#joints) and the end-effector table ([data-pose-panel]).
+ * cells ([data-kv]), the joints table (#joints: each joint's position in its limits, and its
+ * velocity as a share of its max_velocity) and the end-effector table ([data-pose-panel]).
  * States arrive at up to 60/s; these views redraw a few times a second (REDRAW_HZ), since nobody
  * reads numbers faster and every DOM write costs the page's main thread. */
 import { $, $$, deg, el, finite, fmt, setNum, setText } from "./dom.js";
@@ -30,6 +31,8 @@ export class Telemetry {
     const values = el("tr", { class: "vals" });
     const bars = el("tr", { class: "bars" });
     const lims = el("tr", { class: "lims" });
+    const speeds = el("tr", { class: "vels" });
+    const speedBars = el("tr", { class: "bars" });
     this.jointCells = robot.joints.map((j, i) => {
       const prism = j.kind === "prismatic";
       const limits = prism
@@ -44,9 +47,16 @@ export class Telemetry {
       const bar = el("div", { class: "jbar", title: `limits ${limits}` }, marker);
       bars.append(el("td", {}, bar));
       lims.append(el("td", { text: limits }));
-      return { value, marker, bar, prism, lower: j.lower, upper: j.upper };
+      const unit = prism ? "m/s" : "rad/s";
+      const velocity = el("span", { class: "num", "data-velocity": String(i), text: "–" });
+      speeds.append(el("td", { title: `${symbol} velocity, ${unit} (max ${fmt(j.max_velocity, 2)})` },
+        velocity, el("small", { class: "unit", text: unit })));
+      const fill = el("i");
+      const speedBar = el("div", { class: "vbar", title: `share of max_velocity ${fmt(j.max_velocity, 2)} ${unit}` }, fill);
+      speedBars.append(el("td", {}, speedBar));
+      return { value, marker, bar, prism, lower: j.lower, upper: j.upper, velocity, fill, speedBar, max: j.max_velocity };
     });
-    table.replaceChildren(el("thead", {}, head), el("tbody", {}, values, bars, lims));
+    table.replaceChildren(el("thead", {}, head), el("tbody", {}, values, bars, lims, speeds, speedBars));
     this.drawn = null;
   }
 
@@ -96,6 +106,7 @@ export class Telemetry {
     this.kv("seq", String(s.seq));
     this.kv("estop", s.estop ? `LATCHED${s.estop_reason ? ` (${s.estop_reason})` : ""}` : "clear");
     this.drawJoints(s.joints);
+    this.drawVelocities(s.velocities);
     this.drawPose(s);
   }
 
@@ -109,6 +120,20 @@ export class Telemetry {
       const f = span > 0 ? Math.min(1, Math.max(0, (q - cell.lower) / span)) : 0.5;
       cell.marker.style.left = `${(100 * f).toFixed(2)}%`;
       cell.bar.classList.toggle("near", f < 0.03 || f > 0.97);
+    });
+  }
+
+  /** Each joint's velocity and its share of max_velocity: a bar from the middle, right for +. */
+  drawVelocities(velocities) {
+    (Array.isArray(velocities) ? velocities : []).forEach((v, i) => {
+      const cell = this.jointCells[i];
+      if (!cell) return;
+      setNum(cell.velocity, v, 2);
+      const share = cell.max > 0 && finite(v) ? Math.max(-1, Math.min(1, v / cell.max)) : 0;
+      cell.speedBar.dataset.share = String(share);
+      cell.fill.style.left = `${(50 + 50 * Math.min(0, share)).toFixed(2)}%`;
+      cell.fill.style.width = `${(50 * Math.abs(share)).toFixed(2)}%`;
+      cell.speedBar.classList.toggle("near", Math.abs(share) > 0.97);
     });
   }
 
