@@ -136,6 +136,25 @@ window.addEventListener("DOMContentLoaded", () => {
 });
 """
 STATUS_IS = "(s) => window.__teleop.state && s.includes(window.__teleop.state.status)"
+# The rumble's rules on a recording actuator, with the clock given: (status, ms) -> cues played.
+RUMBLE_RULES = """async (steps) => {
+  const { Rumble } = await import("/static/js/rumble.js");
+  const rumble = new Rumble();
+  const played = [];
+  const pads = {
+    pad: { effects: ["dual-rumble"],
+           playEffect: (type, p) => { played.push(p.strongMagnitude > 0 ? "stop" : "limit"); } },
+    other: { effects: ["trigger-rumble"], playEffect: () => { played.push("wrong"); } },
+    none: null,
+  };
+  const out = [];
+  for (const [status, now, actuator] of steps) {
+    rumble.follow(status);
+    rumble.play(pads[actuator], now);
+    out.push(played.splice(0).join(","));
+  }
+  return out;
+}"""
 # What the joints table shows, read in one task so it is all of one redraw.
 READOUT = """() => ({
   state: window.__teleop.telemetry.drawn,
@@ -197,5 +216,19 @@ def test_the_console_shows_the_velocities_and_a_release_rumbles_once(local_serve
             assert len(calls) == 1, calls
             assert calls[0]["type"] == "dual-rumble" and calls[0]["params"]["strongMagnitude"] > 0
             assert not errors, errors
+
+            # The rules: the first status is the baseline; a stop always cues (not twice in
+            # 300 ms), a limit only from outside one and not twice in 1.5 s; only a pad that
+            # plays dual-rumble, and none without a pad (the cue is dropped, not kept).
+            steps = [("estop", 0, "pad"), ("deadman_released", 100, "pad"), ("moving", 200, "pad"),
+                     ("joint_speed_limit", 300, "pad"), ("singularity", 400, "pad"),
+                     ("moving", 500, "pad"), ("joint_speed_limit", 600, "pad"),
+                     ("stopping", 700, "pad"), ("estop", 800, "pad"), ("deadman_released", 1200, "pad"),
+                     ("stopping", 1300, "pad"), ("moving", 2000, "pad"),
+                     ("workspace_limit", 2100, "other"), ("moving", 2200, "pad"),
+                     ("stopping", 2400, "none"), ("moving", 2500, "pad"),
+                     ("workspace_limit", 3900, "pad")]
+            assert page.evaluate(RUMBLE_RULES, [list(step) for step in steps]) == [
+                "", "", "", "limit", "", "", "", "stop", "", "", "stop", "", "", "", "", "", "limit"]
         finally:
             browser.close()
