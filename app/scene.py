@@ -53,7 +53,7 @@ STEEL, JOINT, MAST, BASE = (150, 160, 175), (240, 140, 40), (200, 200, 205), (70
 DESIRED, ACTUAL = (235, 50, 45), (45, 120, 245)
 LINK_RADIUS, JOINT_RADIUS = 0.07, 0.1
 TOOL_SIZE = 0.12
-GHOST, GHOST_OPACITY = (120, 205, 255), 0.3
+GHOST, GHOST_OPACITY, GHOST_GIRTH = (90, 225, 255), 0.45, 0.9
 GHOST_STEP = 1e-3  # m: the ghost shows, and is redrawn, only when it moves this far
 LEVEL_COLOURS = {"stop": "#e5484d", "warn": "#f0b429", "ok": "#2fbf71", "idle": "#8b95a5"}
 # The three views: direction the camera looks along, its up vector.
@@ -173,7 +173,7 @@ class ArmScene:
         self._build_static(z_range)
         self.arm = self._build_arm("/arm")
         self.frames = self.arm.frames  # the arm's kinematic tree, frame i in frame i-1
-        self.ghost = self._build_arm("/ghost", GHOST_OPACITY, GHOST)
+        self.ghost = self._build_arm("/ghost", GHOST_OPACITY, GHOST, GHOST_GIRTH)
         self.ghost.root.visible = False
         self._ghost_drawn: np.ndarray | None = None  # the ghost's frames as last written
         self._build_gui()
@@ -199,9 +199,10 @@ class ArmScene:
         scene.add_label("/ee/label", "actual", position=(0.0, 0.0, -0.22))
 
     def _build_arm(self, root: str, opacity: float | None = None,
-                   tint: tuple[int, int, int] | None = None) -> ArmNodes:
+                   tint: tuple[int, int, int] | None = None, girth: float = 1.0) -> ArmNodes:
         """The arm's geometry at the home pose under `root`: solid, or every part in `tint` at
-        `opacity` (the ghost)."""
+        `opacity` and `girth` times as thick (the ghost: inside the arm where the two agree, so it
+        shows only where they part)."""
         scene, robot = self.server.scene, self.robot
         local = _dh_local(robot.frames(np.array(robot.home)))
         colour = (lambda c: c) if tint is None else (lambda c: tint)
@@ -214,17 +215,17 @@ class ArmScene:
             path = f"{path}/f{j + 1}"
             nodes.frames.append(scene.add_frame(path, show_axes=False, position=T[:3, 3],
                                                 wxyz=matrix_to_quaternion(T[:3, :3])))
-            radius = JOINT_RADIUS * (1.6 if joint.kind == "prismatic" else 1.0)
+            radius = girth * JOINT_RADIUS * (1.6 if joint.kind == "prismatic" else 1.0)
             color = colour(MAST if joint.kind == "prismatic" else STEEL)
             # Along z_{j-1} by d (length varies for a prismatic joint: scaled on update).
             nodes.axial.append(scene.add_cylinder(f"{parent}/axial{j + 1}", radius=radius * 0.7,
                                                   height=1.0, color=color, **style))
             scene.add_icosphere(f"{parent}/joint{j + 1}", radius=radius, color=colour(JOINT), **style)
             if abs(joint.a) > 1e-9:  # along x_j by a, fixed in frame j
-                scene.add_cylinder(f"{path}/link{j + 1}", radius=LINK_RADIUS, height=abs(joint.a),
+                scene.add_cylinder(f"{path}/link{j + 1}", radius=girth * LINK_RADIUS, height=abs(joint.a),
                                    color=colour(STEEL), position=(-joint.a / 2, 0.0, 0.0),
                                    wxyz=_z_to(np.array([1.0, 0.0, 0.0])), **style)
-        scene.add_box(f"{path}/tool", color=colour(JOINT), dimensions=(TOOL_SIZE,) * 3, **style)
+        scene.add_box(f"{path}/tool", color=colour(JOINT), dimensions=(girth * TOOL_SIZE,) * 3, **style)
         return nodes
 
     def _build_gui(self) -> None:
