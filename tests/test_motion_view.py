@@ -80,9 +80,11 @@ def assert_ghost_at(scene, robot, rest):
 
 
 def test_the_ghost_is_the_arm_at_its_stopping_pose(scene, robot, rng):
-    for joints, rest in zip(robot.random_joints(rng, 5), robot.random_joints(rng, 5), strict=True):
+    pairs = zip(robot.random_joints(rng, 5), robot.random_joints(rng, 5), strict=True)
+    for k, (joints, rest) in enumerate(pairs):
         scene.show_state(a_state(robot, joints, rest), moving=True)
-        scene.flush(time.monotonic() + 1.0)
+        scene.flush(time.monotonic() + 10.0 * (k + 1))  # a clock past every refresh limit
+        assert not scene.has_pending
         assert scene.ghost.root.visible
         assert_ghost_at(scene, robot, rest)
         # The arm itself stays where its joints put it.
