@@ -130,7 +130,7 @@ class ArmNodes:
     axial: list[viser.CylinderHandle]
 
 
-def arm_marks(frames: np.ndarray) -> np.ndarray:
+def _arm_marks(frames: np.ndarray) -> np.ndarray:
     """Points that move whenever any part of the drawn arm does: every frame's origin and a
     corner of the tool (the last joint turns the tool about its own origin)."""
     tip = frames[-1, :3, :3] @ np.array([TOOL_SIZE / 2, TOOL_SIZE / 2, 0.0]) + frames[-1, :3, 3]
@@ -139,7 +139,7 @@ def arm_marks(frames: np.ndarray) -> np.ndarray:
 
 def _apart(a: np.ndarray, b: np.ndarray) -> float:
     """How far the farthest of two arms' marks are apart (m)."""
-    return float(np.max(np.linalg.norm(arm_marks(a) - arm_marks(b), axis=1)))
+    return float(np.max(np.linalg.norm(_arm_marks(a) - _arm_marks(b), axis=1)))
 
 
 class ArmScene:
