@@ -18,8 +18,9 @@ changed are written. The viewer side matters more: the 3D client renders on dema
 per batch of changes, and in a page that embeds it (the console) those frames share the page's
 main thread with the gamepad loop. So the arm is redrawn at most ARM_REFRESH_HZ times a second
 and the charts, trails and panel at most SLOW_REFRESH_HZ (the newest state waits and `flush()`
-writes it), and shadows are off. The ghost is the arm's own geometry, translucent, rewritten
-only when it moves by more than GHOST_STEP. The control panel starts minimised: the view is for
+writes it), and shadows are off. The ghost is the arm's own geometry, translucent (as many
+writes as the arm), so it is rewritten only when it moves by more than GHOST_STEP and at most
+GHOST_REFRESH_HZ times a second. The control panel starts minimised: the view is for
 the arm; a viewer opens the panel with its button.
 """
 
@@ -55,6 +56,7 @@ LINK_RADIUS, JOINT_RADIUS = 0.07, 0.1
 TOOL_SIZE = 0.12
 GHOST, GHOST_OPACITY, GHOST_GIRTH = (90, 225, 255), 0.45, 0.9
 GHOST_STEP = 1e-3  # m: the ghost shows, and is redrawn, only when it moves this far
+GHOST_REFRESH_HZ = 10.0  # a prediction to read, not to track: rewritten at most this often
 LEVEL_COLOURS = {"stop": "#e5484d", "warn": "#f0b429", "ok": "#2fbf71", "idle": "#8b95a5"}
 # The three views: direction the camera looks along, its up vector.
 VIEWS = {"default": ((-1.0, 1.0, -0.45), (0.0, 0.0, 1.0)),
@@ -176,6 +178,8 @@ class ArmScene:
         self.ghost = self._build_arm("/ghost", GHOST_OPACITY, GHOST, GHOST_GIRTH)
         self.ghost.root.visible = False
         self._ghost_drawn: np.ndarray | None = None  # the ghost's frames as last written
+        self._ghost_waiting: np.ndarray | None = None  # ... and as held back by its refresh limit
+        self._ghost_at, self._ghost_shown = -math.inf, False
         self._build_gui()
         server.on_client_connect(self._connect)
         server.on_client_disconnect(lambda client: self._viewers.pop(client.client_id, None))
@@ -302,26 +306,36 @@ class ArmScene:
                 self._set(cyl, "scale", (1.0, 1.0, abs(d)))
                 self._set(cyl, "position", (0.0, 0.0, d / 2))
 
-    def _show_ghost(self, frames: np.ndarray, rest: np.ndarray | None) -> None:
-        """The ghost at the rest joints: shown while it is more than GHOST_STEP from the arm,
-        rewritten only when it moved that far since it was last written (caller holds the lock)."""
+    def _show_ghost(self, frames: np.ndarray, rest: np.ndarray | None, now: float | None) -> None:
+        """The ghost at the rest joints: shown while it is more than GHOST_STEP from the arm and
+        rewritten when it moved that far since it was last written: at once when it appears (or
+        `now` is none), else at most GHOST_REFRESH_HZ times a second by the refresh clock `now`
+        (a pose held back waits for `flush`). Caller holds the lock."""
         ghost = None if rest is None else self.robot.frames(rest)
         shown = ghost is not None and _apart(ghost, frames) > GHOST_STEP
+        self._ghost_waiting = None
         if shown and (self._ghost_drawn is None or _apart(ghost, self._ghost_drawn) > GHOST_STEP):
-            self._pose(self.ghost, ghost)
-            self._ghost_drawn = ghost
+            if now is None or not self._ghost_shown or now - self._ghost_at >= 1.0 / GHOST_REFRESH_HZ:
+                self._write_ghost(ghost, now)
+            else:
+                self._ghost_waiting = ghost
+        self._ghost_shown = shown
         self._set(self.ghost.root, "visible", shown)
 
+    def _write_ghost(self, ghost: np.ndarray, now: float | None) -> None:
+        self._pose(self.ghost, ghost)
+        self._ghost_drawn, self._ghost_at = ghost, -math.inf if now is None else now
+
     def update_arm(self, q: np.ndarray, target_pose: PoseOut | None,
-                   rest: np.ndarray | None = None) -> None:
+                   rest: np.ndarray | None = None, now: float | None = None) -> None:
         """Move the arm (and the target frame) to joints q, and the ghost to the rest joints
-        (none: hidden), in one atomic group."""
+        (none: hidden; `now`: the refresh clock that paces the ghost), in one atomic group."""
         frames = self.robot.frames(q)
         T = frames[-1]
         with self._lock, self.server.atomic():
             self._joints = np.array(q, dtype=float)
             self._pose(self.arm, frames)
-            self._show_ghost(frames, rest)
+            self._show_ghost(frames, rest, now)
             self._set(self.ee_frame, "position", T[:3, 3])
             self._set(self.ee_frame, "wxyz", matrix_to_quaternion(T[:3, :3]))
             if target_pose is not None:
@@ -366,7 +380,8 @@ class ArmScene:
 
     @property
     def has_pending(self) -> bool:
-        return self._pending is not None or self._pending_slow is not None
+        return (self._pending is not None or self._pending_slow is not None
+                or self._ghost_waiting is not None)
 
     def flush(self, now: float | None = None) -> None:
         """Draw what is held back and due (also called by the station's ticker, so the scene
@@ -376,7 +391,12 @@ class ArmScene:
         if state is not None and now - self._last_arm >= 1.0 / ARM_REFRESH_HZ:
             self._pending, self._last_arm = None, now
             self.update_arm(np.asarray(state.joints), shown_target(state),
-                            np.asarray(state.stop_joints))
+                            np.asarray(state.stop_joints), now)
+        if self._ghost_waiting is not None and now - self._ghost_at >= 1.0 / GHOST_REFRESH_HZ:
+            with self._lock, self.server.atomic():
+                if self._ghost_waiting is not None:
+                    self._write_ghost(self._ghost_waiting, now)
+                    self._ghost_waiting = None
         state = self._pending_slow
         if state is not None and now - self._last_slow >= 1.0 / SLOW_REFRESH_HZ:
             self._pending_slow, self._last_slow = None, now

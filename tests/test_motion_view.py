@@ -19,7 +19,7 @@ from oracle import oracle_fk
 from scipy.spatial.transform import Rotation
 
 from app import dh_kernels
-from app.scene import GHOST_STEP, ArmScene
+from app.scene import GHOST_REFRESH_HZ, GHOST_STEP, ArmScene
 from app.server.states import state_message
 from app.teleop.session import TeleopSession
 
@@ -110,8 +110,19 @@ def test_the_ghost_hides_at_rest_and_moves_only_by_more_than_a_step(scene, robot
     assert not scene.ghost.root.visible
     scene.update_arm(moved + np.r_[0.4 * GHOST_STEP, np.zeros(robot.dof - 1)], None, moved)
     assert not scene.ghost.root.visible
-    scene.update_arm(joints, None, rest)
-    assert scene.ghost.root.visible
+    # By the refresh clock: written as it appears, then at most GHOST_REFRESH_HZ times a second;
+    # a pose held back is written by a flush once due.
+    period = 1.0 / GHOST_REFRESH_HZ
+    scene.update_arm(joints, None, rest, now=100.0)
+    assert scene.ghost.root.visible and not scene.has_pending
+    assert_ghost_at(scene, robot, rest)
+    scene.update_arm(joints, None, moved, now=100.0 + 0.5 * period)
+    scene.flush(100.0 + 0.6 * period)
+    assert scene.has_pending
+    assert_ghost_at(scene, robot, rest)
+    scene.flush(100.0 + 1.5 * period)
+    assert not scene.has_pending
+    assert_ghost_at(scene, robot, moved)
     scene.update_arm(joints, None, None)
     assert not scene.ghost.root.visible
 
