@@ -323,6 +323,7 @@ class ArmScene:
         self._set(self.ghost.root, "visible", shown)
 
     def _write_ghost(self, ghost: np.ndarray, now: float | None) -> None:
+        """Pose the ghost at these frames and remember when (by the refresh clock)."""
         self._pose(self.ghost, ghost)
         self._ghost_drawn, self._ghost_at = ghost, -math.inf if now is None else now
 
