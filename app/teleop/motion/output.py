@@ -10,12 +10,12 @@ speed is small (samples arrive irregularly, so no fixed cycle: `calculate` + `at
 than `update` with a per-step delta_time, `python -m app bench motion` measures both).
 
 Operating limits: motion and the controlled stop use OPERATING_FRACTION of each joint's
-max_acceleration and max_jerk (and its full max_velocity); the e-stop uses the full maximum, so an
-e-stop really stops sooner, and no step ever asks more than the model's maximum.
+max_acceleration and max_jerk (and its full max_velocity); the e-stop uses ESTOP_FRACTION of the
+maximum, so an e-stop really stops sooner, and no step ever asks more than the model's maximum.
 
 Stops: a controlled stop (IEC 60204-1 category 2) brings every joint to rest at the same moment
 (phase-synchronised: along the path) at the operating limits, then holds; an e-stop brakes each
-joint on its own at the maximum. Position limits (Ruckig's community edition does not enforce
+joint on its own at (nearly) the maximum. Position limits (Ruckig's community edition does not enforce
 them): each joint's velocity is capped so that a jerk-limited stop from it ends before its limit,
 and a tracking step is only taken when the controlled stop from where it ends stays inside every
 limit; otherwise the stage brakes along that stop instead. Starting at rest inside the limits,
@@ -46,6 +46,10 @@ from app.robot import Robot
 # gain times the distance to it (a lag decays as about exp(-gain t)).
 TRACKING_GAIN = 3.0
 OPERATING_FRACTION = 0.5  # of max_acceleration and max_jerk: the rest is the e-stop's reserve
+# of max_acceleration and max_jerk: an e-stop's braking, short of the maximum by what a drive's
+# following adds to its command where the jerk switches (the simulated servo: under 1 %), so the
+# arm's own motion never exceeds the maximum either
+ESTOP_FRACTION = 0.98
 LIMIT_MARGIN = 1e-6  # m or rad: stops aim this far inside a position limit (rounding)
 _AT_REST = 1e-9  # /s: a speed below this is rest
 
@@ -115,11 +119,11 @@ class StoppingFigures:
 
 def stopping_figures(robot: Robot, fraction: float = OPERATING_FRACTION) -> tuple[StoppingFigures,
                                                                                     ...]:
-    """Per joint, the controlled stop (operating limits) and the e-stop (the maximum) from full
-    speed, the joint moving alone."""
+    """Per joint, the controlled stop (operating limits) and the e-stop (ESTOP_FRACTION of the
+    maximum) from full speed, the joint moving alone."""
     v, a, j = robot.max_velocity, robot.max_acceleration, robot.max_jerk
     c_time, c_dist = braking(v, fraction * a, fraction * j)
-    e_time, e_dist = braking(v, a, j)
+    e_time, e_dist = braking(v, ESTOP_FRACTION * a, ESTOP_FRACTION * j)
     return tuple(StoppingFigures(joint.name, float(ct), float(cd), float(et), float(ed))
                  for joint, ct, cd, et, ed in zip(robot.joints, c_time, c_dist, e_time, e_dist,
                                                   strict=True))
@@ -298,12 +302,37 @@ class OutputStage:
             velocity = self._capped(goal, goal_velocity, up, down)
             behind = goal - self._state.position - velocity * dt
             wanted = velocity + TRACKING_GAIN * behind
-            inp.target_velocity = np.minimum(np.maximum(wanted, -down), up).tolist()
-            speeding = np.zeros(self.dof) if goal_acceleration is None else \
-                np.minimum(np.maximum(np.asarray(goal_acceleration, dtype=float), -self._a), self._a)
-            inp.target_acceleration = speeding.tolist()
+            aim = np.minimum(np.maximum(wanted, -down), up)
+            inp.target_velocity = aim.tolist()
+            inp.target_acceleration = self._speeding(aim, goal_acceleration, up, down, dt).tolist()
         self._current(inp, self._state)
         return inp
+
+    def _speeding(self, aim: np.ndarray, goal_acceleration: np.ndarray | None, up: np.ndarray,
+                  down: np.ndarray, dt: float) -> np.ndarray:
+        """The acceleration to arrive with at `aim`: the goal's, within the operating limit and
+        small enough that keeping it for the rest of the step (a trajectory shorter than dt ends
+        at it) and then bringing it to zero at the jerk limit (gaining a^2 / 2j of speed) stays
+        within the caps: a^2 / 2j + a dt <= the room to the cap. Arriving
+        faster would carry the joint past max_velocity: the velocity interface bounds
+        acceleration and jerk only."""
+        if goal_acceleration is None:
+            return np.zeros(self.dof)
+        acc = np.minimum(np.maximum(np.asarray(goal_acceleration, dtype=float), -self._a), self._a)
+        jdt = self._j * dt
+        rise = np.sqrt(jdt * jdt + 2 * self._j * np.maximum(up - aim, 0.0)) - jdt
+        fall = np.sqrt(jdt * jdt + 2 * self._j * np.maximum(aim + down, 0.0)) - jdt
+        acc = np.minimum(np.maximum(acc, -fall), rise)
+        # Turning the acceleration straight from a0 to `acc` at the jerk limit changes the speed
+        # by turn (acc^2 - a0^2) / 2j; where the speed must change by less, Ruckig would first
+        # turn it the other way (the joint moving away from the goal): arrive instead at the
+        # acceleration that turn reaches just as the speed reaches `aim`.
+        a0, change = self._state.acceleration, aim - self._state.velocity
+        turn = np.sign(acc - a0)
+        short = turn * change < (acc * acc - a0 * a0) / (2 * self._j)
+        reached = np.sign(acc) * np.sqrt(np.maximum(a0 * a0 + 2 * self._j * turn * change, 0.0))
+        reached = np.minimum(np.maximum(reached, np.minimum(a0, acc)), np.maximum(a0, acc))
+        return np.where(short, reached, acc)
 
     def _capped(self, goal: np.ndarray, goal_velocity: np.ndarray, up: np.ndarray,
                 down: np.ndarray) -> np.ndarray:
@@ -317,20 +346,23 @@ class OutputStage:
 
     def _stop_input(self, emergency: bool) -> InputParameter:
         """A stop's input: every joint to zero velocity, at the operating limits or (an
-        e-stop) at the maximum."""
+        e-stop) at ESTOP_FRACTION of the maximum."""
         inp = InputParameter(self.dof)
         inp.control_interface = ControlInterface.Velocity
         inp.target_velocity = [0.0] * self.dof
         inp.max_velocity = self._v.tolist()
-        limits = (self.robot.max_acceleration, self.robot.max_jerk) if emergency else \
+        limits = (ESTOP_FRACTION * self.robot.max_acceleration,
+                  ESTOP_FRACTION * self.robot.max_jerk) if emergency else \
             (self._a, self._j)
         inp.max_acceleration, inp.max_jerk = limits[0].tolist(), limits[1].tolist()
         return inp
 
     def _stop_from(self, state: JointState, emergency: bool) -> Trajectory:
         """The stop from `state`: every joint at rest together at the operating limits, or each
-        on its own at the maximum (`emergency`). Where Ruckig finds no synchronised stop, each
-        joint stops on its own at the operating limits (still a valid stop, just not along the
+        on its own at ESTOP_FRACTION of the maximum (`emergency`). Where Ruckig finds no
+        synchronised stop, or the synchronised one (slower for every joint but the slowest)
+        would carry a joint past a limit, each joint stops on its own at the operating limits
+        (the stop the velocity caps are sized for: still a valid stop, just not along the
         path)."""
         inp = self._stop_inputs[emergency]
         self._current(inp, state)
@@ -339,7 +371,8 @@ class OutputStage:
         for sync in syncs:
             inp.synchronization = sync
             trajectory = self._calculate(inp)
-            if trajectory is not None:
+            if trajectory is not None and (sync is Synchronization.No
+                                           or self._inside(trajectory, state)):
                 return trajectory
         raise RuntimeError(f"Ruckig found no stop from {state}")
 
@@ -348,7 +381,7 @@ class OutputStage:
         trajectory = Trajectory(self.dof)
         try:
             result = self._otg.calculate(inp, trajectory)
-        except RuckigError:
+        except (RuckigError, ValueError):  # ValueError: a result code the binding does not name
             return None
         return trajectory if result in (Result.Working, Result.Finished) else None
 
