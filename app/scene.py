@@ -6,7 +6,9 @@ so a state update writes just six relative transforms (plus the mast's length), 
 way: along z_{i-1} by d_i (attached to frame i-1), then along x_i by a_i (attached to frame i).
 Beside the arm: the target (red, large, thin axes) and the actual (blue, small, thick axes)
 end-effector frames, each labelled; trails of the desired (red) and actual (blue) points like the
-paper's Fig. 7, drawn per viewer so that "Clear trail" clears only that viewer's; uPlot charts
+paper's Fig. 7, drawn per viewer so that "Clear trail" clears only that viewer's; a ghost of
+the stopping pose (a translucent copy of the arm at the state's `stop_joints`, where a controlled
+stop started now would bring it to rest), shown only while that differs from the arm; uPlot charts
 of the position (mm) and orientation (mrad) error like Figs. 5-6, their y axes scaled to what
 they show; with a cell, its obstacles (see-through) and a line between the closest pair's
 points, green beyond slow_distance, amber inside it, red at stop_distance and closer; and a
@@ -18,7 +20,9 @@ changed are written. The viewer side matters more: the 3D client renders on dema
 per batch of changes, and in a page that embeds it (the console) those frames share the page's
 main thread with the gamepad loop. So the arm is redrawn at most ARM_REFRESH_HZ times a second
 and the charts, trails and panel at most SLOW_REFRESH_HZ (the newest state waits and `flush()`
-writes it), and shadows are off. The control panel starts minimised: the view is for
+writes it), and shadows are off. The ghost is the arm's own geometry, translucent (as many
+writes as the arm), so it is rewritten only when it moves by more than GHOST_STEP and at most
+GHOST_REFRESH_HZ times a second. The control panel starts minimised: the view is for
 the arm; a viewer opens the panel with its button.
 """
 
@@ -56,6 +60,10 @@ LINK_RADIUS, JOINT_RADIUS = 0.07, 0.1
 OBSTACLE, OBSTACLE_OPACITY = (120, 130, 150), 0.45
 CLEAR, NEAR, STOPPED = (47, 191, 113), (240, 180, 41), (229, 72, 77)  # the closest pair's line
 BAND = (TeleopConfig.slow_distance, TeleopConfig.stop_distance)
+TOOL_SIZE = 0.12
+GHOST, GHOST_OPACITY, GHOST_GIRTH = (90, 225, 255), 0.45, 0.9
+GHOST_STEP = 1e-3  # m: the ghost shows, and is redrawn, only when it moves this far
+GHOST_REFRESH_HZ = 10.0  # a prediction to read, not to track: rewritten at most this often
 LEVEL_COLOURS = {"stop": "#e5484d", "warn": "#f0b429", "ok": "#2fbf71", "idle": "#8b95a5"}
 # The three views: direction the camera looks along, its up vector.
 VIEWS = {"default": ((-1.0, 1.0, -0.45), (0.0, 0.0, 1.0)),
@@ -121,6 +129,28 @@ class _Viewer:
     drawn: int = -1
 
 
+@dataclass
+class ArmNodes:
+    """One drawn arm: the kinematic tree's frames (frame i in frame i-1) and the cylinders along
+    each z_{i-1} whose length is the joint's d (the mast's varies), under one root node."""
+
+    root: viser.FrameHandle
+    frames: list[viser.FrameHandle]
+    axial: list[viser.CylinderHandle]
+
+
+def _arm_marks(frames: np.ndarray) -> np.ndarray:
+    """Points that move whenever any part of the drawn arm does: every frame's origin and a
+    corner of the tool (the last joint turns the tool about its own origin)."""
+    tip = frames[-1, :3, :3] @ np.array([TOOL_SIZE / 2, TOOL_SIZE / 2, 0.0]) + frames[-1, :3, 3]
+    return np.vstack([frames[:, :3, 3], tip])
+
+
+def _apart(a: np.ndarray, b: np.ndarray) -> float:
+    """How far the farthest of two arms' marks are apart (m)."""
+    return float(np.max(np.linalg.norm(_arm_marks(a) - _arm_marks(b), axis=1)))
+
+
 class ArmScene:
     """Draws one robot in a viser server and mirrors teleop / solve states into it."""
 
@@ -155,7 +185,13 @@ class ArmScene:
         server.initial_camera.look_at = tuple(look_at)
         self._build_static(z_range)
         self._build_cell()
-        self._build_arm()
+        self.arm = self._build_arm("/arm")
+        self.frames = self.arm.frames  # the arm's kinematic tree, frame i in frame i-1
+        self.ghost = self._build_arm("/ghost", GHOST_OPACITY, GHOST, GHOST_GIRTH)
+        self.ghost.root.visible = False
+        self._ghost_drawn: np.ndarray | None = None  # the ghost's frames as last written
+        self._ghost_waiting: np.ndarray | None = None  # ... and as held back by its refresh limit
+        self._ghost_at, self._ghost_shown = -math.inf, False
         self._build_gui()
         server.on_client_connect(self._connect)
         server.on_client_disconnect(lambda client: self._viewers.pop(client.client_id, None))
@@ -209,30 +245,35 @@ class ArmScene:
         slow, stop = self.band
         return STOPPED if distance <= stop else NEAR if distance < slow else CLEAR
 
-    def _build_arm(self) -> None:
+    def _build_arm(self, root: str, opacity: float | None = None,
+                   tint: tuple[int, int, int] | None = None, girth: float = 1.0) -> ArmNodes:
+        """The arm's geometry at the home pose under `root`: solid, or every part in `tint` at
+        `opacity` and `girth` times as thick (the ghost: inside the arm where the two agree, so it
+        shows only where they part)."""
         scene, robot = self.server.scene, self.robot
         local = _dh_local(robot.frames(np.array(robot.home)))
-        self.frames: list[viser.FrameHandle] = []
-        self.axial: list[viser.CylinderHandle] = []
-        path = "/arm/f0"
+        colour = (lambda c: c) if tint is None else (lambda c: tint)
+        style = {"opacity": opacity, "cast_shadow": False} if opacity is not None else {}
+        nodes = ArmNodes(scene.add_frame(root, show_axes=False), [], [])
+        path = f"{root}/f0"
         scene.add_frame(path, show_axes=False)
         for j, (joint, T) in enumerate(zip(robot.joints, local, strict=True)):
             parent = path
             path = f"{path}/f{j + 1}"
-            frame = scene.add_frame(path, show_axes=False, position=T[:3, 3],
-                                    wxyz=matrix_to_quaternion(T[:3, :3]))
-            self.frames.append(frame)
-            radius = JOINT_RADIUS * (1.6 if joint.kind == "prismatic" else 1.0)
-            color = MAST if joint.kind == "prismatic" else STEEL
+            nodes.frames.append(scene.add_frame(path, show_axes=False, position=T[:3, 3],
+                                                wxyz=matrix_to_quaternion(T[:3, :3])))
+            radius = girth * JOINT_RADIUS * (1.6 if joint.kind == "prismatic" else 1.0)
+            color = colour(MAST if joint.kind == "prismatic" else STEEL)
             # Along z_{j-1} by d (length varies for a prismatic joint: scaled on update).
-            self.axial.append(scene.add_cylinder(f"{parent}/axial{j + 1}", radius=radius * 0.7,
-                                                 height=1.0, color=color))
-            scene.add_icosphere(f"{parent}/joint{j + 1}", radius=radius, color=JOINT)
+            nodes.axial.append(scene.add_cylinder(f"{parent}/axial{j + 1}", radius=radius * 0.7,
+                                                  height=1.0, color=color, **style))
+            scene.add_icosphere(f"{parent}/joint{j + 1}", radius=radius, color=colour(JOINT), **style)
             if abs(joint.a) > 1e-9:  # along x_j by a, fixed in frame j
-                scene.add_cylinder(f"{path}/link{j + 1}", radius=LINK_RADIUS, height=abs(joint.a),
-                                   color=STEEL, position=(-joint.a / 2, 0.0, 0.0),
-                                   wxyz=_z_to(np.array([1.0, 0.0, 0.0])))
-        scene.add_box(f"{path}/tool", color=JOINT, dimensions=(0.12, 0.12, 0.12))
+                scene.add_cylinder(f"{path}/link{j + 1}", radius=girth * LINK_RADIUS, height=abs(joint.a),
+                                   color=colour(STEEL), position=(-joint.a / 2, 0.0, 0.0),
+                                   wxyz=_z_to(np.array([1.0, 0.0, 0.0])), **style)
+        scene.add_box(f"{path}/tool", color=colour(JOINT), dimensions=(girth * TOOL_SIZE,) * 3, **style)
+        return nodes
 
     def _build_gui(self) -> None:
         gui = self.server.gui
@@ -294,23 +335,51 @@ class ArmScene:
             self._written[key] = flat
             setattr(handle, attr, value)
 
-    def update_arm(self, q: np.ndarray, target_pose: PoseOut | None) -> None:
-        """Move the arm (and the target frame) to joints q in one atomic group."""
-        frames = self.robot.frames(q)
+    def _pose(self, nodes: ArmNodes, frames: np.ndarray) -> None:
+        """Write an arm's kinematic tree for these world frames (caller holds the lock)."""
         local = _dh_local(frames)
+        for frame, Tl in zip(nodes.frames, local, strict=True):
+            self._set(frame, "position", Tl[:3, 3])
+            self._set(frame, "wxyz", matrix_to_quaternion(Tl[:3, :3]))
+        for cyl, Tl in zip(nodes.axial, local, strict=True):
+            d = float(Tl[2, 3])  # the offset along z_{j-1}
+            visible = abs(d) > 1e-9
+            self._set(cyl, "visible", visible)
+            if visible:
+                self._set(cyl, "scale", (1.0, 1.0, abs(d)))
+                self._set(cyl, "position", (0.0, 0.0, d / 2))
+
+    def _show_ghost(self, frames: np.ndarray, rest: np.ndarray | None, now: float | None) -> None:
+        """The ghost at the rest joints: shown while it is more than GHOST_STEP from the arm and
+        rewritten when it moved that far since it was last written: at once when it appears (or
+        `now` is none), else at most GHOST_REFRESH_HZ times a second by the refresh clock `now`
+        (a pose held back waits for `flush`). Caller holds the lock."""
+        ghost = None if rest is None else self.robot.frames(rest)
+        shown = ghost is not None and _apart(ghost, frames) > GHOST_STEP
+        self._ghost_waiting = None
+        if shown and (self._ghost_drawn is None or _apart(ghost, self._ghost_drawn) > GHOST_STEP):
+            if now is None or not self._ghost_shown or now - self._ghost_at >= 1.0 / GHOST_REFRESH_HZ:
+                self._write_ghost(ghost, now)
+            else:
+                self._ghost_waiting = ghost
+        self._ghost_shown = shown
+        self._set(self.ghost.root, "visible", shown)
+
+    def _write_ghost(self, ghost: np.ndarray, now: float | None) -> None:
+        """Pose the ghost at these frames and remember when (by the refresh clock)."""
+        self._pose(self.ghost, ghost)
+        self._ghost_drawn, self._ghost_at = ghost, -math.inf if now is None else now
+
+    def update_arm(self, q: np.ndarray, target_pose: PoseOut | None,
+                   rest: np.ndarray | None = None, now: float | None = None) -> None:
+        """Move the arm (and the target frame) to joints q, and the ghost to the rest joints
+        (none: hidden; `now`: the refresh clock that paces the ghost), in one atomic group."""
+        frames = self.robot.frames(q)
         T = frames[-1]
         with self._lock, self.server.atomic():
             self._joints = np.array(q, dtype=float)
-            for frame, Tl in zip(self.frames, local, strict=True):
-                self._set(frame, "position", Tl[:3, 3])
-                self._set(frame, "wxyz", matrix_to_quaternion(Tl[:3, :3]))
-            for cyl, Tl in zip(self.axial, local, strict=True):
-                d = float(Tl[2, 3])  # the offset along z_{j-1}
-                visible = abs(d) > 1e-9
-                self._set(cyl, "visible", visible)
-                if visible:
-                    self._set(cyl, "scale", (1.0, 1.0, abs(d)))
-                    self._set(cyl, "position", (0.0, 0.0, d / 2))
+            self._pose(self.arm, frames)
+            self._show_ghost(frames, rest, now)
             if self.clearance is not None and self.closest_line is not None:
                 pair = self.clearance.closest(self._joints)
                 if pair.link:
@@ -349,7 +418,7 @@ class ArmScene:
             for viewer in self._viewers.values():
                 viewer.cleared_at, viewer.drawn = 0, -1
             self._pending = self._pending_slow = None
-        self.update_arm(np.asarray(state.joints), shown_target(state))
+        self.update_arm(np.asarray(state.joints), shown_target(state), np.asarray(state.stop_joints))
         self._refresh_slow(state)
 
     def _add_trail_point(self, state: StateMessage) -> None:
@@ -362,7 +431,8 @@ class ArmScene:
 
     @property
     def has_pending(self) -> bool:
-        return self._pending is not None or self._pending_slow is not None
+        return (self._pending is not None or self._pending_slow is not None
+                or self._ghost_waiting is not None)
 
     def flush(self, now: float | None = None) -> None:
         """Draw what is held back and due (also called by the station's ticker, so the scene
@@ -371,7 +441,13 @@ class ArmScene:
         state = self._pending
         if state is not None and now - self._last_arm >= 1.0 / ARM_REFRESH_HZ:
             self._pending, self._last_arm = None, now
-            self.update_arm(np.asarray(state.joints), shown_target(state))
+            self.update_arm(np.asarray(state.joints), shown_target(state),
+                            np.asarray(state.stop_joints), now)
+        if self._ghost_waiting is not None and now - self._ghost_at >= 1.0 / GHOST_REFRESH_HZ:
+            with self._lock, self.server.atomic():
+                if self._ghost_waiting is not None:
+                    self._write_ghost(self._ghost_waiting, now)
+                    self._ghost_waiting = None
         state = self._pending_slow
         if state is not None and now - self._last_slow >= 1.0 / SLOW_REFRESH_HZ:
             self._pending_slow, self._last_slow = None, now
