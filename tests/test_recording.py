@@ -32,6 +32,7 @@ from app.recording import (
     rotate,
     scan,
 )
+from app.teleop.session import SETTLED
 
 pytestmark = pytest.mark.e2e
 
@@ -71,7 +72,9 @@ def recorded(tmp_path_factory):
         second.close()
         pad.command("release")
         pad.recv_until(lambda m: m["type"] == "welcome")
-        final_joints = np.array(server.station.session.joints)
+        # the release is a controlled stop: the arm brakes on after the recording has ended
+        assert eventually(lambda: np.allclose(server.state()["velocities"], 0.0, atol=SETTLED))
+        final_joints = np.array(server.state()["joints"])
         client_id, sent = pad.first["client_id"], pad.seq
         assert eventually(lambda: [r for r in httpx.get(server.url + "/recordings").json()
                                    if r["complete"]])
@@ -101,7 +104,8 @@ def test_every_message_matches_its_channel_schema_and_nothing_is_missing(recorde
     samples = [body for topic, _, _, body in found if topic == SAMPLE]
     assert [s["sample"]["seq"] for s in samples] == list(range(1, recorded["sent"] + 1))
     states = [body for topic, _, _, body in found if topic == STATE]
-    assert np.allclose(states[-1]["joints"], recorded["joints"])
+    # the last state recorded names where the arm comes to rest (it brakes on after a release)
+    assert np.allclose(states[-1]["stop_joints"], recorded["joints"], atol=1e-5)
     control = [body for topic, _, _, body in found if topic == CONTROL]
     assert control[0] == ControlEvent(event="claim", client=recorded["client"],
                                       address="127.0.0.1").model_dump()
