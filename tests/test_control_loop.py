@@ -69,7 +69,14 @@ def test_a_silent_link_goes_stale_exactly_after_stale_after(rig):
     clock.now += TICK_PERIOD  # past stale_after, and the tick is due
     loop.step()
     assert published[-1].status == "stale" and loop.session.safety.estop.holds == 0
-    np.testing.assert_array_equal(loop.session.joints, moved)  # R4: held where it was
+    # R4 and R8: held by a controlled stop, braked on the ticks to the rest pose it named then
+    rest = np.array(published[-1].stop_joints)
+    assert np.abs(rest - moved).max() > 0  # it was moving: the stop has a way to go
+    for _ in range(round(3.0 / TICK_PERIOD)):
+        clock.now += TICK_PERIOD
+        loop.step()
+    np.testing.assert_allclose(loop.session.joints, rest, atol=1e-6)
+    assert not np.any(published[-1].velocities)
 
 
 def test_a_hung_step_is_held_stale_then_latched_by_the_watchdog(rig, monkeypatch):

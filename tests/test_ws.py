@@ -203,6 +203,9 @@ def test_absolute_mode_never_freezes_on_a_reachable_point(server, robot, operato
     assert "orientation_limited" in statuses
 
 
+FAST_LAG = 0.03  # m: the most a moving arm trails its target at fast speed, at full stretch
+
+
 def test_workspace_boundary_holds_the_target(robot, operator, server):
     operator.command("speed", value="fast")
     operator.sample()  # a speed change needs a fresh deadman press
@@ -216,9 +219,12 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
         if s["status"] in ("unreachable", "workspace_limit", "moving"):
             # The arm at its target, or braking to it: a step refused while the arm moves is a
             # controlled stop (it no longer stops dead), its target the pose where the stop ends.
+            # Moving at fast speed, the jerk-limited arm may trail its target for a few steps
+            # where a joint hands over at its speed limit (the lag `bench motion` reports).
             rest = oracle_fk(robot, s["stop_joints"])[:3, 3]
             braking = np.linalg.norm(rest - s["target"]["position"]) < 1e-3
-            assert s["position_error"] < 0.005 or braking, (s["status"], s["message"], s["mode"])
+            lag = FAST_LAG if s["status"] == "moving" else 0.005
+            assert s["position_error"] < lag or braking, (s["status"], s["message"], s["mode"])
 
 
 def test_home_command_returns_home_smoothly(robot, operator):

@@ -46,10 +46,16 @@ async def _driving(url: str) -> list[float]:
 
 
 async def _parked(url: str) -> list[float]:
-    """Drive a little, release the deadman, and wait for the arm to hold: its joints."""
-    joints = await _driving(url)
-    async with await AsyncTeleopClient.connect(url, "observer", max_size=None) as ws:
-        return ws.first.state.joints or joints
+    """Drive a little, release the deadman, and wait for the arm to rest (the controlled stop
+    over: the same joints in two observers' first states 0.3 s apart): its joints."""
+    await _driving(url)
+    joints = (await _first_state(url))["joints"]
+    for _ in range(50):
+        await asyncio.sleep(0.3)
+        joints, before = (await _first_state(url))["joints"], joints
+        if joints == before:
+            return joints
+    raise RuntimeError("the arm did not come to rest within 15 s of the deadman's release")
 
 
 async def _first_state(url: str) -> dict:

@@ -34,6 +34,9 @@ from app.teleop.motion.output import JointState
 SERVO_TIME_CONSTANT = 0.01  # s: a ~16 Hz position loop, a stiff industrial servo
 # m or rad: five times the lag of the fastest joint at full speed (2 rad/s * 10 ms)
 FOLLOWING_ERROR_LIMIT = 0.1
+# m or rad: a drive's in-position window (about an encoder count): once its command rests and
+# it is this close, it holds the command exactly (a first-order lag alone never gets there)
+IN_POSITION = 1e-6
 
 
 @dataclass(frozen=True)
@@ -115,6 +118,9 @@ class SimulatedArm:
         x = np.minimum(np.maximum(x, self._lower), self._upper)
         velocity = np.minimum(np.maximum(command.velocity + (command.position - x) / tau,
                                          -self._max_velocity), self._max_velocity)
+        if not command.velocity.any() and np.array_equal(command.position, self._command) \
+                and np.all(np.abs(command.position - x) <= IN_POSITION):
+            x, velocity = command.position.copy(), np.zeros_like(x)  # in position: holding
         self._velocity = np.where((x <= self._lower) | (x >= self._upper), 0.0, velocity)
         self._joints, self._command = x, command.position.copy()
         self._feed = command.velocity.copy()
