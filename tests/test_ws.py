@@ -230,8 +230,14 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
 def test_home_command_returns_home_smoothly(robot, operator):
     operator.drive(20, axes=(0.6, 0.6, 0, 0))
     operator.command("home")
-    # a controlled stop first ("stopping"), then the request to press afresh
-    asked = operator.recv_until(lambda m: m["type"] == "state" and m["status"] != "stopping")
+    # a controlled stop first ("stopping"), then the request to press afresh; the pad keeps
+    # sending (deadman up) meanwhile, as a console does, so the link never goes stale
+    asked = operator.sample()
+    for _ in range(300):
+        if asked["status"] != "stopping":
+            break
+        time.sleep(PERIOD)
+        asked = operator.sample()
     assert asked["status"] == "deadman_released" and "home" in asked["message"]
     operator.sample()  # homing needs a fresh deadman press
     states = operator.drive(60)
