@@ -240,8 +240,10 @@ def test_the_console_shows_the_velocities_and_a_release_rumbles_once(local_serve
                      ("stopping", 1300, "pad"), ("moving", 2000, "pad"),
                      ("workspace_limit", 2100, "other"), ("moving", 2200, "pad"),
                      ("stopping", 2400, "none"), ("moving", 2500, "pad"),
-                     ("workspace_limit", 3900, "pad")]
+                     ("workspace_limit", 3900, "pad"), ("moving", 5000, "pad"),
+                     ("collision", 5600, "pad")]
             assert page.evaluate(RUMBLE_RULES, [list(step) for step in steps]) == [
-                "", "", "", "limit", "", "", "", "stop", "", "", "stop", "", "", "", "", "", "limit"]
+                "", "", "", "limit", "", "", "", "stop", "", "", "stop", "", "", "", "", "", "limit",
+                "", "limit"]
         finally:
             browser.close()

@@ -6,7 +6,8 @@
  * "dual-rumble"), where the pad has one, and no cue more often than its GAP_MS. */
 
 const STOPS = new Set(["stopping", "estop"]);
-const LIMITS = new Set(["singularity", "workspace_limit", "joint_speed_limit"]);
+// "collision": the cell's avoidance slowing an approach (the operator feels the arm near an obstacle)
+const LIMITS = new Set(["singularity", "workspace_limit", "joint_speed_limit", "collision"]);
 const EFFECTS = {
   stop: { startDelay: 0, duration: 140, strongMagnitude: 1.0, weakMagnitude: 0.7 },
   limit: { startDelay: 0, duration: 70, strongMagnitude: 0.0, weakMagnitude: 0.5 },
