@@ -10,9 +10,10 @@ from app.bench.cell import reference_pairs
 from app.cell import CellClearance, CellError, load_cell, parse_cell
 from app.pose import Target
 from app.teleop.faults import Seams
-from app.teleop.mapping import PadMapping, Sample
+from app.teleop.mapping import Sample
 from app.teleop.motion.limits import ClearanceLimit, Step, StepContext
 from app.teleop.motion.limits.clearance import MAX_APPROACH, Band
+from app.teleop.motion.output import OutputStage
 from app.teleop.motion.solver import StepSolver
 from app.teleop.persistence import SavedState
 from app.teleop.records import TeleopConfig
@@ -73,21 +74,34 @@ def test_a_stick_driven_into_a_wall_stops_at_the_stop_distance(robot):
 
 
 def test_moving_away_or_along_is_not_slowed(robot):
+    """At the wall, a stick along it or away from it moves the target as the shaped stick asks
+    (the command ramps up from rest as the joints can follow: the shaper's own output is the
+    speed commanded), every step at >= 95 % of it, and no state comes closer than allowed."""
     d = Driver(robot, slab(-5.6))
+    shaped: list[np.ndarray] = []
+    shape = d.session._shaper.step
+
+    def recorded(*args):
+        command = shape(*args)
+        shaped.append(command.linear.copy())
+        return command
+
+    d.session._shaper.step = recorded
     for _ in range(80):
         at_wall = d.send(DOWN)
-    speed = PadMapping().linear_speed
     assert at_wall.clearance.distance == pytest.approx(STOP, abs=1e-3)
-    start = at_wall.target.position.copy()
-    for _ in range(10):
-        along = d.send(ALONG)
-    np.testing.assert_allclose(along.target.position - start, [speed * 10 * DT, 0, 0], atol=1e-9)
-    assert along.status == "moving" and along.position_error < 1e-3
-    start = along.target.position.copy()
-    for _ in range(10):
-        away = d.send(UP)
-    np.testing.assert_allclose(away.target.position - start, [0, 0, speed * 10 * DT], atol=1e-9)
-    assert away.status == "moving" and away.clearance.distance > STOP + 0.1
+    for axes, axis in ((ALONG, 0), (UP, 2)):
+        for _ in range(40):  # the stick let go, the deadman held: the arm settles at the wall
+            settled = d.send()
+        assert np.abs(settled.velocities).max() < 1e-3
+        for _ in range(10):
+            before = d.session.target.position.copy()
+            state = d.send(axes)
+            asked = shaped[-1] * DT
+            moved = state.target.position - before
+            assert asked[axis] > 0 and moved[axis] >= 0.95 * asked[axis]
+            assert coal_closest(d.clearance, state.joints)[0] >= STOP - 1e-3
+    assert state.status == "moving" and state.clearance.distance > STOP + 0.01
 
 
 def test_a_fast_step_does_not_pass_through_a_thin_wall(robot):
@@ -102,7 +116,7 @@ def test_a_fast_step_does_not_pass_through_a_thin_wall(robot):
     solver = StepSolver(robot, (1e-4, 1e-3), 5.0, 0, Seams())
     target0, target1 = Target.of_pose(robot.fk(q0)), Target.of_pose(robot.fk(q1))
     answer = solver.solve(target1, q1)
-    ctx = StepContext(robot, q0, target0, q0, DT, solver)
+    ctx = StepContext(robot, q0, target0, q0, DT, solver, OutputStage(robot, q0))
     limited = ClearanceLimit(clearance, SLOW, STOP).apply(Step(target1, answer), ctx)
     assert limited.refusal is None and limited.status().name == "collision"
     q = limited.solved.joints

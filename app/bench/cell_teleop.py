@@ -25,6 +25,7 @@ from app.cell import CellClearance
 from app.pose import Target, geodesic_angle
 from app.robot import Robot
 from app.teleop.mapping import SPEEDS, Sample, rate_command
+from app.teleop.motion.forecast import Forecast
 from app.teleop.motion.hysteresis import StatusMemory
 from app.teleop.motion.limits import ClearanceLimit, StepContext
 from app.teleop.motion.outcome import Outcome
@@ -77,12 +78,14 @@ def _starts(robot: Robot, clearance: CellClearance, rng: np.random.Generator, n:
 
 
 def _free_step(session: TeleopSession, free: RatePolicy, sample: Sample, joints: np.ndarray,
-               target: Target, goal: np.ndarray, memory: StatusMemory) -> Outcome:
-    """The step the session's rate policy takes without the cell from the same state."""
+               target: Target, goal: np.ndarray, memory: StatusMemory, motion: Forecast
+               ) -> Outcome:
+    """The step the session's rate policy takes without the cell from the same state (`motion`:
+    an output stage at the session's commanded state before its step)."""
     c = session.config
     solver = StepSolver(session.robot, (c.tolerance_position, c.tolerance_orientation),
                         c.solve_budget, max(session.safety.seq, 0), session.seams)
-    ctx = StepContext(session.robot, joints, target, goal, STEP_SECONDS, solver)
+    ctx = StepContext(session.robot, joints, target, goal, STEP_SECONDS, solver, motion)
     return free.step(rate_command(c.mapping, sample, None, session.safety.speed), ctx, memory)
 
 
@@ -102,6 +105,7 @@ def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int
     out: dict = {"paths_per_mode": paths, "steps_per_path": PATH_STEPS,
                  "step_seconds": STEP_SECONDS, "stop_distance": stop, "slow_distance": slow}
     closest_us: list[float] = []
+    stage = Forecast(robot)
     limit_us: list[float] = []
     for mode in ("rate", "absolute"):
         violations, steps, near, collision = 0, 0, 0, 0
@@ -121,7 +125,7 @@ def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int
             now = 0.0
             for sample in random_samples(config, rng, PATH_STEPS):
                 joints, target, goal = session.joints, session.target, session.goal.copy()
-                memory = session._memory
+                memory, commanded = session._memory, session.output.state
                 d0 = {(p.link, p.other): p.distance for p in clearance.within(joints, slow)}
                 now += STEP_SECONDS
                 session.samples("bench", [sample], now)
@@ -137,7 +141,8 @@ def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int
                 if mode != "rate" or not d0:
                     continue
                 near += 1
-                free_step = _free_step(session, free, sample, joints, target, goal, memory)
+                free_step = _free_step(session, free, sample, joints, target, goal, memory,
+                                       stage.start_at(commanded))
                 after = {(p.link, p.other): p.distance
                          for p in clearance.within(free_step.goal, 1.0)}
                 free_length = _length(target, free_step.target)

@@ -17,10 +17,11 @@ Layers, each knowing nothing of the ones above it:
   (IEC 60204-1 category 2; an e-stop latch: at the maximum deceleration), which goes on at the
   control loop's ticks when no samples come, and the target becomes its pose at rest (so a new
   mode or a fresh deadman press starts from there). An arm that cannot follow latches.
-- with a cell (`clearance`), the rate steps' limits include the avoidance (`ClearanceLimit`),
-  and absolute mode and homing take a goal only when the straight joint path to it is clear
-  (`ClearPath`: else the target is held at the last clear pose). The output stage then tracks
-  that goal: the arm's path departs from the checked straight line by its tracking lag only.
+- with a cell (`clearance`), the rate steps' limits include the avoidance (`ClearanceLimit`: it
+  judges the goal and the arm's own motion, the output stage's next state and its controlled
+  stop, forecast by `motion.forecast`), and absolute mode and homing take a goal only when the
+  output stage's trajectory to it is clear (`ClearPath`: else the target is held at the last
+  clear pose).
 Not thread-safe, by design: the control loop (`teleop.control`) is the one thread that calls it.
 Nothing here knows HTTP or websockets; callers pass parsed samples and a monotonic `now`.
 """
@@ -32,11 +33,12 @@ from collections import deque
 import numpy as np
 
 from app.cell import CellClearance
-from app.pose import Target, rotation_log
+from app.pose import Target
 from app.robot import Robot
 from app.teleop.arm import Arm, SimulatedArm
 from app.teleop.faults import Seams
 from app.teleop.mapping import Sample, absolute_command, rate_command
+from app.teleop.motion.forecast import FeedForward
 from app.teleop.motion.hysteresis import StatusMemory, at_speed_limits
 from app.teleop.motion.limits import (
     SLOWED,
@@ -96,8 +98,10 @@ class TeleopSession:
         # The motion limits, in the order they judge a rate step (see motion.limits.limit).
         guard, lag, joint_speed = BranchGuard(c.max_branch_jump), LagRule(), JointSpeedSlowDown()
         self.clearance = clearance
+        # rate mode's feed-forward to the output stage (the avoidance forecasts with it)
+        self._feed = FeedForward(robot)
         avoid: tuple[ClearanceLimit, ...] = () if clearance is None else (
-            ClearanceLimit(clearance, c.slow_distance, c.stop_distance),)
+            ClearanceLimit(clearance, c.slow_distance, c.stop_distance, self._feed),)
         self._clear_path = None if clearance is None else ClearPath(clearance, c.stop_distance)
         self._rate = RatePolicy(self.workspace, (guard, joint_speed, *avoid, lag),
                                 (guard, joint_speed, *avoid, lag))
@@ -108,7 +112,6 @@ class TeleopSession:
         # rate mode's stick, slowed near singularities and ramped as the joints can follow
         self._shaper = CommandShaper(robot, SingularitySlowDown(
             c.singularity_slow, c.singularity_stop, c.singularity_floor))
-        self._goal_speed: np.ndarray | None = None  # the goal's joint velocities (rate mode)
         self._now = 0.0  # the station's clock at the newest step (s)
         self.safety = Safety(c.mapping, SafetyConfig(c.stale_after, c.takeover_after, robot.home),
                              estop=estop or EstopLatch(saved.estop_reason), mode=saved.mode,
@@ -297,7 +300,7 @@ class TeleopSession:
         target their pose unless that is on the target (then the operator's target stays
         exact), and the stick ramps up again from rest."""
         self._shaper.reset()
-        self._goal_speed = None
+        self._feed.last = None
         self.goal = self.output.rest_joints()
         T = self.robot.fk(self.goal)
         pos_err, ori_err = self.target.errors(T)
@@ -306,9 +309,7 @@ class TeleopSession:
             self.target = Target.of_pose(T)
 
     def _home_step(self, dt: float) -> None:
-        with self.seams.part("the arm backend"):
-            joints = self.arm.measured()
-        outcome = self._cleared(self._home.step(), joints, self.goal, self.target)
+        outcome = self._cleared(self._home.step(), self.goal, self.target)
         self._memory = StatusMemory()
         self.goal, self.target = outcome.goal, outcome.target
         limited = self._arm_step(dt, None)
@@ -331,21 +332,25 @@ class TeleopSession:
             outcome = self._rate.step(cmd, ctx, self._memory)
         else:
             outcome = self._cleared(self._absolute.step(absolute_command(m, sample, pad1), ctx,
-                                                        self._memory), joints, ctx.goal, ctx.target)
+                                                        self._memory), ctx.goal, ctx.target)
         if outcome.refused and not self.output.state.resting:
             # The target is held while the arm moves: it stops as for a hold (a controlled stop
             # along its path, the target its rest pose) rather than chasing the held goal and
-            # coming back to it. The steps after it brake on until the arm is near enough.
-            self._memory = self._memory.after(outcome.status, dt)
-            self._status = self._memory.shown()
+            # coming back to it. The steps after it brake on until the arm is near enough; a
+            # stop the cell's avoidance began keeps saying so (the rest goal leads the braking
+            # arm, so the lag rule refuses the steps after it too, with its own status).
+            if not (self.output.stopping and self._status.name == "collision"):
+                self._memory = self._memory.after(outcome.status, dt)
+                self._status = self._memory.shown()
             if not self.output.stopping:
                 self._rest_goal()
             self._stop_step(dt)
             return
-        velocity = self._goal_velocity(outcome.target, outcome.goal, dt) if rate else None
-        speeding = None if velocity is None or self._goal_speed is None else \
-            (velocity - self._goal_speed) / max(dt, 1e-3)
-        self._goal_speed = velocity
+        velocity, speeding = self._feed.of(self.target, outcome.target, outcome.goal, dt) \
+            if rate else (None, None)
+        if rate and velocity is None:  # a target that stood still: the arm comes to rest at the goal
+            self._shaper.reset()
+        self._feed.last = velocity
         self.goal, self.target = outcome.goal, outcome.target
         self._memory = self._memory.after(outcome.status, dt)
         status = self._memory.shown()
@@ -361,29 +366,16 @@ class TeleopSession:
             status = MOVING
         self._status = status
 
-    def _cleared(self, outcome: Outcome, joints: np.ndarray, goal: np.ndarray, target: Target
-                 ) -> Outcome:
-        """The outcome, or the last clear goal and target held when its goal's path from
-        `joints` is not clear (absolute mode and homing, with a cell)."""
+    def _cleared(self, outcome: Outcome, goal: np.ndarray, target: Target) -> Outcome:
+        """The outcome, or the last clear goal and target held when the output stage's
+        trajectory to its goal is not clear (absolute mode and homing, with a cell)."""
         if self._clear_path is None or np.array_equal(outcome.goal, goal):
             return outcome
-        pair = self._clear_path.blocked(joints, outcome.goal)
+        pair = self._clear_path.blocked(self.output.state, outcome.goal)
         if pair is None:
             return outcome
         return Outcome(goal, target, Status("collision", describe(
             pair, "target held at the last clear pose")))
-
-    def _goal_velocity(self, target: Target, goal: np.ndarray, dt: float) -> np.ndarray | None:
-        """Rate mode: the joint velocities of the target's motion this step (its twist through
-        the Jacobian at the goal), the output stage's feed-forward; None for a target that
-        stood still (the arm then comes to rest at the goal, and the stick ramps up again)."""
-        twist = np.concatenate([target.position - self.target.position,
-                                rotation_log(target.rotation @ self.target.rotation.T)]) / max(dt, 1e-3)
-        if not twist.any():
-            self._shaper.reset()
-            self._goal_speed = None
-            return None
-        return np.linalg.lstsq(self.robot.jacobian(goal), twist, rcond=1e-6)[0]
 
     def _arm_step(self, dt: float, goal_velocity: np.ndarray | None,
                   goal_acceleration: np.ndarray | None = None) -> bool:

@@ -23,22 +23,29 @@ refused (held), with status `collision` naming the pair.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from itertools import pairwise
 
 import numpy as np
 
 from app.cell import CellClearance, Closest
 from app.pose import Target, rotation_exp, rotation_log
 from app.robot import Robot
+from app.teleop.motion.forecast import FeedForward, Forecast
 from app.teleop.motion.limits.limit import Limit, Note, Step, StepContext
 from app.teleop.motion.outcome import Status
+from app.teleop.motion.output import JointState
 
 MAX_APPROACH = 1.0  # m/s of approach allowed at slow_distance, falling to 0 at stop_distance
 KEEP = 0.5  # one step closes at most this fraction of a pair's distance beyond stop_distance
 SLACK = 5e-4  # m: the swept path must keep stop_distance less this (the sweep's own tolerance)
+# of the way from the state after a step to the rest of its stop: where the distance is checked
+STOP_SAMPLES = (0.0, 0.25, 0.5, 0.75)
 TOLERANCE = 1e-4  # m a corrected step may miss its allowed distance by (never below stop - this)
 ORIENTATION_WEIGHT = 0.01  # the projection's weight on rotation against translation (m^2/rad^2)
 TRIES = 4  # solves a step may spend on being corrected
 DAMPING = 1e-3  # of the tool Jacobian's inverse near a singularity
+# halvings of the approach kept, searching the longest step the arm can still stop clear after
+BISECTIONS = 3
 
 
 def describe(pair: Closest, what: str) -> str:
@@ -65,7 +72,7 @@ class Band:
     def keeps(self, before: float, after: float, dt: float) -> bool:
         """Whether a pair going from `before` to `after` m in a step keeps the band's rule."""
         return after >= self.floor(before, dt) - TOLERANCE and (
-            after >= self.stop - TOLERANCE or after >= before)
+            after >= self.stop - SLACK or after >= before)
 
 
 
@@ -128,6 +135,14 @@ def _moved(start: Target, twist: np.ndarray) -> Target:
 WEIGHT = np.array([1.0, 1.0, 1.0, ORIENTATION_WEIGHT, ORIENTATION_WEIGHT, ORIENTATION_WEIGHT])
 
 
+def _along(twist: np.ndarray, growth: np.ndarray) -> np.ndarray:
+    """The part of the twist that closes a pair whose distance grows by `growth` . twist (in
+    the WEIGHT metric), or the whole twist where none does (the arm's own momentum closes it)."""
+    closing = growth @ twist
+    norm = growth @ (WEIGHT * growth)
+    return closing / norm * (WEIGHT * growth) if closing < 0 and norm > 1e-12 else twist
+
+
 def _project(twist: np.ndarray, rows: list[tuple[np.ndarray, float]]) -> np.ndarray:
     """The twist moved least (in the WEIGHT metric) so that every row's growth . twist >= its
     least growth: a few cyclic projections onto each half-space in turn."""
@@ -143,9 +158,14 @@ def _project(twist: np.ndarray, rows: list[tuple[np.ndarray, float]]) -> np.ndar
 class ClearanceLimit(Limit):
     """Rate mode's avoidance (the module's docstring says how)."""
 
-    def __init__(self, clearance: CellClearance, slow: float, stop: float) -> None:
+    def __init__(self, clearance: CellClearance, slow: float, stop: float,
+                 feed: FeedForward | None = None) -> None:
+        """`feed`: the session's feed-forward to its output stage (by default one with no step
+        before)."""
         self.clearance = clearance
         self.band = Band(slow, stop)
+        self.forecast = Forecast(clearance.robot)
+        self.feed = feed or FeedForward(clearance.robot)
 
     def _near(self, q: np.ndarray, dt: float) -> list[Closest]:
         """The pairs a step from q could bring under the band's edge (or that are in it)."""
@@ -163,6 +183,14 @@ class ClearanceLimit(Limit):
         return out
 
     def apply(self, step: Step, ctx: StepContext) -> Step:
+        step = self._goal_step(step, ctx)
+        return step if step.refusal is not None else self._stoppable(step, ctx)
+
+    def _goal_step(self, step: Step, ctx: StepContext) -> Step:
+        """The step with its goal's approach within the band and its swept path clear. The band
+        counts from each pair's distance at the arm's joints or, closer, where a controlled stop
+        would bring the arm to rest: a braking arm gets there anyway, and a goal held further
+        back than that would only make it come back."""
         q0, dt = ctx.joints, ctx.dt
         near = self._near(q0, dt)
         before = {_key(p): p.distance for p in near}
@@ -170,10 +198,12 @@ class ClearanceLimit(Limit):
         if not near and self.clearance.distance(step.solved.joints) > self.band.slow \
                 and self.clearance.sweep(q0, step.solved.joints, margin).clear_fraction >= 1.0:
             return step  # the common case: nothing near, before or after
+        for pair in self._near(ctx.motion.rest_joints(), dt):
+            before[_key(pair)] = min(before.get(_key(pair), np.inf), pair.distance)
         twist = _twist(ctx.target, step.target)
         # The linear prediction: each near pair's approach within what the band allows.
         geometry = Geometry(ctx.robot, self.clearance, q0)
-        corrected = _project(twist, [(geometry.growth(p), self.band.floor(p.distance, dt)
+        corrected = _project(twist, [(geometry.growth(p), self.band.floor(before[_key(p)], dt)
                                       - p.distance) for p in near])
         changed = not np.allclose(corrected, twist, atol=1e-12)
         reason = "held (the step would come closer than the stop distance)"
@@ -207,6 +237,69 @@ class ClearanceLimit(Limit):
                 break
         return step.refused(Status("collision", describe(blocking, reason)))
 
+    def _stoppable(self, step: Step, ctx: StepContext) -> Step:
+        """The step, its approach shortened as little as it must be (or refused: the session
+        then brakes along the controlled stop checked one step earlier) so that the arm's own
+        motion keeps clear: the output stage's state after it, and where a controlled stop from
+        there would bring the arm to rest (no pair under the stop distance, or closer than at
+        the rest pose before the step; the straight joint paths of the step and of that stop
+        swept). The longest such step keeps the goal ahead of the braking arm, not behind it."""
+        state = ctx.motion.state
+        rest = ctx.motion.rest_joints()
+        before = {_key(p): p.distance for p in self.clearance.within(
+            rest, self.band.slow + MAX_APPROACH * ctx.dt)}
+        nearest = min(self.clearance.distance(rest), self.clearance.distance(state.position))
+        least = min(self.band.stop - SLACK, nearest - TOLERANCE)
+        fault = self._stop_fault(before, ctx, step, least)
+        if fault is None:
+            return step
+        twist = _twist(ctx.target, step.target)
+        approach = _along(twist, Geometry(ctx.robot, self.clearance, ctx.joints).growth(fault))
+        best, low, high = None, 0.0, 1.0
+        for scale in (0.0, *[None] * BISECTIONS):
+            scale = 0.5 * (low + high) if scale is None else scale
+            target, answer = ctx.solver.local(_moved(ctx.target, twist - (1 - scale) * approach),
+                                              ctx.joints, step.priority)
+            shorter = None if answer is None else replace(step, target=target, answer=answer)
+            if shorter is not None and self._stop_fault(before, ctx, shorter, least) is None:
+                best, low = shorter, scale
+            elif scale == 0.0:
+                break
+            else:
+                high = scale
+            if ctx.solver.out_of_time():
+                break
+        if best is None:  # named at the arm's joints (the fault's distance is the forecast's)
+            here = next((p for p in self.clearance.within(ctx.joints, self.band.slow)
+                         if _key(p) == _key(fault)), fault)
+            return step.refused(Status("collision", describe(
+                here, "braking to a stop (it could not stop clear otherwise)")))
+        return self._noted(best)
+
+    def _stop_fault(self, before: dict[tuple[str, str], float], ctx: StepContext,
+                    step: Step, least: float) -> Closest | None:
+        """The pair the arm's motion after `step` (to the output stage's next state, then its
+        controlled stop) would bring too close, or None. Its rest is judged pair by pair; the
+        state after the step and points along the stop keep `least` (m); both paths are swept
+        with half of it (conservative advancement proves a path that runs along an obstacle
+        just beyond its margin only in many small steps: the sweep is there for thin walls)."""
+        velocity, speeding = self.feed.of(ctx.target, step.target, step.solved.joints, ctx.dt)
+        after, rest = self.forecast.step(ctx.motion.state, step.solved.joints, velocity, ctx.dt,
+                                         speeding)
+        for pair in self.clearance.within(rest, self.band.slow):
+            if pair.distance < min(self.band.stop - SLACK,
+                                   before.get(_key(pair), self.band.slow) - TOLERANCE):
+                return pair
+        for fraction in STOP_SAMPLES:
+            pair = self.clearance.closest(after.position + fraction * (rest - after.position))
+            if pair.distance < least:
+                return pair
+        for a, b in ((ctx.motion.state.position, after.position), (after.position, rest)):
+            sweep = self.clearance.sweep(a, b, 0.5 * least)
+            if sweep.clear_fraction < 1.0:
+                return sweep.limit
+        return None
+
     def _noted(self, step: Step) -> Step:
         """The corrected step, its note naming the nearest pair it ends at."""
         pair = self.clearance.closest(step.solved.joints)
@@ -214,18 +307,29 @@ class ClearanceLimit(Limit):
 
 
 class ClearPath:
-    """Absolute mode's and homing's rule: a goal is taken only when it, and the straight joint
-    path the arm takes to it, keep the stop distance (or, from closer, come no closer)."""
+    """Absolute mode's and homing's rule: a goal is taken only when it, and the trajectory the
+    output stage takes to it (each joint on its own time-optimal profile, from the commanded
+    state: not the straight joint line), keep the stop distance (or, from closer, come no
+    closer)."""
 
     def __init__(self, clearance: CellClearance, stop: float) -> None:
         self.clearance = clearance
         self.stop = stop
+        self.forecast = Forecast(clearance.robot)
 
-    def blocked(self, q0: np.ndarray, q1: np.ndarray) -> Closest | None:
-        """The pair in the way from q0 to q1, or None when the path is clear."""
-        nearest = self.clearance.distance(q0)
+    def blocked(self, state: JointState, q1: np.ndarray) -> Closest | None:
+        """The pair in the way of the arm from its commanded `state` to rest at q1, or None when
+        the way is clear (a goal the stage finds no trajectory to is blocked by its own pair)."""
+        nearest = self.clearance.distance(state.position)
         end = self.clearance.closest(q1)
         if end.distance < min(self.stop, nearest) - TOLERANCE:
             return end
-        sweep = self.clearance.sweep(q0, q1, swept_margin(self.stop, nearest))
-        return None if sweep.clear_fraction >= 1.0 else sweep.limit
+        path = self.forecast.path(state, q1)
+        if path is None:
+            return end
+        margin = swept_margin(self.stop, nearest)
+        for a, b in pairwise(path):
+            sweep = self.clearance.sweep(a, b, margin)
+            if sweep.clear_fraction < 1.0:
+                return sweep.limit
+        return None

@@ -1,0 +1,89 @@
+"""The output stage's motion forecast apart from the session's stage: what the cell's avoidance
+judges instead of a straight joint line to the goal.
+
+The arm follows the jerk-limited output stage (`motion.output`), not the goal: it lags a moving
+goal, brakes at its acceleration limits (so it can carry past a goal that stops sooner than it
+can), and travels to an absolute goal along each joint's own time-optimal profile. A `Forecast`
+is a second stage that starts from the session's commanded state and answers, without touching
+the session's stage:
+- `step`: the commanded state one rate step on, and where a controlled stop from it would end
+  (phase-synchronised, so along the straight joint line from that state to its rest);
+- `path`: the joints along the trajectory to a goal at rest, sampled closely enough that the
+  straight pieces between them are what the sweep checks.
+`FeedForward` is rate mode's feed-forward to the stage, the session's and the forecast's alike.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.pose import Target, rotation_log
+from app.robot import Robot
+from app.teleop.motion.output import JointState, OutputStage
+
+PIECE_SECONDS = 0.02  # s of a trajectory to a goal at rest between two samples of `path`
+MAX_PIECES = 64  # samples of the longest trajectory (a long move is sampled more coarsely)
+
+
+def goal_velocity(robot: Robot, start: Target, end: Target, goal: np.ndarray, dt: float
+                  ) -> np.ndarray | None:
+    """Rate mode: the joint velocities of the target's motion from `start` to `end` in `dt`
+    (its twist through the Jacobian at the goal), the output stage's feed-forward; None for a
+    target that stood still (the arm then comes to rest at the goal)."""
+    twist = np.concatenate([end.position - start.position,
+                            rotation_log(end.rotation @ start.rotation.T)]) / max(dt, 1e-3)
+    if not twist.any():
+        return None
+    return np.linalg.lstsq(robot.jacobian(goal), twist, rcond=1e-6)[0]
+
+
+class FeedForward:
+    """Rate mode's feed-forward to the output stage: the goal's joint velocities of a step and
+    their change since the step before. The session advances it (`last`); the avoidance reads
+    it to forecast the very step the session will command."""
+
+    def __init__(self, robot: Robot) -> None:
+        self.robot = robot
+        self.last: np.ndarray | None = None  # the goal's joint velocities at the step before
+
+    def of(self, start: Target, end: Target, goal: np.ndarray, dt: float
+           ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The goal's velocity for a target step from `start` to `end` (None: it stood still)
+        and its acceleration (None: no velocity now or at the step before)."""
+        velocity = goal_velocity(self.robot, start, end, goal, dt)
+        speeding = None if velocity is None or self.last is None else \
+            (velocity - self.last) / max(dt, 1e-3)
+        return velocity, speeding
+
+
+class Forecast(OutputStage):
+    """An output stage set to another stage's commanded state for each question (the limits
+    are the same: built for the same robot with the same operating fraction)."""
+
+    def __init__(self, robot: Robot) -> None:
+        super().__init__(robot, robot.home)
+
+    def start_at(self, state: JointState) -> Forecast:
+        """This stage, at another stage's commanded `state` (no stop under way)."""
+        self._state, self._stop, self._rest, self._emergency = state, None, None, False
+        return self
+
+    def step(self, state: JointState, goal: np.ndarray, velocity: np.ndarray | None, dt: float,
+             acceleration: np.ndarray | None = None) -> tuple[JointState, np.ndarray]:
+        """The state `track` would command from `state`, and the rest of a controlled stop
+        from it."""
+        self.start_at(state)
+        after = self.track(goal, velocity, dt, acceleration)
+        return after, self.rest_joints()
+
+    def path(self, state: JointState, goal: np.ndarray) -> list[np.ndarray] | None:
+        """The joints along the trajectory from `state` to `goal` at rest, from its start to its
+        end (None: the stage finds none)."""
+        self.start_at(state)
+        trajectory = self._calculate(self._tracking_input(self._goal(goal), None))
+        if trajectory is None:
+            return None
+        duration = float(trajectory.duration)
+        pieces = int(min(max(np.ceil(duration / PIECE_SECONDS), 1), MAX_PIECES))
+        return [state.position, *(np.array(trajectory.at_time(t)[0])
+                                  for t in np.linspace(0.0, duration, pieces + 1)[1:])]
