@@ -4,9 +4,10 @@ vessel cell, in rate and in absolute mode, each state's joints measured again by
 - Violations: steps whose state has any pair closer than stop_distance - 1 mm, by coal on
   capsules from the Python FK (`cell.reference_pairs`), not the kernels: must be 0.
 - Away and along: each rate step that starts with a pair closer than slow_distance is also
-  taken without the cell (the same policy, other limits, seed and status memory, from the same
-  state); where that step brings no near pair closer, the cell's step must keep >= 95 % of its
-  motion: the ratio of the two target steps' lengths (translation, or the angle of a pure turn).
+  taken without the cell (the same policy, other limits, seed, status memory and shaped stick
+  command, from the same state and the output stage's same commanded state); where that step
+  brings no near pair closer, the cell's step must keep >= 95 % of its motion: the ratio of the
+  two target steps' lengths (translation, or the angle of a pure turn).
 - Both get SOLVE_BUDGET of IK per step (the station's default is 4 ms), so that the comparison is
   the cell's, not a loaded machine's.
 - Cost: the avoidance limit's own time per rate step and the closest pair's per state (every
@@ -24,7 +25,7 @@ from app.bench.common import table
 from app.cell import CellClearance
 from app.pose import Target, geodesic_angle
 from app.robot import Robot
-from app.teleop.mapping import SPEEDS, Sample, rate_command
+from app.teleop.mapping import SPEEDS, Command
 from app.teleop.motion.forecast import Forecast
 from app.teleop.motion.hysteresis import StatusMemory
 from app.teleop.motion.limits import ClearanceLimit, StepContext
@@ -77,16 +78,29 @@ def _starts(robot: Robot, clearance: CellClearance, rng: np.random.Generator, n:
     return out
 
 
-def _free_step(session: TeleopSession, free: RatePolicy, sample: Sample, joints: np.ndarray,
+class Shaped:
+    """The session's command shaper, keeping the command it shaped last (the one its rate
+    policy was given: the stick ramped as the joints can follow)."""
+
+    def __init__(self, step) -> None:
+        self.step, self.last = step, None
+
+    def __call__(self, *args) -> Command:
+        self.last = self.step(*args)
+        return self.last
+
+
+def _free_step(session: TeleopSession, free: RatePolicy, command: Command, joints: np.ndarray,
                target: Target, goal: np.ndarray, memory: StatusMemory, motion: Forecast
                ) -> Outcome:
-    """The step the session's rate policy takes without the cell from the same state (`motion`:
-    an output stage at the session's commanded state before its step)."""
+    """The step the session's rate policy takes without the cell from the same state, on the
+    same shaped command (`motion`: an output stage at the session's commanded state before
+    its step)."""
     c = session.config
     solver = StepSolver(session.robot, (c.tolerance_position, c.tolerance_orientation),
                         c.solve_budget, max(session.safety.seq, 0), session.seams)
     ctx = StepContext(session.robot, joints, target, goal, STEP_SECONDS, solver, motion)
-    return free.step(rate_command(c.mapping, sample, None, session.safety.speed), ctx, memory)
+    return free.step(command, ctx, memory)
 
 
 def _length(start: Target, end: Target) -> float:
@@ -117,6 +131,7 @@ def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int
                                     estop=EstopLatch(), clearance=clearance)
             limit = next(x for x in session._rate.pose_limits if isinstance(x, ClearanceLimit))
             limit.apply = timed_limit = Timed(limit.apply)  # type: ignore[method-assign]
+            session._shaper.step = shaped = Shaped(session._shaper.step)  # type: ignore[method-assign]
             free = RatePolicy(session.workspace, *(
                 tuple(x for x in limits if not isinstance(x, ClearanceLimit))
                 for limits in (session._rate.pose_limits, session._rate.position_limits)))
@@ -124,6 +139,7 @@ def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int
             session.samples("bench", [released(0)], 0.0)
             now = 0.0
             for sample in random_samples(config, rng, PATH_STEPS):
+                shaped.last = None
                 joints, target, goal = session.joints, session.target, session.goal.copy()
                 memory, commanded = session._memory, session.output.state
                 d0 = {(p.link, p.other): p.distance for p in clearance.within(joints, slow)}
@@ -138,10 +154,10 @@ def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int
                 least = min(least, distance)
                 violations += distance < stop - VIOLATION
                 collision += state.status == "collision"
-                if mode != "rate" or not d0:
+                if mode != "rate" or not d0 or shaped.last is None:
                     continue
                 near += 1
-                free_step = _free_step(session, free, sample, joints, target, goal, memory,
+                free_step = _free_step(session, free, shaped.last, joints, target, goal, memory,
                                        stage.start_at(commanded))
                 after = {(p.link, p.other): p.distance
                          for p in clearance.within(free_step.goal, 1.0)}
