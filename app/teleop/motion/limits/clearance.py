@@ -18,6 +18,19 @@ few times. The straight joint path of the step is swept (`CellClearance.sweep`),
 cannot pass through a thin wall between two configurations that are both clear: a step that
 dips is shortened to where the sweep stopped. A step that cannot be made to keep the rules is
 refused (held), with status `collision` naming the pair.
+
+The arm follows the jerk-limited output stage, not the goal: it lags the goal and brakes at its
+acceleration limits, so a goal braked inside the band faster than the arm can brake would be
+overrun. The step is therefore judged on the arm's own motion too (`motion.forecast`): the
+output stage's state after it, and the controlled stop from that state (along the straight
+joint line to its rest: the stop is phase-synchronised). Every step keeps that stop clear (its
+rest no closer than the stop distance, or than the rest before it; its path and the step's own
+checked), so from every commanded state there is a clear stop: a step that would break this is
+shortened along its approach (the longest such step, so the goal stays ahead of the braking arm)
+or, failing that, refused, and the session brakes along the stop checked one step earlier. The
+band itself counts from each pair's distance at the arm or, closer, at its rest pose: where a
+braking arm will get anyway. Absolute mode and homing (`ClearPath`) sweep the stage's own
+trajectory to the goal, sampled.
 """
 
 from __future__ import annotations
