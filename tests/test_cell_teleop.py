@@ -71,6 +71,13 @@ def test_a_stick_driven_into_a_wall_stops_at_the_stop_distance(robot):
     inside = np.flatnonzero(gaps < SLOW)
     approach = -np.diff(gaps[inside[0] - 1:])
     assert np.all(approach[1:] <= approach[:-1] + 1e-4)
+    # ...by the jerk-limited arm: the states' velocities change within the joints' limits.
+    velocities = np.array([s.velocities for s in states])
+    times = np.array([s.time for s in states])
+    acceleration = np.diff(velocities, axis=0) / np.diff(times)[:, None]
+    jerk = np.diff(acceleration, axis=0) / np.diff(times)[1:, None]
+    assert np.all(np.abs(acceleration) <= robot.max_acceleration)
+    assert np.all(np.abs(jerk) <= robot.max_jerk)
 
 
 def test_moving_away_or_along_is_not_slowed(robot):
