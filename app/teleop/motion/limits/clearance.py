@@ -50,10 +50,12 @@ from app.teleop.motion.output import JointState
 
 MAX_APPROACH = 1.0  # m/s of approach allowed at slow_distance, falling to 0 at stop_distance
 KEEP = 0.5  # one step closes at most this fraction of a pair's distance beyond stop_distance
-SLACK = 5e-4  # m: the swept path must keep stop_distance less this (the sweep's own tolerance)
+# m: the swept path must keep stop_distance less this (the sweep's own tolerance); a step's goal
+# or its stop's rest may end this far under stop_distance (rounding at the wall, never more)
+SLACK = 5e-4
 # of the way from the state after a step to the rest of its stop: where the distance is checked
 STOP_SAMPLES = (0.0, 0.25, 0.5, 0.75)
-TOLERANCE = 1e-4  # m a corrected step may miss its allowed distance by (never below stop - this)
+TOLERANCE = 1e-4  # m a corrected step may miss its allowed distance by
 ORIENTATION_WEIGHT = 0.01  # the projection's weight on rotation against translation (m^2/rad^2)
 TRIES = 4  # solves a step may spend on being corrected
 DAMPING = 1e-3  # of the tool Jacobian's inverse near a singularity
