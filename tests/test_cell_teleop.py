@@ -11,9 +11,10 @@ from app.cell import CellClearance, CellError, load_cell, parse_cell
 from app.pose import Target
 from app.teleop.faults import Seams
 from app.teleop.mapping import Sample
-from app.teleop.motion.limits import ClearanceLimit, Step, StepContext
+from app.teleop.motion.forecast import Forecast
+from app.teleop.motion.limits import ClearanceLimit, ClearPath, Step, StepContext
 from app.teleop.motion.limits.clearance import MAX_APPROACH, Band
-from app.teleop.motion.output import OutputStage
+from app.teleop.motion.output import JointState, OutputStage
 from app.teleop.motion.solver import StepSolver
 from app.teleop.persistence import SavedState
 from app.teleop.records import TeleopConfig
@@ -209,3 +210,22 @@ def test_an_obstacle_named_like_a_link_is_refused(robot):
                                                  "center": [0, 0, -20], "radius": 1}]}))
     with pytest.raises(CellError, match="obstacle 'elbow' has the name of one of the arm's links"):
         CellClearance(robot, cell)
+
+
+def test_absolute_mode_judges_the_trajectory_the_arm_follows_not_the_straight_line(robot):
+    """The mast moving down at full speed towards a slab, a goal a little above: the straight
+    joint line to it runs away from the slab, but the arm must first brake, and braking carries
+    it into the slab. The path rule sees that; stepping the output stage there confirms it."""
+    clearance = CellClearance(robot, parse_cell(slab(-5.2)))
+    q0 = np.array(robot.home)
+    goal = q0 - np.array([0.05, 0, 0, 0, 0, 0])  # the mast 5 cm up
+    assert min(coal_closest(clearance, q0 + t * (goal - q0))[0]
+               for t in np.linspace(0, 1, 20)) > SLOW
+    down = JointState(q0, np.array([robot.max_velocity[0], 0, 0, 0, 0, 0]), np.zeros(6))
+    pair = ClearPath(clearance, STOP).blocked(down, goal)
+    assert pair is not None and pair.other == "slab"
+    stage = Forecast(robot).start_at(down)
+    followed = [stage.track(goal, None, DT).position for _ in range(60)]
+    assert min(coal_closest(clearance, q)[0] for q in followed) < STOP - 1e-3
+    np.testing.assert_allclose(followed[-1], goal, atol=1e-6)  # it gets there in the end
+    assert ClearPath(clearance, STOP).blocked(JointState.at_rest(q0), goal) is None  # from rest
