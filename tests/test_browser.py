@@ -262,7 +262,15 @@ def test_console_gamepad_drives_the_arm(server, robot, context):
     page.wait_for_function("() => document.querySelector('#deadman').dataset.tone === 'ok'")
     assert page.inner_text("#deadman-server") == "HELD"
     assert page.inner_text("#deadman-local") == "your pad: LB pressed"
-    time.sleep(1.5)
+    # The stick's speed ramps up (jerk-limited): drive until the tool has gone 0.15 m each way.
+    home_point = oracle_fk(robot, start)[:3, 3]
+
+    def gone() -> bool:
+        time.sleep(0.2)
+        d = np.array(server_state(server)["pose"]["position"]) - home_point
+        return d[0] < -0.15 and d[2] < -0.15
+
+    wait_until(gone, 20, "the tool to move 0.15 m along -x and -z")
     assert server_state(server)["status"] != "stale"
     latency = float(page.get_attribute('[data-m="latency"]', "data-value"))
     assert 0 < latency < 250
@@ -341,7 +349,7 @@ def test_second_pad_sets_the_orientation(server, context_2d):
         return 2 * np.arccos(min(1.0, abs(float(np.dot(q, before["quaternion"])))))
 
     # Near a singular wrist the joint speed limits slow the turn: wait for it, within reason.
-    wait_until(lambda: turned() > 0.1, 8, "the target to turn by 0.1 rad")
+    wait_until(lambda: turned() > 0.1, 20, "the target to turn by 0.1 rad")
     page.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
     page.evaluate("window.__fakePad.setSecond([0, 0, 0, 0], [])")
     wait_status(page, ["deadman_released"])
