@@ -350,11 +350,11 @@ def test_second_pad_sets_the_orientation(server, context_2d):
 
     # Near a singular wrist the joint speed limits slow the turn: wait for it, within reason.
     wait_until(lambda: turned() > 0.1, 20, "the target to turn by 0.1 rad")
+    turning = server_state(server)["target"]  # (once released, the target is the stop's rest pose)
+    np.testing.assert_allclose(turning["position"], before["position"], atol=1e-9)
     page.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
     page.evaluate("window.__fakePad.setSecond([0, 0, 0, 0], [])")
     wait_status(page, ["deadman_released"])
-    after = server_state(server)["target"]
-    np.testing.assert_allclose(after["position"], before["position"], atol=1e-9)
 
 
 def test_keyboard_fallback_and_reconnect(server, robot, context_2d):
