@@ -6,6 +6,11 @@ PORT ?= 8000
 
 .PHONY: serve test test-slow bench lint setup
 
+# Bytecode is cached (__pycache__/, git-ignored) even where the environment turns it off: each
+# test worker and each station process the suite starts would otherwise compile every module
+# again, and pytest rewrite the asserts of ~400 test and plugin modules (10 s a process here).
+unexport PYTHONDONTWRITEBYTECODE
+
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip

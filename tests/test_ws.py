@@ -74,7 +74,9 @@ def test_watchdog_reports_stale_on_its_own(operator):
     assert s["status"] in ("stopping", "deadman_released") and s["needs_rearm"]
     assert np.allclose(s["stop_joints"], rest)
     operator.sample()
-    assert operator.drive(10, axes=(0.3, 0, 0, 0))[-1]["status"] in ("moving", "joint_speed_limit")
+    # moving again (slowed, near a singular wrist, by the shaper's slow-down: still moving)
+    resumed = operator.drive(10, axes=(0.3, 0, 0, 0))[-1]["status"]
+    assert resumed in ("moving", "joint_speed_limit", "singularity")
 
 
 def test_estop_latches_until_reset(operator):
