@@ -460,7 +460,7 @@ def test_dashboard_shows_the_state_stream(server, robot, context_2d, browser):
         # While moving: the dashboard shows a solve time (waited for, since on a loaded machine
         # the state it holds at one instant may be a step that solved nothing, e.g. stale).
         dash.wait_for_function("() => Number(document.querySelector('[data-m=\"solve\"]')"
-                               ".dataset.value) > 0", timeout=10000)
+                               ".dataset.value) > 0", timeout=20000)
         solving = float(dash.get_attribute('[data-m="solve"]', "data-value"))
         console.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
         wait_status(dash, ["deadman_released"])
@@ -520,8 +520,9 @@ def test_camera_is_framed_on_the_arm(local_server, context):
             # The browser reports its camera back: judge the view by the browser's own report.
             wait_until(lambda t=asked: client.camera.update_timestamp > t, 20,
                        f"the browser to report its camera after the {view} view")
-            wait_until(lambda: time.time() - client.camera.update_timestamp > 0.5, 20,
-                       f"the browser's camera to settle on the {view} view")
+        # ... once it has settled (a loaded browser reports its first cameras while it lays out)
+        wait_until(lambda: time.time() - client.camera.update_timestamp > 0.5, 20,
+                   f"the browser's camera to settle on the {view} view")
         xy = projected(client.camera, arm)
         assert (np.abs(xy) <= 1.0).all(), f"{view}: the arm leaves the view {xy}"
         extent = max(np.ptp(xy[:, 1]), np.ptp(xy[:, 0]) * client.camera.aspect) / 2

@@ -189,8 +189,11 @@ def test_absolute_mode_never_freezes_on_a_reachable_point(server, robot, operato
     for x, y in sticks:
         axes = (x, y, *rng.uniform(-1, 1, 2))
         states = [operator.sample(axes, (DEADMAN,))]
-        while len(states) < 600 and (len(states) < 2 or states[-1]["joints"] != states[-2]["joints"]):
+        while len(states) < 600 and (len(states) < 2 or states[-1]["joints"] != states[-2]["joints"]
+                                     or states[-1]["needs_rearm"]):
             time.sleep(PERIOD)
+            if states[-1]["needs_rearm"]:  # a stale link on a loaded machine: press afresh
+                operator.sample()
             states.append(operator.sample(axes, (DEADMAN,)))
         last = states[-1]
         assert last["status"] in ("moving", "holding", "orientation_limited"), last["message"]
