@@ -249,8 +249,9 @@ def test_console_gamepad_drives_the_arm(server, robot, context):
         else "no solve yet"
     assert page.inner_text('[data-p="reached"]') in (expected, "no solve yet")
 
-    # The pad is idle: samples flow, the deadman is released, nothing moves.
-    s = wait_status(page, ["deadman_released"])
+    # The pad is idle: samples flow, the deadman is released, nothing moves (once the shared
+    # station's last controlled stop, if any, has ended).
+    s = wait_status(page, ["deadman_released"], timeout=15)
     assert s["deadman"] is False
     assert "Fake standard pad" in page.inner_text("#pads")
     page.wait_for_function("() => document.querySelector('#deadman-local').textContent === 'your pad: LB up'")
