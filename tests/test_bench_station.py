@@ -29,7 +29,9 @@ def test_fault_bench_quick(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     f = json.loads((tmp_path / "faults.json").read_text())
     for stop in ("release", "estop"):
-        assert f[stop]["moving_after"] == 0 and f[stop]["status"] in ("deadman_released", "estop")
+        # the first state after it holds: a release begins a controlled stop ("stopping")
+        assert f[stop]["moving_after"] == 0 and f[stop]["status"] in ("deadman_released", "estop",
+                                                                      "stopping")
     assert f["restart"]["latched_after_restart"] and f["restart"]["joints_moved"] == 0
     assert f["restart"]["corrupt_file_latched"]
     assert f["malformed"]["errors"] == f["malformed"]["frames"]

@@ -15,8 +15,7 @@ import tempfile
 
 import numpy as np
 
-from app.bench.teleop import operator, send_pad, station_process
-from app.client import AsyncTeleopClient
+from app.bench.teleop import first_state, joints_at_rest, operator, send_pad, station_process
 
 
 async def _estop_acknowledged(url: str) -> None:
@@ -46,21 +45,9 @@ async def _driving(url: str) -> list[float]:
 
 
 async def _parked(url: str) -> list[float]:
-    """Drive a little, release the deadman, and wait for the arm to rest (the controlled stop
-    over: the same joints in two observers' first states 0.3 s apart): its joints."""
+    """Drive a little, release the deadman, and wait for the arm to rest: its joints."""
     await _driving(url)
-    joints = (await _first_state(url))["joints"]
-    for _ in range(50):
-        await asyncio.sleep(0.3)
-        joints, before = (await _first_state(url))["joints"], joints
-        if joints == before:
-            return joints
-    raise RuntimeError("the arm did not come to rest within 15 s of the deadman's release")
-
-
-async def _first_state(url: str) -> dict:
-    async with await AsyncTeleopClient.connect(url, "observer", max_size=None) as ws:
-        return ws.first.state.model_dump()
+    return await joints_at_rest(url)
 
 
 def _chain(robot_file: str | None) -> list[dict]:
@@ -77,7 +64,7 @@ def _chain(robot_file: str | None) -> list[dict]:
         for k in range(len(acts) + 1):
             with station_process(robot_file, args) as station:
                 if k:
-                    after = asyncio.run(_first_state(station.url))
+                    after = asyncio.run(first_state(station.url))
                     moved = 0.0 if not seen else float(np.max(np.abs(np.subtract(after["joints"],
                                                                                  seen))))
                     results.append({"latched": after["estop"], "reason": after["estop_reason"],

@@ -26,7 +26,7 @@ import numpy as np
 from app.bench.durable import restarts
 from app.bench.netfaults import SilentLink
 from app.bench.stalls import stalled_estops, step_times
-from app.bench.teleop import TOKEN, operator, send_pad, station_process
+from app.bench.teleop import TOKEN, first_state, joints_at_rest, operator, send_pad, station_process
 from app.client import AsyncStationClient, AsyncTeleopClient, StationClient, StationError
 from app.pose import matrix_to_quaternion
 from app.robot import Robot
@@ -254,12 +254,8 @@ async def _latch_and_read(url: str) -> list[float]:
         while True:
             msg = await ws.recv_json()
             if msg.get("type") == "state" and msg["seq"] == 60:
-                return msg["joints"]
-
-
-async def _first_state(url: str) -> dict:
-    async with await AsyncTeleopClient.connect(url, "observer", max_size=None) as ws:
-        return ws.first.state.model_dump()
+                break
+    return await joints_at_rest(url)  # the e-stop brakes the arm to rest first
 
 
 def _restart(robot_file: str | None) -> dict:
@@ -272,10 +268,10 @@ def _restart(robot_file: str | None) -> dict:
             station.process.wait(timeout=30)
             stop_s = time.perf_counter() - t0
         with station_process(robot_file, args) as station:
-            after = asyncio.run(_first_state(station.url))
+            after = asyncio.run(first_state(station.url))
         (Path(state) / "safety-state.json").write_text("{garbage")
         with station_process(robot_file, args) as station:
-            corrupt = asyncio.run(_first_state(station.url))
+            corrupt = asyncio.run(first_state(station.url))
     return {"latched_after_restart": after["estop"], "status_after_restart": after["status"],
             "joints_moved": float(np.max(np.abs(np.subtract(after["joints"], joints)))),
             "stop_s": stop_s, "corrupt_file_latched": corrupt["estop"],

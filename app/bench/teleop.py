@@ -107,6 +107,24 @@ async def send_pad(client: AsyncTeleopClient, seq: int, axes: tuple[float, ...],
     await client.send_sample(axes, pressed, seq=seq, t=time.perf_counter() * 1000)
 
 
+async def first_state(url: str) -> dict:
+    """The session's state now, as an observer's welcome carries it."""
+    async with await AsyncTeleopClient.connect(url, "observer", max_size=None) as ws:
+        return ws.first.state.model_dump()
+
+
+async def joints_at_rest(url: str, within: float = 15.0) -> list[float]:
+    """The arm's joints once it has come to rest (a stop brakes for up to a second or so): the
+    same joints in two observers' first states 0.3 s apart."""
+    joints = (await first_state(url))["joints"]
+    for _ in range(round(within / 0.3)):
+        await asyncio.sleep(0.3)
+        joints, before = (await first_state(url))["joints"], joints
+        if joints == before:
+            return joints
+    raise RuntimeError(f"the arm did not come to rest within {within:.0f} s")
+
+
 @asynccontextmanager
 async def operator(url: str, arm: bool = True):
     """An operator (app.client): hello, the e-stop reset (a station starts latched), the deadman
