@@ -16,6 +16,11 @@ from app.teleop.workspace import Workspace
 pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 
 
+# The statuses in which the arm follows the stick (which one depends on where the shared
+# station's arm is: near a singular wrist, at a joint's speed limit, at the workspace's edge).
+FOLLOWING = ("moving", "joint_speed_limit", "workspace_limit", "singularity", "orientation_limited")
+
+
 @pytest.fixture
 def operator(server):
     pad = operator_pad(server)
@@ -39,7 +44,7 @@ def _check_pose_is_fk(robot, state):
 def test_deadman_and_stick_move_the_arm_then_release_stops(server, robot, operator):
     start = np.array(operator.sample()["joints"])
     states = operator.drive(40, axes=(0.9, 0, 0, 0))
-    assert states[-1]["status"] in ("moving", "joint_speed_limit")
+    assert states[-1]["status"] in FOLLOWING
     moved = np.array(states[-1]["joints"])
     assert np.max(np.abs(moved - start)) > 0.01
     for s in states:
@@ -74,9 +79,7 @@ def test_watchdog_reports_stale_on_its_own(operator):
     assert s["status"] in ("stopping", "deadman_released") and s["needs_rearm"]
     assert np.allclose(s["stop_joints"], rest)
     operator.sample()
-    # moving again (slowed, near a singular wrist, by the shaper's slow-down: still moving)
-    resumed = operator.drive(10, axes=(0.3, 0, 0, 0))[-1]["status"]
-    assert resumed in ("moving", "joint_speed_limit", "singularity")
+    assert operator.drive(10, axes=(0.3, 0, 0, 0))[-1]["status"] in FOLLOWING
 
 
 def test_estop_latches_until_reset(operator):
@@ -92,7 +95,7 @@ def test_estop_latches_until_reset(operator):
     assert reset["status"] == "deadman_released" and reset["needs_rearm"] and not reset["estop"]
     assert operator.sample((1, 0, 0, 0), (DEADMAN,))["status"] == "deadman_released"
     operator.sample()
-    assert operator.drive(5, axes=(0, 0.5, 0, 0))[-1]["status"] in ("moving", "joint_speed_limit")
+    assert operator.drive(5, axes=(0, 0.5, 0, 0))[-1]["status"] in FOLLOWING
 
 
 def test_reset_refused_while_the_estop_button_is_held(operator):
