@@ -460,9 +460,10 @@ def test_dashboard_shows_the_state_stream(server, robot, context_2d, browser):
         time.sleep(2.0)
         # While moving: the dashboard shows a solve time (waited for, since on a loaded machine
         # the state it holds at one instant may be a step that solved nothing, e.g. stale).
-        dash.wait_for_function("() => Number(document.querySelector('[data-m=\"solve\"]')"
-                               ".dataset.value) > 0", timeout=20000)
-        solving = float(dash.get_attribute('[data-m="solve"]', "data-value"))
+        # (the value read where it was seen: the next redraw may show a step with no solve)
+        solving = dash.wait_for_function(
+            "() => { const v = Number(document.querySelector('[data-m=\"solve\"]').dataset.value);"
+            " return v > 0 ? v : null; }", timeout=20000).json_value()
         console.evaluate("window.__fakePad.set([0, 0, 0, 0], [])")
         wait_status(dash, ["deadman_released"])
         q = joints_settle(server, 0.5)
