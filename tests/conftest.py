@@ -54,13 +54,29 @@ def rng():
 
 
 @pytest.fixture(scope="session")
-def server():
+def shared_station():
     """The session's one station process (`python -m app serve`), shared by the end-to-end
-    tests that talk to it over its sockets only. It starts latched; a test leaves it with no
-    operator, its mode and speed as it found them."""
+    tests that talk to it over its sockets only and do not care where its arm is."""
     from live_server import station_process
 
     with station_process() as station:
+        yield station
+
+
+@pytest.fixture(scope="module")
+def server(request):
+    """A station process the test talks to over its sockets only. It starts latched; a test
+    leaves it with no operator, its mode and speed as it found them. A module marked
+    `drives_arm` gets one of its own: where an earlier module's driving left the arm (near full
+    stretch, a singular wrist, still braking) changes what the next module's driving sees. The
+    marker's keywords are that station's settings (`drives_arm(DPSO_TELEOP__STALE_AFTER="0.5")`)."""
+    drives = request.node.get_closest_marker("drives_arm")
+    if drives is None:
+        yield request.getfixturevalue("shared_station")
+        return
+    from live_server import station_process
+
+    with station_process(env=drives.kwargs) as station:
         yield station
 
 

@@ -81,12 +81,14 @@ class StationProcess(Endpoint):
 
 
 @contextmanager
-def station_process(token: str = TOKEN):
+def station_process(token: str = TOKEN, env: dict[str, str] | None = None):
     """`python -m app serve` on a free port with a fresh state directory (so it starts latched)
-    and no recording; stopped by its PID at the end, killed if SIGTERM is not enough."""
+    and no recording, `env` its extra settings (`DPSO_...`); stopped by its PID at the end,
+    killed if SIGTERM is not enough."""
     with tempfile.TemporaryDirectory(prefix="dpso-test-station-") as state:
         port, log = free_port(), Path(state) / "station.log"
-        env = {**os.environ, "DPSO_RECORDING__ENABLED": "false", "PYTHONUNBUFFERED": "1"}
+        env = {**os.environ, "DPSO_RECORDING__ENABLED": "false", "PYTHONUNBUFFERED": "1",
+               **(env or {})}
         with log.open("w") as out:
             proc = subprocess.Popen([sys.executable, "-m", "app", "serve", "--port", str(port),
                                      "--operator-token", token, "--state-dir", f"{state}/state"],

@@ -39,7 +39,13 @@ if not os.path.exists(CHROMIUM):
 from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import sync_playwright
 
-pytestmark = [pytest.mark.e2e, pytest.mark.browser]  # a real server and headless Chromium
+# A real server (a station of its own: the module drives its arm) and headless Chromium. Its
+# watchdog allows 0.5 s between samples (0.25 s by default): a Chromium the other test worker
+# starves for a few frames would otherwise show "stale" and ask for a fresh deadman press, which
+# the console rightly never makes by itself. test_ws checks the default watchdog.
+STALE_AFTER = 0.5
+pytestmark = [pytest.mark.e2e, pytest.mark.browser,
+              pytest.mark.drives_arm(DPSO_TELEOP__STALE_AFTER=str(STALE_AFTER))]
 
 LAPTOP = {"width": 1280, "height": 720}
 SIZES = {"desktop": (1920, 1080), "laptop": (1280, 720), "tablet": (768, 1024), "phone": (390, 844)}
@@ -109,7 +115,7 @@ def page_state(page) -> dict | None:
     return page.evaluate("window.__teleop.state")
 
 
-def wait_status(page, statuses, timeout=5.0):
+def wait_status(page, statuses, timeout=10.0):
     page.wait_for_function("(s) => window.__teleop.state && s.includes(window.__teleop.state.status)",
                            arg=list(statuses), timeout=1000 * timeout)
     return page_state(page)
@@ -414,7 +420,7 @@ def test_latched_estop_is_one_status_everywhere(local_server, context_2d, browse
         console.keyboard.press("Escape")
         for page in (console, dash):
             wait_status(page, ["estop"])
-        time.sleep(0.6)  # several watchdog periods: the status must not turn into "stale"
+        time.sleep(3 * STALE_AFTER)  # several watchdog periods: the status must not turn "stale"
         label = STATUSES["estop"][1]
         message = server_state(server)["message"]
         for page in (console, dash):

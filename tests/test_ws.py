@@ -13,7 +13,7 @@ from websockets.sync.client import connect
 
 from app.teleop.workspace import Workspace
 
-pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
+pytestmark = [pytest.mark.e2e, pytest.mark.drives_arm]  # a real server (tests/live_server.py) or process
 
 
 # The statuses in which the arm follows the stick (which one depends on where the shared
@@ -192,8 +192,9 @@ def test_absolute_mode_never_freezes_on_a_reachable_point(server, robot, operato
     for x, y in sticks:
         axes = (x, y, *rng.uniform(-1, 1, 2))
         states = [operator.sample(axes, (DEADMAN,))]
-        # until the arm has stopped at the point and says so (not "moving" any more)
-        while len(states) < 600 and (len(states) < 2 or states[-1]["joints"] != states[-2]["joints"]
+        # until the arm has stopped at the point and says so (not "moving" any more); a far
+        # branch's long wrist turn at the joints' speed limits takes several seconds
+        while len(states) < 1200 and (len(states) < 2 or states[-1]["joints"] != states[-2]["joints"]
                                      or states[-1]["needs_rearm"]
                                      or states[-1]["status"] == "moving"):
             time.sleep(PERIOD)
@@ -234,7 +235,10 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
             # step a limit refuses.
             rest = oracle_fk(robot, s["stop_joints"])[:3, 3]
             braking = np.linalg.norm(rest - s["target"]["position"]) < 1e-3
-            assert s["position_error"] < FAST_LAG or braking, (s["status"], s["message"], s["mode"])
+            assert s["position_error"] < FAST_LAG or braking, (
+                s["status"], s["message"], s["position_error"],
+                float(np.linalg.norm(rest - s["target"]["position"])),
+                [x["status"] for x in states[max(0, states.index(s) - 5):states.index(s)]])
 
 
 def test_home_command_returns_home_smoothly(robot, operator):

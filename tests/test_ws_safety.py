@@ -24,7 +24,7 @@ from app.server.access import AttemptLimiter, OriginPolicy
 from app.server.station import Access
 from app.teleop.persistence import FILE_NAME
 
-pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
+pytestmark = [pytest.mark.e2e, pytest.mark.drives_arm]  # a real server (tests/live_server.py) or process
 
 MOVING = {"moving", "joint_speed_limit", "workspace_limit", "singularity", "orientation_limited",
           "homing"}  # the arm follows
