@@ -101,6 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
     bench.add_argument("--minutes", type=float, default=10.0,
                        help="soak: how long to run (default 10; fractions for short runs)")
+    bench.add_argument("--paths", type=int,
+                       help="cell: random stick paths per mode (default 10000, --quick 16)")
+    bench.add_argument("--jobs", type=int, default=1,
+                       help="cell: processes sharing the stick paths (default 1)")
     bench.add_argument("--runs", type=int, default=5,
                        help="observers: how many times to run the swarm (default 5)")
     return parser

@@ -195,7 +195,8 @@ def run_cell_bench(args: argparse.Namespace, robot: Robot) -> int:
                "coal_agreement": agreement,
                "ik": ik_figures(robot, clearance, lambda q: reference_pairs(clearance, q)[0][0],
                                 args.quick),
-               "teleop": teleop_figures(robot, clearance, 16 if args.quick else 10_000)}
+               "teleop": teleop_figures(robot, clearance, args.paths or (16 if args.quick else 10_000),
+                                        jobs=args.jobs)}
     report = _report(figures, args.quick) + "\n\n" + teleop_report(figures["teleop"])
     print(report)
     (out / "cell.md").write_text(report + "\n")

@@ -16,13 +16,15 @@ vessel cell, in rate and in absolute mode, each state's joints measured again by
 
 from __future__ import annotations
 
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 from app.bench.cell import reference_pairs
 from app.bench.common import table
-from app.cell import CellClearance
+from app.cell import Cell, CellClearance
 from app.pose import Target, geodesic_angle
 from app.robot import Robot
 from app.teleop.mapping import SPEEDS, Command
@@ -111,16 +113,34 @@ def _length(start: Target, end: Target) -> float:
     return geodesic_angle(start.rotation, end.rotation)
 
 
-def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int = 2026) -> dict:
-    """The module's figures over `paths` random stick paths per mode."""
+def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int = 2026,
+                   jobs: int = 1) -> dict:
+    """The module's figures over `paths` random stick paths per mode, split over `jobs`
+    processes (each its own share of the paths, from its own seed: seed + its index)."""
+    shares = [paths // jobs + (k < paths % jobs) for k in range(max(jobs, 1))]
+    if len(shares) == 1:
+        parts = [_teleop_part(robot, clearance, paths, seed)]
+    else:
+        spawn = multiprocessing.get_context("spawn")  # no fork of numba's or coal's threads
+        with ProcessPoolExecutor(len(shares), mp_context=spawn) as pool:
+            parts = list(pool.map(_teleop_part_of, [(robot, clearance.cell, n, seed + k)
+                                                     for k, n in enumerate(shares) if n]))
+    return _merged(parts, paths)
+
+
+def _teleop_part_of(args: tuple[Robot, Cell, int, int]) -> dict:
+    """One process's share (a picklable entry point: the clearance is built again there)."""
+    robot, cell, paths, seed = args
+    return _teleop_part(robot, CellClearance(robot, cell), paths, seed)
+
+
+def _teleop_part(robot: Robot, clearance: CellClearance, paths: int, seed: int) -> dict:
+    """The raw counts and samples of `paths` random stick paths per mode."""
     config = TeleopConfig(solve_budget=SOLVE_BUDGET)
     rng = np.random.default_rng(seed)
     stop, slow = config.stop_distance, config.slow_distance
-    out: dict = {"paths_per_mode": paths, "steps_per_path": PATH_STEPS,
-                 "step_seconds": STEP_SECONDS, "stop_distance": stop, "slow_distance": slow}
-    closest_us: list[float] = []
+    out: dict = {"stop_distance": stop, "slow_distance": slow, "closest_us": [], "limit_us": []}
     stage = Forecast(robot)
-    limit_us: list[float] = []
     for mode in ("rate", "absolute"):
         violations, steps, near, collision = 0, 0, 0, 0
         ratios: list[float] = []
@@ -148,7 +168,7 @@ def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int
                 state = session.state()
                 start = time.perf_counter_ns()
                 clearance.closest(state.joints)  # what the state paid for its clearance
-                closest_us.append((time.perf_counter_ns() - start) / 1e3)
+                out["closest_us"].append((time.perf_counter_ns() - start) / 1e3)
                 steps += 1
                 distance = reference_pairs(clearance, state.joints, CHECKED_WITHIN)[0][0]
                 least = min(least, distance)
@@ -165,17 +185,33 @@ def teleop_figures(robot: Robot, clearance: CellClearance, paths: int, seed: int
                 if free_length > 1e-9 and all(after.get(k, np.inf) >= d - 1e-4
                                               for k, d in d0.items()):
                     ratios.append(_length(target, state.target) / free_length)
-            limit_us += timed_limit.us
-        r = np.array(ratios)
-        out[mode] = {"steps": steps, "violations": int(violations), "least_distance_m": least,
-                     "steps_collision_status": collision, "steps_starting_near": near,
+            out["limit_us"] += timed_limit.us
+        out[mode] = {"steps": steps, "violations": int(violations), "least": float(least),
+                     "collision": collision, "near": near, "ratios": ratios}
+    return out
+
+
+def _merged(parts: list[dict], paths: int) -> dict:
+    """The figures of all the parts together."""
+    first = parts[0]
+    out: dict = {"paths_per_mode": paths, "steps_per_path": PATH_STEPS,
+                 "step_seconds": STEP_SECONDS, "stop_distance": first["stop_distance"],
+                 "slow_distance": first["slow_distance"]}
+    for mode in ("rate", "absolute"):
+        r = np.array([x for p in parts for x in p[mode]["ratios"]])
+        out[mode] = {"steps": sum(p[mode]["steps"] for p in parts),
+                     "violations": sum(p[mode]["violations"] for p in parts),
+                     "least_distance_m": min(p[mode]["least"] for p in parts),
+                     "steps_collision_status": sum(p[mode]["collision"] for p in parts),
+                     "steps_starting_near": sum(p[mode]["near"] for p in parts),
                      "away_or_along_steps": len(r),
                      "away_or_along_kept_95": float(np.mean(r >= KEPT)) if len(r) else None,
                      "away_or_along_ratio_min": float(r.min()) if len(r) else None,
                      "away_or_along_ratio_median": float(np.median(r)) if len(r) else None}
+    costs = (("avoidance limit per rate step", "limit_us"), ("closest pair per state",
+                                                             "closest_us"))
     out["cost_us"] = {name: {"median": float(np.median(v)), "p99": float(np.percentile(v, 99))}
-                      for name, v in (("avoidance limit per rate step", limit_us),
-                                      ("closest pair per state", closest_us)) if v}
+                      for name, key in costs if (v := [x for p in parts for x in p[key]])}
     return out
 
 
