@@ -15,9 +15,9 @@ from app.teleop.motion.output import (
     MotionError,
     OutputStage,
     braking,
-    braking_speed,
     stopping_figures,
 )
+from app.teleop.motion.output_kernels import braking_speed
 
 ROBOT = paper_robot()
 SLACK = 1e-6  # relative, for rounding in the divided differences

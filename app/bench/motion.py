@@ -57,13 +57,15 @@ def _median_us(times: list[float]) -> float:
 
 
 def stage_cost(robot: Robot, goals: np.ndarray, dts: np.ndarray) -> dict:
-    """Median and p99 wall time of one `track` step (the tracking trajectory, the controlled
-    stop it is checked against, the ghost) over the goal path."""
+    """Median and p99 wall time of one control step's stage work over the goal path: `track`
+    (the tracking trajectory, and the controlled stop it is checked against where a stop could
+    reach a limit) and `rest_joints` (where a stop now would end: every state's stop_joints)."""
     stage = OutputStage(robot, robot.home)
     times = []
     for goal, dt in zip(goals, dts, strict=True):
         start = time.perf_counter()
         stage.track(goal, None, float(dt))
+        stage.rest_joints()
         times.append(time.perf_counter() - start)
     return {"median_us": _median_us(times), "p99_us": 1e6 * float(np.percentile(times, 99))}
 

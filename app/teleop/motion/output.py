@@ -41,6 +41,7 @@ from ruckig import (
 )
 
 from app.robot import Robot
+from app.teleop.motion.output_kernels import clipped, far, follow_targets, velocity_bounds
 
 # 1/s: a moving goal is tracked through the velocity interface, at the goal's velocity plus this
 # gain times the distance to it (a lag decays as about exp(-gain t)).
@@ -89,17 +90,6 @@ def braking(velocity: np.ndarray, acceleration: np.ndarray, jerk: np.ndarray
     return time, 0.5 * v * time
 
 
-def braking_speed(distance: np.ndarray, acceleration: np.ndarray, jerk: np.ndarray) -> np.ndarray:
-    """The highest speed from which `braking` stops within `distance` (its inverse; 0 for a
-    distance <= 0)."""
-    d = np.maximum(np.asarray(distance, dtype=float), 0.0)
-    triangle = np.cbrt(d * d * jerk)  # d = v sqrt(v / j)
-    ratio = acceleration ** 2 / jerk
-    # d = v^2 / (2 a) + v a / (2 j)  =>  v^2 + v a^2 / j - 2 a d = 0
-    trapezoid = 0.5 * (-ratio + np.sqrt(ratio * ratio + 8 * acceleration * d))
-    return np.where(triangle > ratio, trapezoid, triangle)
-
-
 @dataclass(frozen=True)
 class StoppingFigures:
     """One joint's stops from its full speed (s, and m or rad): what cell guarding is sized
@@ -145,10 +135,10 @@ class OutputStage:
         self._upper = robot.upper - LIMIT_MARGIN
         self._v = robot.max_velocity
         self._a, self._j = fraction * robot.max_acceleration, fraction * robot.max_jerk
-        self._limits = (self._a.tolist(), self._j.tolist())  # _far's, as floats
-        self._bounds = (self._lower.tolist(), self._upper.tolist())
-        # Farther than this from both limits, a joint may move at max_velocity (no cap to compute).
-        self._free = braking(self._v, self._a, self._j)[1]
+        self._kernel_limits = np.array([self._lower, self._upper, self._v, self._a, self._j])
+        self._kernel_out = np.empty((2, self.dof))  # the kernels' answers, written in place
+        self._zeros = np.zeros(self.dof)
+        self._far_memo: tuple[JointState | None, bool] = (None, False)  # _far's last answer
         self._otg = Ruckig(self.dof)
         # Ruckig's inputs, their fixed parts set once (the step only sets what changes).
         self._track_input = InputParameter(self.dof)
@@ -265,20 +255,12 @@ class OutputStage:
 
     # ----- Ruckig's inputs -------------------------------------------------------------------
     def _goal(self, goal: np.ndarray) -> np.ndarray:
-        arr = np.asarray(goal, dtype=float)
-        if arr.shape != (self.dof,) or not np.isfinite(arr).all():
+        """`goal` within the limits the stops aim inside (a new array)."""
+        arr = np.ascontiguousarray(goal, dtype=float)
+        inside = np.empty(self.dof)
+        if arr.shape != (self.dof,) or not clipped(arr, self._kernel_limits, inside):
             raise MotionError(f"the goal must be {self.dof} finite numbers")
-        return np.minimum(np.maximum(arr, self._lower), self._upper)
-
-    def _caps(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per joint, the fastest motion up and down from q that can still stop at the limits
-        (at the operating limits), never above max_velocity."""
-        to_upper, to_lower = self._upper - q, q - self._lower
-        if (np.minimum(to_upper, to_lower) > self._free).all():
-            return self._v, self._v
-        up = np.minimum(self._v, braking_speed(to_upper, self._a, self._j))
-        down = np.minimum(self._v, braking_speed(to_lower, self._a, self._j))
-        return up, down
+        return inside
 
     def _current(self, inp: InputParameter, state: JointState) -> None:
         inp.current_position = state.position.tolist()
@@ -292,27 +274,24 @@ class OutputStage:
         before a limit, and the velocity limits capped where the arm is now. A moving goal is
         where the arm should be `dt` on: the distance closed is the one left after this step at
         the goal's velocity (closing the whole distance now would lead the goal by a step)."""
-        up, down = self._caps(self._state.position)
+        out = self._kernel_out
         if goal_velocity is None:  # a goal at rest: the time-optimal move there
             inp = self._track_input
+            velocity_bounds(self._state.position, self._kernel_limits, out)
             inp.target_position, inp.target_velocity = goal.tolist(), [0.0] * self.dof
-            inp.max_velocity, inp.min_velocity = up.tolist(), (-down).tolist()
+            inp.max_velocity, inp.min_velocity = out[0].tolist(), out[1].tolist()
         else:  # a moving goal: its velocity, and closing the distance to it
             inp = self._follow_input
-            velocity = self._capped(goal, goal_velocity, up, down)
-            speeding = [0.0] * self.dof if goal_acceleration is None else \
-                np.asarray(goal_acceleration, dtype=float).tolist()
-            inp.target_velocity, inp.target_acceleration = self._follow_targets(
-                (goal - self._state.position - velocity * dt).tolist(), velocity.tolist(),
-                speeding, up.tolist(), down.tolist(), dt)
+            self._follow_targets(goal, goal_velocity, goal_acceleration, dt)
+            inp.target_velocity, inp.target_acceleration = out[0].tolist(), out[1].tolist()
         self._current(inp, self._state)
         return inp
 
-    def _follow_targets(self, behind: list[float], velocity: list[float], speeding: list[float],
-                        up: list[float], down: list[float], dt: float
-                        ) -> tuple[list[float], list[float]]:
-        """Per joint, the velocity to aim at (the goal's, plus TRACKING_GAIN times the distance
-        it will still be `behind` after the step, within the caps) and the acceleration to
+    def _follow_targets(self, goal: np.ndarray, goal_velocity: np.ndarray,
+                        goal_acceleration: np.ndarray | None, dt: float) -> None:
+        """Per joint, into the kernels' output: the velocity to aim at (the goal's velocity
+        within the caps here and at the goal, plus TRACKING_GAIN times the distance it will
+        still be behind after the step at that velocity, within the caps) and the acceleration to
         arrive with: the goal's `speeding`, within the operating limit and small enough that
         keeping it for the rest of the step (a trajectory shorter than dt ends at it) and then
         bringing it to zero at the jerk limit (gaining a^2 / 2j of speed) stays within the caps,
@@ -321,36 +300,16 @@ class OutputStage:
         the acceleration straight from a0 to that one at the jerk limit (a change of speed of
         turn (acc^2 - a0^2) / 2j) would overshoot the speed asked, Ruckig would first turn it
         the other way (the joint moving away from the goal): it arrives instead at the
-        acceleration that turn reaches just as the speed reaches the aim. (In Python floats:
-        this runs every step, and numpy's per-call cost on six numbers is more than the sums.)"""
-        aims, accelerations = [], []
-        for gap, v, acc, high, low, a, j, v0, a0 in zip(
-                behind, velocity, speeding, up, down, *self._limits,
-                self._state.velocity.tolist(), self._state.acceleration.tolist(), strict=True):
-            aim = min(max(v + TRACKING_GAIN * gap, -low), high)
-            jdt = j * dt
-            rise = math.sqrt(jdt * jdt + 2 * j * max(high - aim, 0.0)) - jdt
-            fall = math.sqrt(jdt * jdt + 2 * j * max(aim + low, 0.0)) - jdt
-            acc = min(max(acc, -a, -fall), a, rise)
-            turn = (acc > a0) - (acc < a0)
-            change = aim - v0
-            if turn * change < (acc * acc - a0 * a0) / (2 * j):
-                reached = math.copysign(math.sqrt(max(a0 * a0 + 2 * j * turn * change, 0.0)),
-                                        acc)
-                acc = min(max(reached, min(a0, acc)), max(a0, acc))
-            aims.append(aim)
-            accelerations.append(acc)
-        return aims, accelerations
-
-    def _capped(self, goal: np.ndarray, goal_velocity: np.ndarray, up: np.ndarray,
-                down: np.ndarray) -> np.ndarray:
-        """The goal's velocity within the caps here (`up`, `down`) and at the goal."""
-        velocity = np.asarray(goal_velocity, dtype=float)
+        acceleration that turn reaches just as the speed reaches the aim. (Compiled: this
+        runs every step, and numpy's per-call cost on six numbers is more than the sums.)"""
+        velocity = np.ascontiguousarray(goal_velocity, dtype=float)
         if velocity.shape != (self.dof,) or not np.isfinite(velocity).all():
             raise MotionError(f"the goal's velocity must be {self.dof} finite numbers")
-        goal_up, goal_down = self._caps(goal)
-        return np.minimum(np.maximum(velocity, -np.minimum(down, goal_down)),
-                          np.minimum(up, goal_up))
+        speeding = self._zeros if goal_acceleration is None else \
+            np.ascontiguousarray(goal_acceleration, dtype=float)
+        follow_targets(goal, velocity, speeding, self._state.position, self._state.velocity,
+                       self._state.acceleration, self._kernel_limits, dt, TRACKING_GAIN,
+                       self._kernel_out)
 
     def _stop_input(self, emergency: bool) -> InputParameter:
         """A stop's input: every joint to zero velocity, at the operating limits or (an
@@ -397,16 +356,12 @@ class OutputStage:
         """No controlled stop from `start` can reach a position limit: each joint first brings
         its acceleration to zero (|a| / j, gaining at most a^2 / 2j of speed), then brakes (in
         at most v / a + a / j); the synchronised stop lasts as long as the slowest joint's, and
-        along it no joint is faster than |v| + a^2 / 2j. (In Python floats: this runs every
-        step, and numpy's per-call cost on six numbers is more than the sums.)"""
-        peaks, longest = [], 0.0
-        for v, acc, a, j in zip(start.velocity.tolist(), start.acceleration.tolist(),
-                                self._limits[0], self._limits[1], strict=True):
-            peak = abs(v) + acc * acc / (2 * j)
-            longest = max(longest, abs(acc) / j + peak / a + a / j)
-            peaks.append(peak)
-        return all(min(q - low, high - q) > peak * longest for q, low, high, peak in
-                   zip(start.position.tolist(), *self._bounds, peaks, strict=True))
+        along it no joint is faster than |v| + a^2 / 2j. (Compiled: this runs every step,
+        twice for the same state where the stop's rest is asked too: the last answer is kept.)"""
+        if self._far_memo[0] is not start:
+            self._far_memo = (start, far(start.position, start.velocity, start.acceleration,
+                                         self._kernel_limits))
+        return self._far_memo[1]
 
     def _inside(self, stop: Trajectory, start: JointState) -> bool:
         """The stop stays inside every position limit. Only the joints it could carry to a
