@@ -41,7 +41,15 @@ from ruckig import (
 )
 
 from app.robot import Robot
-from app.teleop.motion.output_kernels import clipped, far, follow_targets, velocity_bounds
+from app.teleop.motion.output_kernels import (
+    MODEL_LOWER,
+    MODEL_UPPER,
+    clipped,
+    far,
+    follow_targets,
+    may_reach,
+    velocity_bounds,
+)
 
 # 1/s: a moving goal is tracked through the velocity interface, at the goal's velocity plus this
 # gain times the distance to it (a lag decays as about exp(-gain t)).
@@ -135,7 +143,9 @@ class OutputStage:
         self._upper = robot.upper - LIMIT_MARGIN
         self._v = robot.max_velocity
         self._a, self._j = fraction * robot.max_acceleration, fraction * robot.max_jerk
-        self._kernel_limits = np.array([self._lower, self._upper, self._v, self._a, self._j])
+        self._kernel_limits = np.array([self._lower, self._upper, self._v, self._a, self._j,
+                                        robot.lower, robot.upper])
+        self._near = np.zeros(self.dof, dtype=np.bool_)  # may_reach's answer per joint
         self._kernel_out = np.empty((2, self.dof))  # the kernels' answers, written in place
         self._zeros = np.zeros(self.dof)
         self._far_memo: tuple[JointState | None, bool] = (None, False)  # _far's last answer
@@ -367,16 +377,14 @@ class OutputStage:
         """The stop stays inside every position limit. Only the joints it could carry to a
         limit are checked exactly: along a stop a joint's speed never exceeds |v| + a^2 / 2j
         (what it gains while its acceleration is brought to zero)."""
-        v, a = np.abs(start.velocity), np.abs(start.acceleration)
-        reach = (v + a * a / (2 * self._j)) * stop.duration
-        q = start.position
-        near = np.minimum(q - self.robot.lower, self.robot.upper - q) < reach
-        if not near.any():
+        near = self._near
+        if not may_reach(start.position, start.velocity, start.acceleration,
+                         float(stop.duration), self._kernel_limits, near):
             return True
-        profiles = stop.profiles[0]
+        profiles, limits = stop.profiles[0], self._kernel_limits
         for i in np.nonzero(near)[0]:
             low, high = _extrema(profiles[i])
-            if low < self.robot.lower[i] or high > self.robot.upper[i]:
+            if low < limits[MODEL_LOWER, i] or high > limits[MODEL_UPPER, i]:
                 return False
         return True
 

@@ -16,10 +16,10 @@ from numba import njit, vectorize
 from app.dh_kernels import JIT
 
 # The stage's limits are one (LIMIT_ROWS, dof) array, `limits` (one argument to unbox per call,
-# ~0.3 us each): the position limits the stops aim inside, max_velocity, and the operating
-# acceleration and jerk.
-LOWER, UPPER, VMAX, ACC, JERK = range(5)
-LIMIT_ROWS = 5
+# ~0.3 us each): the position limits the stops aim inside, max_velocity, the operating
+# acceleration and jerk, and the model's own position limits (no joint may pass them).
+LOWER, UPPER, VMAX, ACC, JERK, MODEL_LOWER, MODEL_UPPER = range(7)
+LIMIT_ROWS = 7
 
 
 def _braking_speed(distance: float, acceleration: float, jerk: float) -> float:
@@ -97,6 +97,19 @@ def clipped(q: np.ndarray, limits: np.ndarray, out: np.ndarray) -> bool:
             return False
         out[i] = min(max(q[i], limits[LOWER, i]), limits[UPPER, i])
     return True
+
+
+@njit(**JIT)
+def may_reach(q: np.ndarray, v: np.ndarray, acc: np.ndarray, duration: float,
+              limits: np.ndarray, near: np.ndarray) -> bool:
+    """near[i]: joint i could reach a model limit within `duration` (at |v| + a^2 / 2j, the
+    fastest it moves along a stop: OutputStage._inside); whether any could."""
+    any_near = False
+    for i in range(q.shape[0]):
+        reach = (abs(v[i]) + acc[i] * acc[i] / (2.0 * limits[JERK, i])) * duration
+        near[i] = min(q[i] - limits[MODEL_LOWER, i], limits[MODEL_UPPER, i] - q[i]) < reach
+        any_near = any_near or near[i]
+    return any_near
 
 
 @njit(**JIT)
