@@ -93,6 +93,8 @@ class EstopEvent(BaseModel):
     event: Literal["latch", "reset"]
     reason: str | None  # why it latched (for a reset: the reason it had)
     operator: str | None
+    by: str | None = None  # the client that latched or reset it (None: the station itself)
+    by_name: str | None = None  # its display name, if it gave one
 
 
 TOPICS: dict[str, type[BaseModel]] = {

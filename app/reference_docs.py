@@ -117,12 +117,12 @@ def protocol_messages() -> str:
 
 
 def status_table() -> str:
-    from app.wire.statuses import MOVING, STATUSES
+    from app.wire.statuses import MOVING, PLAIN, STATUSES
 
-    out = ["| status (precedence order) | level | label | the arm follows the operator |",
-           "|---|---|---|---|"]
-    out += [f"| `{name}` | {level} | {label} | {'yes' if name in MOVING else 'no'} |"
-            for name, (level, label) in STATUSES.items()]
+    out = ["| status (precedence order) | level | label | the arm follows the operator | "
+           "what the dashboard tells visitors |", "|---|---|---|---|---|"]
+    out += [f"| `{name}` | {level} | {label} | {'yes' if name in MOVING else 'no'} | "
+            f"{PLAIN[name]} |" for name, (level, label) in STATUSES.items()]
     return "\n".join(out)
 
 

@@ -12,6 +12,7 @@ import { DRIVE_KEYS, pressed, readInputs } from "./js/gamepad.js";
 import { FixedRateLoop, SEND_HZ } from "./js/input-loop.js";
 import { TeleopLink } from "./js/link.js";
 import { buttonName, labelButtons, PadView } from "./js/pad-view.js";
+import { cleanName, EstopEvents, loadName, MAX_NAME, saveName, who } from "./js/people.js";
 import { Rumble } from "./js/rumble.js";
 import { deadmanView, StatusBanner } from "./js/status-banner.js";
 import { Telemetry } from "./js/telemetry.js";
@@ -24,6 +25,8 @@ const UI_HZ = 10; // the input panel, the deadman box and the link line
 const MAX_BUFFERED = 64 * 1024; // bytes queued in the socket: skip a sample rather than pile up
 
 const ui = {
+  form: $("#connect-form"),
+  name: $("#name"),
   token: $("#token"),
   control: $("#btn-control"),
   controlHint: $("#control-hint"),
@@ -44,7 +47,8 @@ const telemetry = new Telemetry(document);
 const banner = new StatusBanner($("#status"));
 const rumble = new Rumble();
 const padView = new PadView({ pads: $("#pads"), svg: $("#padsvg"), mapping: $("#mapping tbody") });
-const keys = new Set();
+const keys = new Set(); // held now
+const tapped = new Set(); // pressed since the last tick: a tap between two ticks is still sent once
 const sentAt = new Set(); // client times of samples in flight, for the round trip
 // The server's constants, from its welcome: nothing is driven before it arrives.
 let mapping = null;
@@ -57,6 +61,7 @@ let operatorSince = Infinity;
 let controlsKey = "";
 let homeAsked = false;
 let lastNotice = null; // the station's notice last logged (state.notice)
+const estopEvents = new EstopEvents(log, () => link.clientId);
 
 const link = new TeleopLink({
   onConn(phase, detail) {
@@ -76,9 +81,11 @@ const link = new TeleopLink({
     telemetry.setRobot(msg.robot);
     telemetry.setLimits(msg, SEND_HZ);
     const wasOperator = dbg.lastRole === "operator";
+    estopEvents.reset();
     if (msg.role === "operator") {
       if (!wasOperator) operatorSince = performance.now();
-      log.add("info", `you are the operator (${msg.client_id}): release, then hold the deadman to move`);
+      leaveTheFields(); // the drive and safety keys are the arm's now, not a field's
+      log.add("info", `you are the operator (${who(msg.client_id, link.name)}): release, then hold the deadman to move`);
     } else {
       operatorSince = Infinity;
       log.add(wasOperator ? "warn" : "info", `watching as ${msg.role} (${msg.client_id})`);
@@ -92,6 +99,7 @@ const link = new TeleopLink({
       if (s.notice) log.add("warn", s.notice); // e.g. recording stopped: the arm is not affected
       lastNotice = s.notice;
     }
+    estopEvents.follow(s);
     telemetry.update(s);
     banner.showState(s);
     rumble.follow(s.status);
@@ -105,6 +113,11 @@ const link = new TeleopLink({
   onError(msg) {
     dbg.errors.push(msg);
     log.add("error", msg.message || msg.code);
+    if (msg.code === "bad_name") {
+      saveName(""); // the link comes back without it; ask again
+      ui.name.value = "";
+      ui.name.focus();
+    }
     // A site that wants a token from observers too: watch with the token in the field.
     if (msg.code === "bad_token" && link.refusedAs === "observer" && !link.token && ui.token.value) {
       link.connect("observer", ui.token.value.trim());
@@ -125,7 +138,8 @@ const dbg = exposeForTests({
 
 // ----- the input loop: 60 Hz, on its own timer ------------------------------------------------
 const loop = new FixedRateLoop(SEND_HZ, (now) => {
-  inputs = readInputs(ui.source.value, keys, mapping);
+  inputs = readInputs(ui.source.value, new Set([...keys, ...tapped]), mapping);
+  tapped.clear();
   const driving = inputs.find((i) => i.pad === 0);
   rumble.play(link.isOperator() && driving ? driving.actuator : null, now);
   if (!link.isOperator() || !inputs.length || document.visibilityState !== "visible") return;
@@ -196,8 +210,8 @@ function controlHint(s, open, op) {
   if (!open) return "Not connected: the page reconnects by itself.";
   if (!mapping) return "Connected: waiting for the station's welcome.";
   if (!op) {
-    const who = s && s.operator ? `${s.operator} is the operator` : "nobody is the operator";
-    return `Watching (read only): ${who}. Take control with the operator token; it displaces an ` +
+    const holder = s && s.operator ? `${who(s.operator, s.operator_name)} is the operator` : "nobody is the operator";
+    return `Watching (read only): ${holder}. Take control with the operator token; it displaces an ` +
       `operator only if their link has been stale for more than ${takeoverAfter}.`;
   }
   const deadman = `${buttonName(mapping.deadman)} / Space`;
@@ -207,11 +221,8 @@ function controlHint(s, open, op) {
 }
 
 // ----- controls --------------------------------------------------------------------------------
-ui.control.addEventListener("click", () => {
-  if (link.isOperator()) {
-    link.command("release");
-    return;
-  }
+/** Take control with the token in the field (and the name, if one is given). */
+function takeControl() {
   const token = ui.token.value.trim();
   if (!token) {
     log.showError("enter the operator token first");
@@ -220,17 +231,47 @@ ui.control.addEventListener("click", () => {
   }
   store(TOKEN_KEY, token);
   log.clearBox();
+  rememberName();
   if (link.isOpen()) {
     link.token = token;
-    link.command("take", { token });
+    link.command("take", link.name ? { token, name: link.name } : { token });
   } else {
     link.connect("operator", token);
   }
-});
-$("#connect-form").addEventListener("submit", (ev) => {
+}
+
+/** The name field, once it is valid: remembered, and sent with the next hello or take. */
+function rememberName() {
+  const typed = ui.name.value.trim();
+  const name = cleanName(typed);
+  if (typed && !name) {
+    log.showError(`a name is 1 to ${MAX_NAME} printable characters: it is not sent`);
+    return;
+  }
+  ui.name.value = name;
+  saveName(name);
+  link.name = name;
+}
+
+/** Focus out of the header's fields (taking control from one must not leave the keys there). */
+function leaveTheFields() {
+  if (ui.form.contains(document.activeElement)) document.activeElement.blur();
+}
+
+// The button alone releases control: Enter in a field only ever takes it (never a release).
+ui.control.addEventListener("click", () => (link.isOperator() ? link.command("release") : takeControl()));
+ui.form.addEventListener("submit", (ev) => {
   ev.preventDefault();
-  ui.control.click();
+  if (!link.isOperator()) takeControl();
 });
+// Two fields and no submit button: the browser submits nothing on Enter, so the fields do it.
+ui.form.addEventListener("keydown", (ev) => {
+  if ((ev.code === "Enter" || ev.code === "NumpadEnter") && !link.isOperator()) {
+    ev.preventDefault();
+    takeControl();
+  }
+});
+ui.name.addEventListener("change", rememberName);
 ui.home.addEventListener("click", () => {
   link.command("home");
   homeAsked = true;
@@ -246,24 +287,36 @@ for (const b of $$("button")) b.addEventListener("mouseup", () => b.blur());
 wireEstop($("#btn-estop"), link, log);
 
 // ----- keyboard ------------------------------------------------------------------------------
+// While this page is the operator the drive and safety keys are the arm's wherever the focus is
+// (a field, a button, the source list): nothing else may take Space, Enter or W from it. Before
+// that, the fields are the person's (typing the name and the token).
 const typing = (ev) => {
   const t = ev.target;
-  return t && (t.tagName === "INPUT" || t.tagName === "SELECT" || t.tagName === "TEXTAREA" || t.isContentEditable);
+  return !link.isOperator() && t && (t.tagName === "INPUT" || t.tagName === "SELECT" ||
+    t.tagName === "TEXTAREA" || t.isContentEditable);
 };
 window.addEventListener("keydown", (ev) => {
-  if (ev.code === "Escape") keys.add("Escape"); // the e-stop itself is sent by wireEstop
+  if (ev.code === "Escape") {
+    keys.add("Escape"); // the e-stop itself is sent by wireEstop
+    tapped.add("Escape");
+  }
   if (ev.code === "Escape" || typing(ev) || ev.ctrlKey || ev.metaKey || ev.altKey || !DRIVE_KEYS.has(ev.code)) return;
   keys.add(ev.code);
-  ev.preventDefault(); // no page scroll on arrows/space, no button click on space
+  if (!ev.repeat) tapped.add(ev.code);
+  ev.preventDefault(); // no page scroll on arrows/space, no button click, no typing, no submit
 }, true);
 window.addEventListener("keyup", (ev) => {
   if (keys.delete(ev.code) && !typing(ev)) ev.preventDefault();
 }, true);
 // Keys held when the focus leaves (3D view clicked, window switched) would never see their
 // keyup: drop them all, which releases the deadman.
-window.addEventListener("blur", () => keys.clear());
+const dropKeys = () => {
+  keys.clear();
+  tapped.clear();
+};
+window.addEventListener("blur", dropKeys);
 document.addEventListener("visibilitychange", () => {
-  if (document.visibilityState !== "visible") keys.clear();
+  if (document.visibilityState !== "visible") dropKeys();
 });
 window.addEventListener("gamepadconnected", (ev) => {
   const g = ev.gamepad;
@@ -274,6 +327,8 @@ window.addEventListener("gamepaddisconnected", (ev) => log.add("warn", `gamepad 
 // ----- start -----------------------------------------------------------------------------------
 const { token, fromUrl } = takeTokenFromUrl(TOKEN_KEY);
 ui.token.value = token;
+link.name = loadName();
+ui.name.value = link.name;
 banner.showOffline("connecting to the station…");
 loadViewer($("#viewport"));
 refreshControls(true);

@@ -1,6 +1,7 @@
 /* The live dashboard (/observer), for a big screen in a visitors' room: the arm, the status and
- * who is operating at a glance, telemetry and the live error plots. It watches as an observer
- * and sends no gamepad samples; its one command is the e-stop, which anyone may press. */
+ * who is operating at a glance (by name, in plain words), telemetry and the live error plots. It
+ * watches as an observer and sends no gamepad samples; its one command is the e-stop, which
+ * anyone may press (named by the name this browser gave the console, if any). */
 import { showConnection } from "./js/connection.js";
 import { $, fmt, setText } from "./js/dom.js";
 import { ErrorPlot } from "./js/error-plot.js";
@@ -8,6 +9,7 @@ import { wireEstop } from "./js/estop.js";
 import { EventLog } from "./js/event-log.js";
 import { SEND_HZ } from "./js/input-loop.js";
 import { TeleopLink } from "./js/link.js";
+import { EstopEvents, loadName, who } from "./js/people.js";
 import { deadmanView, StatusBanner } from "./js/status-banner.js";
 import { Telemetry } from "./js/telemetry.js";
 import { exposeForTests } from "./js/test-hooks.js";
@@ -20,7 +22,7 @@ const STATUS_SETTLE = 400; // ms a status must last before the log records it (s
 
 const log = new EventLog($("#log"), $("#errorbox"));
 const telemetry = new Telemetry(document);
-const banner = new StatusBanner($("#status"));
+const banner = new StatusBanner($("#status"), { plain: true });
 const plots = {
   position: new ErrorPlot($("#plot-position"), $("#plot-position-value"), { color: "#ff6b5b", digits: 3 }),
   orientation: new ErrorPlot($("#plot-orientation"), $("#plot-orientation-value"), { color: "#4ea1ff", digits: 3 }),
@@ -30,13 +32,15 @@ const dbg = exposeForTests({ state: null, welcome: null, errors: [], states: 0 }
 let loggedStatus = null;
 let statusTimer = null;
 let loggedOperator;
+let statuses = {};
 
 function logStatus(s, level) {
   clearTimeout(statusTimer);
   if (s.status === loggedStatus) return;
   const record = () => {
     loggedStatus = s.status;
-    log.add(level === "stop" ? "warn" : "info", `${s.status}: ${s.message || ""}`);
+    const info = statuses[s.status] || {};
+    log.add(level === "stop" ? "warn" : "info", `${info.label || s.status}: ${info.plain || s.message || ""}`);
   };
   if (level === "stop") record();
   else statusTimer = setTimeout(record, STATUS_SETTLE);
@@ -49,15 +53,18 @@ const link = new TeleopLink({
   onWelcome(msg) {
     dbg.welcome = msg;
     banner.setTable(msg.statuses);
+    statuses = msg.statuses;
+    estopEvents.reset();
     telemetry.setRobot(msg.robot);
     telemetry.setLimits(msg, SEND_HZ);
     $('[data-m="states"]').title = `state messages this page receives per second (at most ${fmt(msg.observer_rate_hz, 0)})`;
     $("#token-form").hidden = true;
-    log.add("info", `watching as ${msg.role} (${msg.client_id})`);
+    log.add("info", `watching as ${msg.role} (${who(msg.client_id, link.name)})`);
   },
   onState(s) {
     dbg.state = s;
     dbg.states += 1;
+    estopEvents.follow(s);
     stateTimes.push(performance.now());
     telemetry.update(s);
     banner.showState(s);
@@ -66,9 +73,10 @@ const link = new TeleopLink({
     $("#operator-box").dataset.tone = s.operator ? view.tone : "idle";
     setText($("#deadman-server"), view.text === "—" ? "–" : view.text.toLowerCase());
     logStatus(s, level);
-    if (s.operator !== loggedOperator) {
-      log.add("info", s.operator ? `operator: ${s.operator}` : "no operator");
-      loggedOperator = s.operator;
+    const operator = s.operator && who(s.operator, s.operator_name);
+    if (operator !== loggedOperator) {
+      log.add("info", operator ? `operator: ${operator}` : "no operator");
+      loggedOperator = operator;
     }
   },
   onError(msg) {
@@ -84,6 +92,8 @@ const link = new TeleopLink({
   },
 });
 dbg.link = link;
+link.name = loadName();
+const estopEvents = new EstopEvents(log, () => link.clientId);
 wireEstop($("#btn-estop"), link, log);
 
 $("#token-form").addEventListener("submit", (ev) => {

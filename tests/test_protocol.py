@@ -53,6 +53,33 @@ def test_bad_frames_name_the_code_and_the_field(msg, code, where):
     assert where in str(err.value)
 
 
+@pytest.mark.parametrize("name", ["", "   ", "x" * (protocol.MAX_NAME + 1), "Ada\nLovelace",
+                                  "tab\there", "bell\x07", "rtl\u202eoverride", 7, None])
+def test_a_bad_display_name_gets_its_own_code_never_a_crash(name):
+    hello = {"type": "hello", "role": "observer", "name": name}
+    if name is None:  # null is "no name"
+        assert protocol.parse_hello(json.dumps(hello)).name is None
+        return
+    with pytest.raises(ProtocolError) as err:
+        protocol.parse_hello(json.dumps(hello))
+    assert err.value.code == ErrorCode.bad_name and "name" in str(err.value)
+    with pytest.raises(ProtocolError) as err:
+        protocol.parse_message(json.dumps({"type": "command", "action": "take", "name": name}))
+    assert err.value.code == ErrorCode.bad_name
+
+
+def test_a_display_name_is_trimmed_and_may_be_any_printable_text():
+    for sent, kept in [("  Ada  ", "Ada"), ("Zoë Ōkubo-李", "Zoë Ōkubo-李"),
+                       ("x" * protocol.MAX_NAME, "x" * protocol.MAX_NAME)]:
+        assert protocol.parse_hello(json.dumps(
+            {"type": "hello", "role": "operator", "token": "t", "name": sent})).name == kept
+    take = protocol.parse_message(json.dumps({"type": "command", "action": "take", "name": "Ada"}))
+    assert take.name == "Ada"
+    with pytest.raises(ProtocolError) as err:  # only take names its sender
+        protocol.parse_message(json.dumps({"type": "command", "action": "home", "name": "Ada"}))
+    assert err.value.code == ErrorCode.bad_command and "only take" in str(err.value)
+
+
 def test_nan_is_not_json():
     with pytest.raises(ProtocolError) as err:
         protocol.parse_message('{"type": "gamepad", "seq": 1, "axes": [NaN], "buttons": []}')

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import importlib.resources
+import io
 import logging
 from collections.abc import AsyncIterator
 from dataclasses import replace
@@ -51,6 +52,14 @@ REDOC_CDN_LOGO = "https://cdn.redoc.ly/redoc/logo-mini.svg"
 DOC_PAGES = {"/docs": "api-docs.html", "/redoc": "api-redoc.html"}
 TELEOP_PAGES = {"/": "console.html", "/observer": "observer.html"}
 log = logging.getLogger(__name__)
+
+
+def _viser_server() -> viser.ViserServer:
+    """viser on a private port (served through /viser), without its start-up banner: that prints
+    the private port's URL, which a newcomer opened instead of the console (`verbose=False`
+    silences only its per-connection lines; the banner goes to stdout whatever it is)."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        return viser.ViserServer(host="127.0.0.1", port=0, label="DPSO teleop", verbose=False)
 
 
 def _restore(robot: Robot, state_dir: str | Path | None
@@ -112,11 +121,12 @@ def create_app(robot: Robot, settings: Settings, access: Access | None = None) -
             return
         saved, problem, persister = _restore(robot, settings.state_dir)
         if problem is not None:
-            log.warning("starting with the e-stop latched: %s", problem)
+            log.warning("starting with the e-stop latched: %s (safety state: %s)", problem,
+                        settings.state_dir.resolve() if settings.state_dir else "not kept")
         await asyncio.to_thread(warm_up_session, robot, settings.teleop_config(), clearance)
         session = TeleopSession(robot, settings.teleop_config(), saved,
                                 estop=_latch(saved, persister), clearance=clearance)
-        server = viser.ViserServer(host="127.0.0.1", port=0, label="DPSO teleop", verbose=False)
+        server = _viser_server()
         ws = session.workspace
         t = settings.teleop
         scene = ArmScene(server, robot, ws.radius, (ws.z_min, ws.z_max), clearance,

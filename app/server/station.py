@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
 import threading
 import time
@@ -17,6 +18,7 @@ from app.scene import ArmScene
 from app.server.access import AttemptLimiter, OriginPolicy
 from app.server.hub import OBSERVER_RATE, Hub
 from app.server.metrics import Metrics
+from app.server.people import People
 from app.server.pool import SolverPool
 from app.server.scene_feed import SceneFeed
 from app.server.states import state_message
@@ -62,11 +64,14 @@ class Station:
     service: ControlService = field(init=False)  # what clients ask of the control thread
     scene_feed: SceneFeed = field(init=False)
     started: float = field(default_factory=time.monotonic)
+    people: People = field(default_factory=People)
 
     def __post_init__(self) -> None:
         self._loop_thread = threading.get_ident()  # built in the lifespan, on the event loop
         self.estop = self.session.safety.estop  # safety R9: any thread may latch it
         self._last = self.session.state()  # the newest state published (R9's broadcast base)
+        self._estop_events = itertools.count(1)
+        self._estop_event: dict | None = None  # the newest latch or reset, in its wire form
         self.estop.listeners.append(self._latch_changed)
         self.session.safety.listeners.append(self._control_changed)
         self.scene_feed = SceneFeed(self.scene, failed=self._scene_failed)
@@ -93,12 +98,18 @@ class Station:
     def _send(self, state: TeleopState, server_ms: float | None,
               fan_out: Callable[[str, int], None]) -> StateMessage:
         """Serialise once, record, and hand to the hub on the event loop; returns the message."""
-        notice = None if self.recorder is None else self.recorder.failure
-        message = state_message(state, server_ms, notice)
+        message = self._message(state, server_ms)
         text = message.model_dump_json()
         self._on_loop(fan_out, text, state.generation)
         self.record(STATE, text)
         return message
+
+    def _message(self, state: TeleopState, server_ms: float | None = None) -> StateMessage:
+        """The state's wire form, with what the station adds: the recorder's notice, the
+        operator's display name and the newest e-stop event."""
+        notice = None if self.recorder is None else self.recorder.failure
+        return state_message(state, server_ms, notice, self.people.name(state.operator),
+                             self._estop_event)
 
     def _on_loop(self, fn: Callable[..., None], *args: object) -> None:
         if threading.get_ident() == self._loop_thread:
@@ -108,10 +119,15 @@ class Station:
 
     # ----- what does not wait for the control thread (safety R9, R11, R12) ---------------------
     def _latch_changed(self, event: LatchEvent) -> None:
-        """On the thread that latched or reset: record it, and show a latch to every client at
-        once (from the newest state; the control thread's next one follows)."""
+        """On the thread that latched or reset: record it with who made it, carry it in every
+        state from now on (each page logs it once), and show a latch to every client at once
+        (from the newest state; the control thread's next one follows)."""
+        name = self.people.name(event.by)
+        self._estop_event = {"kind": event.kind, "count": next(self._estop_events),
+                             "by": event.by, "by_name": name, "reason": event.reason}
         self.record(ESTOP, EstopEvent(event=event.kind, reason=event.reason,
-                                      operator=self.session.safety.operator))
+                                      operator=self.session.safety.operator, by=event.by,
+                                      by_name=name))
         if event.kind == "latch":
             status, message = estop_status(event.reason, self.session.safety.estop_button)
             self._show_now(event.received, status=status, message=message, estop=True,
@@ -179,7 +195,7 @@ class Station:
             mapping=c.mapping.as_dict(), stale_after_ms=1000 * c.stale_after,
             takeover_after_ms=1000 * c.takeover_after, solve_budget_ms=1000 * c.solve_budget,
             observer_rate_hz=OBSERVER_RATE,
-            statuses=status_table(), state=state_message(state)).model_dump_json()
+            statuses=status_table(), state=self._message(state)).model_dump_json()
 
     def close(self) -> None:
         """A clean shutdown: the safety state's clean mark is written last (persistence)."""

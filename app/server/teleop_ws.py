@@ -110,6 +110,7 @@ async def teleop(websocket: WebSocket) -> None:
     finally:
         st.hub.leave(client)
         st.service.disconnect(_caller(client))  # a holder no longer holds control (R6)
+        st.people.forget(client.id)
         _count_clients(st)
 
 
@@ -139,6 +140,7 @@ async def _handshake(st: Station, client: Client) -> bool:
         hello = protocol.parse_hello(raw)
     except ProtocolError as exc:
         raise Closing(exc.code, str(exc)) from None
+    st.people.named(client.id, hello.name)
     if hello.role == "observer":
         if st.access.observer_token is not None:
             _check_token(st, client, hello.token, observer=True)
@@ -236,7 +238,8 @@ def _bad_frame(st: Station, client: Client, code: ErrorCode, message: str) -> No
 def _on_gamepad(st: Station, client: Client, msg: Gamepad, received: float) -> None:
     sample = msg.sample()
     if sample.button(st.session.config.mapping.estop):  # R9: before any check, from anyone
-        st.estop.latch(f"e-stop button pressed on the pad of {client.id}", received)
+        st.estop.latch(f"e-stop button pressed on the pad of {st.people.who(client.id)}",
+                       received, by=client.id)
     if client.role != "operator" and not client.claiming:
         st.metrics.teleop_samples.labels(outcome="refused").inc()
         raise ProtocolError(ErrorCode.read_only, "observers cannot drive: take control with the "
@@ -253,7 +256,8 @@ def _on_command(st: Station, client: Client, msg: Command, received: float) -> N
     st.record(COMMAND, CommandRecord.model_construct(
         client=client.id, address=client.address, command=msg.model_copy(update={"token": None})))
     if action == "estop":
-        st.estop.latch(f"e-stop pressed by {client.id}", received)  # R9: now; then the session
+        # R9: now; then the session
+        st.estop.latch(f"e-stop pressed by {st.people.who(client.id)}", received, by=client.id)
     if action == "take":
         if client.role != "operator":
             token = msg.token if msg.token is not None else client.token
@@ -263,6 +267,7 @@ def _on_command(st: Station, client: Client, msg: Command, received: float) -> N
                 if exc.code is ErrorCode.bad_token and client.bad_tokens < SOCKET_FAILURES:
                     raise ProtocolError(exc.code, str(exc)) from None
                 raise
+            st.people.named(client.id, msg.name)
             _answer(st, client, _claim(st, client, token, take=True))
         return
     if action == "release":

@@ -81,8 +81,9 @@ class StateStore:
         try:
             data = json.loads(self.path.read_text())
         except FileNotFoundError:
-            return self._latched(f"no saved safety state in {self.path} (first start, or the "
-                                 "file was removed): the arm's position is not known")
+            # Shown on every page: no path (the start-up log names the directory).
+            return self._latched("no saved safety state (first start, or the file was "
+                                 "removed): the arm's position is not known")
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             return self._latched(f"the saved safety state {self.path} is unreadable ({exc})")
         try:

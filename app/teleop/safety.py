@@ -113,6 +113,7 @@ class LatchEvent:
     kind: str  # "latch" | "reset"
     reason: str  # why it latched (for a reset: the reason it had)
     received: float | None = None  # perf_counter when the frame that latched it was read
+    by: str | None = None  # the client that latched or reset it (None: the station itself)
 
 
 class EstopLatch:
@@ -141,9 +142,10 @@ class EstopLatch:
     def latched(self) -> bool:
         return self._reason is not None
 
-    def latch(self, reason: str, received: float | None = None) -> bool:
+    def latch(self, reason: str, received: float | None = None, by: str | None = None) -> bool:
         """Latch now (written first); False when it was latched already (the first reason
-        stays). `received`: when the frame that asked for it was read, if one did."""
+        stays). `received`: when the frame that asked for it was read, if one did; `by`: the
+        client that asked, if one did."""
         with self._lock:
             if self._reason is not None:
                 return False
@@ -155,12 +157,12 @@ class EstopLatch:
             self._reason = reason
             self.latches += 1
             self.generation += 1
-        self._tell(LatchEvent("latch", reason, received))
+        self._tell(LatchEvent("latch", reason, received, by))
         return True
 
-    def clear(self, seen: int | None = None) -> None:
+    def clear(self, seen: int | None = None, by: str | None = None) -> None:
         """R9, R13: a reset, written before it is visible; `seen` is the latch count its sender
-        had seen (None: no check, in-process callers)."""
+        had seen (None: no check, in-process callers); `by`: the client that reset it."""
         with self._lock:
             if self._reason is None:
                 return
@@ -175,7 +177,7 @@ class EstopLatch:
                                           f"({describe(exc)})") from None
             old, self._reason = self._reason, None
             self.generation += 1
-        self._tell(LatchEvent("reset", old))
+        self._tell(LatchEvent("reset", old, by=by))
 
     def _tell(self, event: LatchEvent) -> None:
         for listener in self.listeners:
@@ -496,7 +498,7 @@ class Safety:
 
     def _reset(self, latches_seen: int | None = None) -> None:
         if self.latched:
-            self.estop.clear(latches_seen)
+            self.estop.clear(latches_seen, by=self.operator)
             self._disarm("reset")
 
     def _mode(self, mode: str) -> None:

@@ -10,17 +10,28 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    TypeAdapter,
+    ValidationError,
+    model_validator,
+)
 
 from app.teleop.mapping import MAX_AXES, MAX_BUTTONS, MODES, SPEEDS, Sample
 
 MAX_MESSAGE = 16384  # bytes of one text frame
 MAX_TOKEN = 256
+MAX_NAME = 40  # characters of a display name
 MAX_ERROR_TEXT = 300  # characters: an error never echoes a hostile frame back at length
 
 
 class ErrorCode(StrEnum):
     bad_hello = "bad_hello"  # the first message was not a valid hello
+    bad_name = "bad_name"  # the display name is empty, too long or not printable
     hello_timeout = "hello_timeout"
     bad_token = "bad_token"  # wrong or missing token (the socket closes after a few)
     too_many_attempts = "too_many_attempts"  # wrong tokens from this address: back off
@@ -50,6 +61,16 @@ Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Token = Annotated[str, Field(max_length=MAX_TOKEN)]
 
 
+def _printable(name: str) -> str:
+    if not name.isprintable():
+        raise ValueError("a name is printable text (no control characters or line breaks)")
+    return name
+
+
+DisplayName = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1,
+                                               max_length=MAX_NAME), AfterValidator(_printable)]
+
+
 class _Message(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -58,6 +79,7 @@ class Hello(_Message):
     type: Literal["hello"]
     role: Literal["operator", "observer"]
     token: Token | None = None
+    name: DisplayName | None = None  # shown to people beside the client id (which stays the audit's)
 
 
 class Button(BaseModel):
@@ -94,6 +116,7 @@ class Command(_Message):
     action: Literal["home", "estop", "reset", "mode", "speed", "release", "take"]
     value: Literal["rate", "absolute", "slow", "normal", "fast"] | None = None  # mode, speed
     token: Token | None = None  # for take
+    name: DisplayName | None = None  # for take: the display name to be known by
 
     @model_validator(mode="after")
     def _value_fits_the_action(self) -> Command:
@@ -101,6 +124,8 @@ class Command(_Message):
         words = {"mode": MODES, "speed": SPEEDS}.get(self.action)
         if words is not None and self.value not in words:
             raise ValueError(f"{self.action} needs a value, one of {list(words)}")
+        if self.name is not None and self.action != "take":
+            raise ValueError("only take carries a name")
         return self
 
 
@@ -124,12 +149,25 @@ def _describe(exc: ValidationError, skip_tag: bool) -> str:
     return "; ".join(parts)[:MAX_ERROR_TEXT]
 
 
+def _names_the_name(exc: ValidationError, skip_tag: bool) -> bool:
+    """Whether the first error is the display name's (its own code: the page asks again)."""
+    loc = exc.errors(include_url=False, include_input=False)[0].get("loc", ())
+    return tuple(loc[1 if skip_tag else 0:][:1]) == ("name",)
+
+
+def _bad_name(exc: ValidationError, skip_tag: bool) -> ProtocolError:
+    return ProtocolError(ErrorCode.bad_name, f"a display name is 1 to {MAX_NAME} printable "
+                         "characters: " + _describe(exc, skip_tag))
+
+
 def parse_hello(text: str | None) -> Hello:
     if text is None:
         raise ProtocolError(ErrorCode.bad_hello, "binary frame: the protocol is JSON text")
     try:
         return _hello.validate_json(text)
     except ValidationError as exc:
+        if _names_the_name(exc, skip_tag=False):
+            raise _bad_name(exc, skip_tag=False) from None
         raise ProtocolError(ErrorCode.bad_hello, 'first message must be {"type": "hello", "role": '
                             '"operator" | "observer", "token": ...}: '
                             + _describe(exc, skip_tag=False)) from None
@@ -150,6 +188,8 @@ def parse_message(text: str) -> Gamepad | Command | Ping | Hello:
         if kind in ("union_tag_invalid", "union_tag_not_found", "model_attributes_type"):
             raise ProtocolError(ErrorCode.bad_message, "a message is a JSON object whose type is "
                                 "gamepad, command or ping") from None
+        if _names_the_name(exc, skip_tag=True):
+            raise _bad_name(exc, skip_tag=True) from None
         loc = first.get("loc") or ("",)
         code = _CODE_OF_TYPE.get(str(loc[0]), ErrorCode.bad_message)
         raise ProtocolError(code, _describe(exc, skip_tag=True)) from None
@@ -173,6 +213,18 @@ class ClearanceOut(_Out):
                                         "or overlap (minus the depth).")
     link: str = Field(description="The link (its joint's name) whose capsule is closest.")
     other: str = Field(description="The obstacle's name, or the other link's.")
+
+
+class EstopEventOut(_Out):
+    """A latch or a reset of the e-stop, with who made it: every page logs each one."""
+
+    kind: Literal["latch", "reset"]
+    count: int = Field(description="Latches and resets since the station started (1, 2, ...): a "
+                                   "page logs each new count once.")
+    by: str | None = Field(description="client_id of who latched or reset it (null: the "
+                                       "station itself, e.g. a fault).")
+    by_name: str | None = Field(description="Their display name, if they gave one.")
+    reason: str = Field(description="Why it latched (for a reset: the reason it had).")
 
 
 class StateMessage(_Out):
@@ -200,6 +252,8 @@ class StateMessage(_Out):
     estop_reason: str | None = Field(description="Why it latched (null when not latched).")
     needs_rearm: bool = Field(description="The deadman must be released and pressed again.")
     operator: str | None = Field(description="client_id of the operator, null for nobody.")
+    operator_name: str | None = Field(None, description="The operator's display name (their "
+                                                        "hello's or take's `name`), if given.")
     sample_rate: float = Field(description="Position-pad samples/s over the last second.")
     client_time: float | None = Field(description="`t` of the newest sample, echoed back.")
     server_ms: float | None = Field(description="Receipt of the newest sample -> this state.")
@@ -211,12 +265,15 @@ class StateMessage(_Out):
     clearance: ClearanceOut | None = Field(None, description="The closest checked pair at "
                                                              "`joints`, every control step "
                                                              "(null without a cell).")
-
+    estop_event: EstopEventOut | None = Field(None, description="The newest e-stop latch or "
+                                              "reset since the station started, and who made "
+                                              "it (null: none yet).")
 
 
 class StatusInfo(_Out):
     level: Literal["stop", "warn", "ok", "idle"]
     label: str
+    plain: str | None = Field(None, description="What it means in plain words, for visitors.")
 
 
 class Welcome(_Out):

@@ -13,6 +13,7 @@ export class TeleopLink {
     this.role = null; // granted by the server's welcome
     this.wantRole = "observer";
     this.token = "";
+    this.name = ""; // the display name the hello gives (people.js), "" for none
     this.clientId = null;
     this.manual = true; // no automatic reconnect (never connected, or stopped on purpose)
     this.attempt = 0;
@@ -94,6 +95,7 @@ export class TeleopLink {
     ws.onopen = () => {
       const hello = { type: "hello", role: this.wantRole };
       if (this.token) hello.token = this.token; // observers too: some sites require one
+      if (this.name) hello.name = this.name;
       ws.send(JSON.stringify(hello));
     };
     ws.onmessage = (ev) => {
@@ -160,7 +162,10 @@ export class TeleopLink {
   _refused(code) {
     if (this.welcomed) return;
     this.refusedAs = this.wantRole;
-    if (code === "bad_token" && this.wantRole === "operator") {
+    if (code === "bad_name") {
+      this.name = ""; // come back at once without it: the page asks again
+      this.fastRetry = true;
+    } else if (code === "bad_token" && this.wantRole === "operator") {
       this.wantRole = "observer"; // come back at once, read only
       this.token = "";
       this.fastRetry = true;

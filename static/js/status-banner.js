@@ -1,12 +1,15 @@
 /* The status banner and the deadman box: what the server says, never a status of this page's
  * own. The level and label of each status come from the welcome's "statuses" table (the server's
- * app/wire/statuses.py); the message is the server's, verbatim. */
+ * app/wire/statuses.py); the message is the server's, verbatim, for the operator, and the table's
+ * plain words for visitors (`plain`: the dashboard). */
 import { $, setText } from "./dom.js";
+import { who } from "./people.js";
 
 /** The table and the states come from one server, so every status a state names is in it. */
 export class StatusBanner {
-  constructor(box) {
+  constructor(box, { plain = false } = {}) {
     this.box = box;
+    this.plain = plain;
     this.table = null;
     this.shown = "";
   }
@@ -20,13 +23,19 @@ export class StatusBanner {
     return this.table[status].level;
   }
 
-  /** The server's state: status -> level colour and label, its message, the e-stop's reason
-   * (or, while a controlled stop brakes the arm, what in the state started it). */
+  /** The server's state: status -> level colour and label, its message (which names a latched
+   * e-stop's reason: it is said once), or, while a controlled stop brakes the arm, what in the
+   * state started it. Visitors get the status in plain words, and who stopped the arm. */
   showState(s) {
-    const { level, label } = this.table[s.status];
-    const reason = s.estop && s.estop_reason ? `reason: ${s.estop_reason}`
-      : s.status === "stopping" ? stopNote(s) : "";
-    this._show(s.status, level, label, s.message || "", reason);
+    const { level, label, plain } = this.table[s.status];
+    if (this.plain) {
+      this._show(s.status, level, label, plain || s.message || "", s.estop ? stoppedBy(s) : "");
+      return;
+    }
+    const message = s.message || "";
+    const reason = s.estop && s.estop_reason && !message.includes(s.estop_reason)
+      ? `reason: ${s.estop_reason}` : s.status === "stopping" ? stopNote(s) : "";
+    this._show(s.status, level, label, message, reason);
   }
 
   /** No link to the station: nothing is known about the arm, so no status is shown. */
@@ -45,6 +54,13 @@ export class StatusBanner {
     $(".text", this.box).title = message;
     setText($(".note", this.box), note);
   }
+}
+
+/** Who latched the e-stop, for visitors (the station itself: a fault or its start-up). */
+function stoppedBy(s) {
+  const ev = s.estop_event;
+  if (ev && ev.kind === "latch" && ev.by) return `stopped by ${who(ev.by, ev.by_name)}`;
+  return "stopped by the station itself (a check or a fault): the operator looks into it";
 }
 
 /** Why a controlled stop runs, from the state's own fields, and where the arm will rest. */

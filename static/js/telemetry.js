@@ -3,7 +3,9 @@
  * velocity as a share of its max_velocity) and the end-effector table ([data-pose-panel]).
  * States arrive at up to 60/s; these views redraw a few times a second (REDRAW_HZ), since nobody
  * reads numbers faster and every DOM write costs the page's main thread. */
+import { steadyRpy } from "./angles.js";
 import { $, $$, deg, el, finite, fmt, setNum, setText } from "./dom.js";
+import { who } from "./people.js";
 import { describeThreshold, thresholdsOf, toneOf } from "./thresholds.js";
 
 const REDRAW_HZ = 8;
@@ -16,6 +18,7 @@ export class Telemetry {
     this.drawn = null;
     this.solved = false; // "reached" means something only once a sample was solved
     this.thresholds = {}; // the server's (setLimits), none before the welcome
+    this.shownRpy = {}; // target / pose: the roll, pitch, yaw last shown (steadyRpy follows them)
     for (const node of $$("[data-readouts]", this.root)) node.replaceWith(...readoutPanels());
     setInterval(() => this.redraw(), 1000 / REDRAW_HZ);
   }
@@ -100,11 +103,11 @@ export class Telemetry {
     this.metric("server", finite(s.server_ms) ? s.server_ms : NaN, 2);
     this.metric("perr", 1000 * s.position_error, 2);
     this.metric("oerr", 1000 * s.orientation_error, 2);
-    this.kv("operator", s.operator || "nobody");
+    this.kv("operator", s.operator ? who(s.operator, s.operator_name) : "nobody");
     this.kv("mode", s.mode || "–");
     this.kv("speed", s.speed || "–");
     this.kv("seq", String(s.seq));
-    this.kv("estop", s.estop ? `LATCHED${s.estop_reason ? ` (${s.estop_reason})` : ""}` : "clear");
+    this.kv("estop", s.estop ? "LATCHED" : "clear"); // why: once, in the banner
     this.drawJoints(s.joints);
     this.drawVelocities(s.velocities);
     this.drawPose(s);
@@ -142,7 +145,11 @@ export class Telemetry {
     for (const [which, pose] of [["target", s.target], ["pose", s.pose]]) {
       if (!pose) continue;
       ["x", "y", "z"].forEach((a, i) => set(`${which}.position.${a}`, pose.position[i], 3));
-      ["roll", "pitch", "yaw"].forEach((a, i) => set(`${which}.rpy.${a}`, pose.rpy[i], 1, 180 / Math.PI));
+      if (Array.isArray(pose.rpy)) {
+        const rpy = steadyRpy(pose.rpy, this.shownRpy[which]);
+        this.shownRpy[which] = rpy;
+        ["roll", "pitch", "yaw"].forEach((a, i) => set(`${which}.rpy.${a}`, rpy[i], 1, 180 / Math.PI));
+      }
       const qn = this.q(`[data-p="${which}.quaternion"]`);
       if (qn && Array.isArray(pose.quaternion)) {
         setText(qn, `[${pose.quaternion.map((v) => fmt(v, 3)).join(", ")}]`);
