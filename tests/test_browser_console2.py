@@ -179,12 +179,13 @@ def test_every_page_logs_every_estop_and_reset_with_who(server, browser, context
         other.close()
 
 
-def test_a_bad_name_is_refused_and_asked_again(server, context_2d):
-    named(context_2d, "Ada")  # valid: the page would send it; the field is where it is typed
+def test_a_name_the_station_would_refuse_is_not_sent(server, context_2d):
+    named(context_2d, "Ada")  # remembered from before
     page = context_2d.new_page()
     page.goto(server.url)
     page.wait_for_function("() => window.__teleop.welcome !== null", timeout=10000)
-    page.fill("#name", "x" * 41)  # maxlength stops typing, fill does not
+    assert page.input_value("#name") == "Ada"
+    page.fill("#name", "Ada\u0007\tLovelace")  # control characters: not printable
     page.fill("#token", TOKEN)
     page.click("#btn-control")
     page.wait_for_function("() => window.__teleop.role === 'operator'", timeout=10000)

@@ -117,7 +117,8 @@ def test_every_message_matches_its_channel_schema_and_nothing_is_missing(recorde
     assert estops[0]["reason"] == states[0]["estop_reason"]  # the reason it had
     pressed = [s for s in states if s["estop"]][-1]
     assert estops[1] == {"event": "latch", "reason": pressed["estop_reason"],
-                         "operator": recorded["client"]}
+                         "operator": recorded["client"], "by": recorded["client"], "by_name": None}
+    assert [e["by"] for e in estops] == [recorded["client"]] * 3  # the operator reset it twice
     assert TOKEN.encode() not in recorded["data"]  # the take's token is not recorded
 
 
