@@ -31,7 +31,7 @@ from browser_support import (
 from live_server import TOKEN
 from oracle import oracle_fk
 
-from app.wire.statuses import STATUSES, status_table
+from app.wire.statuses import PLAIN, STATUSES, status_table
 
 if not os.path.exists(CHROMIUM):
     pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
@@ -423,10 +423,11 @@ def test_latched_estop_is_one_status_everywhere(local_server, context_2d, browse
         time.sleep(3 * STALE_AFTER)  # several watchdog periods: the status must not turn "stale"
         label = STATUSES["estop"][1]
         message = server_state(server)["message"]
-        for page in (console, dash):
+        # The operator reads the server's message; visitors its plain words (issue 19).
+        for page, text in ((console, message), (dash, PLAIN["estop"])):
             assert page.get_attribute("#status", "data-level") == "stop"
             assert page.inner_text("#status .label") == label
-            assert page.inner_text("#status .text") == message
+            assert page.inner_text("#status .text") == text
             assert "STALE" not in page.inner_text("#status")
         assert console.get_attribute("#deadman", "data-tone") == "stop"  # never green beside red
         panel = st.scene.status_panel.content
