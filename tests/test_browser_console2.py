@@ -77,6 +77,14 @@ def take_control_by_keyboard(page, server, name: str) -> str:
     return me
 
 
+def shots(page, what: str) -> None:
+    """`page` at the four screen sizes, into test-artifacts/; the page is left at LAPTOP."""
+    for size, (w, h) in SIZES.items():
+        page.set_viewport_size({"width": w, "height": h})
+        page.screenshot(path=str(ARTIFACTS / f"issue19-{what}-{size}-{w}x{h}.png"))
+    page.set_viewport_size(LAPTOP)
+
+
 def hold_until(page, server, key: str, pred, what: str) -> dict:
     """Hold `key` until the server's state satisfies `pred`, then let it go; that state."""
     page.keyboard.down(key)
@@ -94,6 +102,8 @@ def test_keys_act_on_the_arm_wherever_focus_is(server, robot, context_2d):
     assert page.evaluate("document.activeElement && document.activeElement.id") not in ("token", "name")
     assert server.state()["operator_name"] == "Ada"
     if server.state()["estop"]:  # the station starts latched: Enter resets it
+        wait_status(page, ["estop"])
+        shots(page, "console-first-start")
         hold_until(page, server, "Enter", lambda s: not s["estop"], "Enter to reset the start-up latch")
     # The focus back in the token field, as a person clicking it would: the keys still drive.
     page.focus("#token")
@@ -164,11 +174,8 @@ def test_every_page_logs_every_estop_and_reset_with_who(server, browser, context
         reason = server.state()["estop_reason"]
         assert console.inner_text("#status").count(reason) == 1
         assert reason not in console.inner_text("[data-kv=estop]")
-        for size, (w, h) in SIZES.items():
-            for name, page in (("console", console), ("dashboard", dash)):
-                page.set_viewport_size({"width": w, "height": h})
-                page.screenshot(path=str(ARTIFACTS / f"issue19-{name}-estop-{size}-{w}x{h}.png"))
-        console.set_viewport_size(LAPTOP)
+        shots(console, "console-estop")
+        shots(dash, "dashboard-estop")
         console.click("#btn-reset")
         wait_until(lambda: not server.state()["estop"], 5, "the operator's reset")
         event = server.state()["estop_event"]
