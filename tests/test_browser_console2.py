@@ -230,3 +230,25 @@ def test_the_pad_rumbles_when_a_stop_starts_and_on_the_estop(server, context_2d)
                            arg=before, timeout=5000)
     page.click("#btn-reset")
     wait_until(lambda: not server.state()["estop"], 5, "the reset")
+
+
+def test_orientation_readouts_do_not_flip_while_the_orientation_holds(server, context_2d):
+    """The station's RPY of one orientation may come as either equivalent triple and any angle
+    a turn off; the page shows one that is the same rotation and continues the last one shown."""
+    from app.pose import rpy_to_matrix
+
+    page = context_2d.new_page()
+    page.goto(server.url)
+    page.wait_for_function("() => window.__teleop.welcome !== null", timeout=10000)
+    rng = np.random.default_rng(19)
+    base = np.array([0.4, 1.2, -2.9])  # a tool that does not turn...
+    twin = np.array([base[0] + np.pi, np.pi - base[1], base[2] - np.pi])  # ...as the other triple
+    sent = [(twin if k % 2 else base) + 2 * np.pi * rng.integers(-1, 2, 3) for k in range(12)]
+    shown = page.evaluate("""async (seq) => {
+      const { steadyRpy } = await import("/static/js/angles.js");
+      let prev = null;
+      return seq.map((rpy) => (prev = steadyRpy(rpy, prev)));
+    }""", [s.tolist() for s in sent])
+    for rpy, seen in zip(sent, shown, strict=True):
+        np.testing.assert_allclose(rpy_to_matrix(seen), rpy_to_matrix(rpy), atol=1e-12)
+    np.testing.assert_allclose(np.array(shown), np.array([shown[0]] * len(shown)), atol=1e-12)
