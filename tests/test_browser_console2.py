@@ -252,3 +252,25 @@ def test_orientation_readouts_do_not_flip_while_the_orientation_holds(server, co
     for rpy, seen in zip(sent, shown, strict=True):
         np.testing.assert_allclose(rpy_to_matrix(seen), rpy_to_matrix(rpy), atol=1e-12)
     np.testing.assert_allclose(np.array(shown), np.array([shown[0]] * len(shown)), atol=1e-12)
+
+
+def test_the_pad_rumbles_lightly_as_a_limit_slows_the_arm(server, context_2d):
+    """The limit cue from the statuses in which a limit slows the arm (the server reaches them
+    only in particular poses, so the page's module is fed the statuses a drive there sends)."""
+    page = context_2d.new_page()
+    page.goto(server.url)
+    page.wait_for_function("() => window.__teleop.welcome !== null", timeout=10000)
+    played = page.evaluate("""async () => {
+      const { Rumble } = await import("/static/js/rumble.js");
+      const calls = [];
+      const pad = { effects: ["dual-rumble"], playEffect: (type, p) => { calls.push({ type, ...p }); } };
+      const rumble = new Rumble();
+      const feed = [["moving", 0], ["singularity", 2000], ["singularity", 2100], ["moving", 2200],
+                    ["workspace_limit", 4000], ["estop", 4100]];
+      for (const [status, now] of feed) { rumble.follow(status); rumble.play(pad, now); }
+      return calls;
+    }""")
+    # the baseline, then a limit entered (not again while in it), another limit, the e-stop
+    assert [(c["strongMagnitude"] > 0, c["weakMagnitude"] > 0) for c in played] == \
+        [(False, True), (False, True), (True, True)]
+    assert all(c["type"] == "dual-rumble" for c in played)
