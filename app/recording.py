@@ -87,6 +87,7 @@ class ControlEvent(BaseModel):
     address: str | None = None
     other: str | None = None  # claim refused: the holder; displace: the stale holder displaced
     other_address: str | None = None
+    name: str | None = None  # claim, take: the display name the client gave, if any
 
 
 class EstopEvent(BaseModel):
@@ -164,10 +165,11 @@ class Recorder:
         self._put(_End(event.event, _now()))
 
     def control_changed(self, event: ControlChanged, address: Callable[[str], str | None],
-                        estop: str | None) -> None:
+                        estop: str | None,
+                        name: Callable[[str], str | None] = lambda _: None) -> None:
         """Safety's change of hands (R6): a grant begins a session (a displaced holder's ends
         first), a release or a disconnect ends it, a refused claim is noted. `address`: where a
-        client connected from; `estop`: the latch's reason now."""
+        client connected from; `estop`: the latch's reason now; `name`: a client's display name."""
         change, client, other = event.change, event.client, event.other
         if change is Change.REFUSED:
             self.record(CONTROL, ControlEvent(event="refused", client=client,
@@ -181,7 +183,8 @@ class Recorder:
                                       other=client, other_address=address(client)))
             self.begin(ControlEvent(event="take" if event.take else "claim", client=client,
                                     address=address(client), other=other,
-                                    other_address=None if other is None else address(other)),
+                                    other_address=None if other is None else address(other),
+                                    name=name(client)),
                        estop)
 
     def record(self, topic: str, payload: BaseModel | str) -> None:
@@ -290,7 +293,8 @@ class _File:
                                             data=json.dumps(model.model_json_schema()).encode())
             channels[topic] = writer.register_channel(topic=topic, message_encoding="json",
                                                       schema_id=schema)
-        writer.add_metadata("session", {"operator": event.client, "address": event.address or "",
+        writer.add_metadata("session", {"operator": event.client, "operator_name": event.name or "",
+                                        "address": event.address or "",
                                         "how": event.event, "start": _iso(begin.at),
                                         "start_ns": str(begin.at), "robot": robot.name,
                                         "estop_at_start": begin.estop or ""})
@@ -501,7 +505,9 @@ def replay(path: str | Path, host: str, port: int, robot: Robot | None = None) -
     player = Replay(server, robot, found.states)
     player.start()
     session = found.metadata.get("session", {})
-    print(f"replaying {path}: operator {session.get('operator')}, {len(found.states)} states, "
+    name = session.get("operator_name")
+    operator = f"{name} ({session.get('operator')})" if name else session.get("operator")
+    print(f"replaying {path}: operator {operator}, {len(found.states)} states, "
           f"{player.times[-1]:.1f} s{'' if found.complete else ' (file incomplete)'} on "
           f"http://{host}:{server.get_port()}/", flush=True)
     try:

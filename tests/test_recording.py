@@ -219,3 +219,18 @@ def test_rotation_deletes_the_oldest_first_and_keeps_the_newest(tmp_path):
     deleted = rotate(tmp_path, RecordingSettings(max_age_days=1))
     assert sorted(p.name for p in deleted) == ["r2.mcap", "r3.mcap", "r5.mcap"]
     assert [p.name for p in tmp_path.glob("*.mcap")] == ["r4.mcap"]  # too old, but the newest
+
+
+def test_a_session_names_its_operator_beside_the_id(robot, tmp_path):
+    from app.teleop.safety import Change, ControlChanged
+
+    recorder = Recorder(tmp_path, robot, RecordingSettings())
+    names = {"client-4": "Ada"}
+    recorder.control_changed(ControlChanged(Change.GRANTED, "client-4"), lambda _: "127.0.0.1",
+                             None, names.get)
+    recorder.close()
+    path = next(tmp_path.glob("*.mcap"))
+    session = scan(path).metadata["session"]
+    assert (session["operator"], session["operator_name"]) == ("client-4", "Ada")
+    claim = [body for topic, _, _, body in messages(path.read_bytes()) if topic == CONTROL][0]
+    assert (claim["event"], claim["client"], claim["name"]) == ("claim", "client-4", "Ada")

@@ -163,7 +163,7 @@ class Station:
             return
         if self.recorder is not None:
             self.recorder.control_changed(event, self.service.address,
-                                          self.session.safety.estop_reason)
+                                          self.session.safety.estop_reason, self.people.name)
         change, client, other = event.change, event.client, event.other
         takeover = self.session.config.takeover_after
         if change is Change.REFUSED:
