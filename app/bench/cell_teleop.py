@@ -32,6 +32,7 @@ from app.teleop.motion.forecast import Forecast
 from app.teleop.motion.hysteresis import StatusMemory
 from app.teleop.motion.limits import ClearanceLimit, StepContext
 from app.teleop.motion.outcome import Outcome
+from app.teleop.motion.output import OutputStage
 from app.teleop.motion.policies import RatePolicy
 from app.teleop.motion.solver import StepSolver
 from app.teleop.persistence import SavedState
@@ -93,7 +94,7 @@ class Shaped:
 
 
 def _free_step(session: TeleopSession, free: RatePolicy, command: Command, joints: np.ndarray,
-               target: Target, goal: np.ndarray, memory: StatusMemory, motion: Forecast
+               target: Target, goal: np.ndarray, memory: StatusMemory, motion: OutputStage
                ) -> Outcome:
     """The step the session's rate policy takes without the cell from the same state, on the
     same shaped command (`motion`: an output stage at the session's commanded state before

@@ -371,29 +371,52 @@ def closest_within(ends, caps, obstacles, bound, out):
     pair in out), else `bound` itself (out's pair then unset). An obstacle pair is measured only
     when it could be the closest, so a bound such as the stop distance skips nearly every pair
     (what the IK's fitness asks: is any pair too close, and by how much)."""
-    n = ends.shape[0]
-    pair = np.empty(OUT_SIZE)
     out[DISTANCE] = bound
+    scan_pairs(ends, caps, obstacles, bound, out.reshape((1, out.shape[0])), False)
+    return out[DISTANCE]
+
+
+@njit(**JIT)
+def _found(rows, count, pair, k, other, is_link, every):
+    """Keep a pair found under the bound: the next row (`every`), else row 0 (the closest so
+    far); returns the rows now kept."""
+    row = count if every else 0
+    rows[row, :] = pair
+    rows[row, LINK], rows[row, OTHER], rows[row, OTHER_IS_LINK] = k, other, is_link
+    return row + 1
+
+
+@njit(**JIT)
+def scan_pairs(ends, caps, obstacles, bound, rows, every):
+    """The checked pairs closer than `bound`, each an OUT_SIZE row with its points and normal:
+    `every` one of them into rows (capacity: every pair), else only the closest into rows[0]
+    (the bound then shrinks to each pair found, so fewer pairs need measuring); returns how
+    many rows were written. The cheap bounds skip the obstacle pairs that surely lie beyond."""
+    n = ends.shape[0]
+    pair = np.empty(rows.shape[1])
+    count, limit = 0, bound
     for k in range(n):
         for m in range(k + 2, n):
             d = segment_capsule(segment_of(ends, k, 0), caps[k, RADIUS], segment_of(ends, m, 0),
                                 caps[m, RADIUS], pair)
-            if d < out[DISTANCE]:
-                _keep(out, pair, k, m, 1.0)
+            if d < limit:
+                count = _found(rows, count, pair, k, m, 1.0, every)
+                limit = limit if every else d
     for k in range(n):
         e = segment_of(ends, k, 0)
         radius = caps[k, RADIUS]
         box = _aabb(e, radius)
         for i in range(obstacles.shape[0]):
             kind = obstacles[i, KIND]
-            if kind != PLANE and _boxes_gap(obstacles, i, box) >= out[DISTANCE]:
+            if kind != PLANE and _boxes_gap(obstacles, i, box) >= limit:
                 continue
-            if kind in (BOX, CYLINDER) and not _could_beat(e, radius, obstacles, i, out[DISTANCE]):
+            if kind in (BOX, CYLINDER) and not _could_beat(e, radius, obstacles, i, limit):
                 continue
             d = capsule_obstacle(e, radius, obstacles, i, pair)
-            if d < out[DISTANCE]:
-                _keep(out, pair, k, i, 0.0)
-    return out[DISTANCE]
+            if d < limit:
+                count = _found(rows, count, pair, k, i, 0.0, every)
+                limit = limit if every else d
+    return count
 
 
 @njit(**JIT)

@@ -56,31 +56,30 @@ class FeedForward:
         return velocity, speeding
 
 
-class Forecast(OutputStage):
-    """An output stage set to another stage's commanded state for each question (the limits
-    are the same: built for the same robot with the same operating fraction)."""
+class Forecast:
+    """A second output stage, set to the session's commanded state for each question (the
+    limits are the same: built for the same robot with the same operating fraction)."""
 
     def __init__(self, robot: Robot) -> None:
-        super().__init__(robot, robot.home)
+        self._stage = OutputStage(robot, robot.home)
 
-    def start_at(self, state: JointState) -> Forecast:
-        """This stage, at another stage's commanded `state` (no stop under way)."""
-        self._state, self._stop, self._rest, self._emergency = state, None, None, False
-        return self
+    def start_at(self, state: JointState) -> OutputStage:
+        """The forecast's stage, at another stage's commanded `state` (no stop under way)."""
+        self._stage.restart(state)
+        return self._stage
 
     def step(self, state: JointState, goal: np.ndarray, velocity: np.ndarray | None, dt: float,
              acceleration: np.ndarray | None = None) -> tuple[JointState, np.ndarray]:
         """The state `track` would command from `state`, and the rest of a controlled stop
         from it."""
-        self.start_at(state)
-        after = self.track(goal, velocity, dt, acceleration)
-        return after, self.rest_joints()
+        stage = self.start_at(state)
+        after = stage.track(goal, velocity, dt, acceleration)
+        return after, stage.rest_joints()
 
     def path(self, state: JointState, goal: np.ndarray) -> list[np.ndarray] | None:
         """The joints along the trajectory from `state` to `goal` at rest, from its start to its
         end (None: the stage finds none)."""
-        self.start_at(state)
-        trajectory = self._calculate(self._tracking_input(self._goal(goal), None))
+        trajectory = self.start_at(state).trajectory_to(goal)
         if trajectory is None:
             return None
         duration = float(trajectory.duration)

@@ -193,11 +193,15 @@ class OutputStage:
             self._rest = _end(self._stop_from(self._state, emergency=False))
         return self._rest.copy()
 
+    def trajectory_to(self, goal: np.ndarray) -> Trajectory | None:
+        """The time-optimal trajectory from the commanded state to `goal`, at rest there (None:
+        Ruckig finds none)."""
+        return self._calculate(self._tracking_input(self._goal(goal), None))
+
     def time_to(self, goal: np.ndarray) -> float:
         """Seconds the trajectory from the commanded state needs to reach `goal` and rest there:
         what the branch guard judges."""
-        inp = self._tracking_input(self._goal(goal), None)
-        trajectory = self._calculate(inp)
+        trajectory = self.trajectory_to(goal)
         return math.inf if trajectory is None else float(trajectory.duration)
 
     # ----- stepping --------------------------------------------------------------------------
@@ -206,6 +210,11 @@ class OutputStage:
         self._state = JointState.at_rest(self.robot.check_joints(joints, "joints"))
         self._stop, self._emergency = None, False
         self._rest = self._state.position
+
+    def restart(self, state: JointState) -> None:
+        """Continue from `state`, another stage's commanded state, with no stop under way: where
+        a forecast of the session's stage starts (`motion.forecast`)."""
+        self._state, self._stop, self._rest, self._emergency = state, None, None, False
 
     def track(self, goal: np.ndarray, goal_velocity: np.ndarray | None, dt: float,
               goal_acceleration: np.ndarray | None = None) -> JointState:
