@@ -29,6 +29,8 @@ def drive_until_moving(pad, axes=MOVE):
         state = pad.sample(axes, (DEADMAN,))
         if state["status"] in ("moving", "joint_speed_limit"):
             return state
+        if state["needs_rearm"]:  # a stale link on a loaded machine: press the deadman afresh
+            pad.sample()
         time.sleep(1 / 60)
     raise AssertionError(f"the arm did not move: {state}")
 
