@@ -229,3 +229,21 @@ def test_absolute_mode_judges_the_trajectory_the_arm_follows_not_the_straight_li
     assert min(coal_closest(clearance, q)[0] for q in followed) < STOP - 1e-3
     np.testing.assert_allclose(followed[-1], goal, atol=1e-6)  # it gets there in the end
     assert ClearPath(clearance, STOP).blocked(JointState.at_rest(q0), goal) is None  # from rest
+
+
+def test_avoidance_out_of_step_time_refuses_rather_than_lets_the_arm_close_in(robot, monkeypatch):
+    """A step whose deadline has passed (a flood of samples, a loaded machine) gets no more
+    corrections: the avoidance refuses what it has not proved clear, the arm brakes, and no
+    state comes closer than the stop distance (coal); far from the wall the stick still drives."""
+    from app.teleop.motion.solver import StepSolver as Solver
+
+    monkeypatch.setattr(Solver, "out_of_time", lambda self: True)
+    d = Driver(robot, slab(-5.6))
+    d.session.command("op", "speed", "fast")
+    d.send(buttons=())  # a speed change needs a fresh deadman press
+    start = np.array(d.session.joints)
+    states = [d.send(DOWN) for _ in range(80)]
+    for s in states:
+        assert coal_closest(d.clearance, s.joints)[0] >= STOP - 1e-3
+    assert "collision" in {s.status for s in states}
+    assert states[-1].joints[0] > start[0] + 0.1  # the mast went down before the wall
