@@ -153,6 +153,24 @@ def test_metrics_count_solves_requests_and_samples(server):
     assert _metric(server, 'dpso_active_clients{role="operator"}') == 0  # the pad has left
 
 
+def test_metrics_name_every_route_by_its_template(server):
+    """The routes Starlette adds itself and the answers given before routing (a 413) are
+    counted under their route, not as "unmatched"; only a path no route has is."""
+    counted = {'dpso_http_requests_total{route="/openapi.json",status="200"}':
+               lambda: httpx.get(server.url + "/openapi.json"),
+               'dpso_http_requests_total{route="/solve",status="413"}':
+               lambda: httpx.post(server.url + "/solve", content=b"x" * (2 << 20),
+                                  headers={"content-type": "application/json"}),
+               'dpso_http_requests_total{route="/docs",status="200"}':
+               lambda: httpx.get(server.url + "/docs"),
+               'dpso_http_requests_total{route="unmatched",status="404"}':
+               lambda: httpx.get(server.url + "/no-such-page")}
+    for name, request in counted.items():
+        before = _metric(server, name)
+        request()
+        assert _metric(server, name) == before + 1, name
+
+
 def test_full_queue_answers_503_with_retry_after():
     slow = {"position": [40, 0, -5], "rpy": [0, 0, 0], "time_budget": 0.6}
     with live_server(workers=1) as srv:

@@ -159,13 +159,11 @@ def create_app(robot: Robot, settings: Settings, access: Access | None = None) -
     async def invalid_value(_: Request, exc: DpsoError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, 422)
 
-    app.include_router(rest.router)
-    pages = DOC_PAGES
-    if not settings.api_only:
-        app.include_router(teleop_ws.router)
-        app.include_router(audit.router)
-        app.include_router(viser_proxy.router)
-        pages = {**TELEOP_PAGES, **DOC_PAGES}
+    routers = [rest.router] if settings.api_only else \
+        [rest.router, teleop_ws.router, audit.router, viser_proxy.router]
+    for router in routers:
+        app.include_router(router)
+    pages = DOC_PAGES if settings.api_only else {**TELEOP_PAGES, **DOC_PAGES}
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     redoc = (DOCS_ASSETS / "redoc.standalone.js").read_text().replace(REDOC_CDN_LOGO, "/static/favicon.svg")
 
@@ -176,7 +174,8 @@ def create_app(robot: Robot, settings: Settings, access: Access | None = None) -
     app.mount("/static-docs", StaticFiles(directory=DOCS_ASSETS), name="static-docs")
     for path, page in pages.items():
         app.add_api_route(path, _page(STATIC / page), include_in_schema=False)
-
+    # every route with its template, the included routers' too (the request counter's fallback)
+    app.state.routes = [*app.router.routes, *(r for router in routers for r in router.routes)]
     return app
 
 

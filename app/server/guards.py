@@ -13,6 +13,7 @@ from fastapi.responses import JSONResponse, Response
 from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
 from starlette.requests import Request
+from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 MAX_BODY_BYTES = 1 << 20  # 1 MiB: a full 1000-target batch is ~250 kB
@@ -148,9 +149,21 @@ class CountRequests(_AtResponseStart):
     def started(self, scope: Scope, message: Message) -> Message:
         station = getattr(scope["app"].state, "station", None)
         if station is not None:
-            path = getattr(scope.get("route"), "path", "unmatched")
-            station.metrics.requests.labels(route=path, status=str(message["status"])).inc()
+            station.metrics.requests.labels(route=route_template(scope),
+                                            status=str(message["status"])).inc()
         return message
+
+
+def route_template(scope: Scope) -> str:
+    """The template of the route a request is for: the one routing chose, else (the routes
+    Starlette adds itself, such as /openapi.json, and the requests answered before routing,
+    such as a 413) the first of the app's routes (`app.state.routes`, the included routers'
+    with theirs) that has a template and matches it; "unmatched" for none (a 404)."""
+    route = scope.get("route")
+    if route is None:
+        route = next((r for r in scope["app"].state.routes if getattr(r, "path", None)
+                      and r.matches(scope)[0] is Match.FULL), None)
+    return getattr(route, "path", "unmatched")
 
 
 async def http_error(request: Request, exc: HTTPException) -> Response:
