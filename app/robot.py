@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import NamedTuple
 
@@ -29,6 +29,14 @@ LINK_RADIUS = 0.07  # m: a link's capsule radius when its row gives none (the sc
 ACCELERATION_PER_VELOCITY = 4.0  # 1/s
 JERK_PER_ACCELERATION = 10.0  # 1/s
 LIMIT_SLACK = 1e-9  # joints this far outside a limit still pass (rounding in a caller's arithmetic)
+# A link whose JSON omits its `mass` weighs its capsule's volume at this density: a steel tube
+# structure with its drives and cabling, averaged over the tube's whole volume (a rough figure,
+# for simulators that load the URDF; an arm's own data belongs in its JSON).
+LINK_DENSITY = 1000.0  # kg/m^3
+GRAVITY = 9.81  # m/s^2
+# A joint whose JSON omits its `effort` gets this many times the static load of holding every
+# link outboard of it at full horizontal stretch (its weight, for a prismatic joint).
+EFFORT_MARGIN = 2.0
 
 
 class RobotError(DpsoError, ValueError):
@@ -48,7 +56,10 @@ class Joint:
     """One DH row with its joint type, position limits and the drive's limits: speed (m/s or
     rad/s), acceleration (/s^2) and jerk (/s^3). max_acceleration and max_jerk are the most any
     commanded step ever asks (an e-stop brakes just short of them); omitted, they follow from
-    max_velocity (ACCELERATION_PER_VELOCITY, JERK_PER_ACCELERATION). `radius` (m) is its link's capsule's."""
+    max_velocity (ACCELERATION_PER_VELOCITY, JERK_PER_ACCELERATION). `radius` (m) is its link's
+    capsule's. `mass` (kg) is its link's (omitted: the capsule at LINK_DENSITY) and `effort`
+    (N or N m) its drive's force or torque (omitted: Robot sets EFFORT_MARGIN x the static load);
+    both are for the URDF's simulators, not the kinematics."""
 
     name: str
     kind: str
@@ -63,6 +74,16 @@ class Joint:
     max_acceleration: float | None = None
     max_jerk: float | None = None
     radius: float = LINK_RADIUS
+    mass: float | None = None
+    effort: float | None = None
+
+    @property
+    def length(self) -> float:
+        """The link's body length (m): along z by d, then along x by a; a prismatic joint's
+        body is the tube above the point it moves (its retracted length, `lower`, as the URDF
+        draws it)."""
+        tube = abs(self.lower) if self.kind == "prismatic" else 0.0
+        return tube + abs(self.d) + abs(self.a)
 
     def __post_init__(self) -> None:
         where = f"joint {self.name!r}"
@@ -75,10 +96,19 @@ class Joint:
             if self.max_jerk is None and isinstance(self.max_acceleration, int | float):
                 object.__setattr__(self, "max_jerk", JERK_PER_ACCELERATION * self.max_acceleration)
         for key in ("theta", "d", "a", "alpha", "lower", "upper", "max_velocity",
-                    "max_acceleration", "max_jerk", "radius"):
+                    "max_acceleration", "max_jerk", "radius", "mass", "effort"):
             value = getattr(self, key)
+            if value is None and key in ("mass", "effort"):
+                continue
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
                 raise RobotError(f"{where}: {key} must be a finite number, got {value!r}")
+        for key in ("mass", "effort"):
+            if getattr(self, key) is not None and getattr(self, key) <= 0:
+                raise RobotError(f"{where}: {key} must be positive")
+        if self.mass is None:
+            r = self.radius
+            object.__setattr__(self, "mass", LINK_DENSITY * math.pi * r * r
+                               * (self.length + 4 * r / 3))
         if self.lower > self.upper:
             raise RobotError(f"{where}: lower limit {self.lower} is above upper limit {self.upper}")
         for key in ("max_velocity", "max_acceleration", "max_jerk"):
@@ -117,6 +147,10 @@ class Robot:
             model[row] = values
         model.flags.writeable = False
         object.__setattr__(self, "model", model)
+        if any(j.effort is None for j in js):
+            object.__setattr__(self, "joints", tuple(
+                j if j.effort is not None else replace(j, effort=_static_effort(js, i))
+                for i, j in enumerate(js)))
         home = self.home or tuple(0.5 * (j.lower + j.upper) for j in js)
         if len(home) != len(js):
             raise RobotError(f"home must have {len(js)} values, got {len(home)}")
@@ -254,6 +288,20 @@ class Robot:
         return cls.from_dict(data)
 
 
+def _static_effort(joints: tuple[Joint, ...], i: int) -> float:
+    """EFFORT_MARGIN x the static load on joint i: for a revolute joint, every outboard link's
+    weight at the longest lever it can have (the links between laid out in a straight line,
+    the link's mass at its middle), for a prismatic one their weight."""
+    lever, load = 0.0, 0.0
+    for link in joints[i:]:
+        if joints[i].kind == "prismatic":
+            load += link.mass * GRAVITY
+        else:
+            load += link.mass * GRAVITY * (lever + link.length / 2)
+            lever += link.length
+    return EFFORT_MARGIN * max(load, 1e-9)
+
+
 def paper_robot() -> Robot:
     """The paper's 6-DOF arm (Tables 1 and 2) with the downward telescopic mast.
 
@@ -265,6 +313,11 @@ def paper_robot() -> Robot:
     Capsule radii (the paper gives none either): the mast is the thick one (0.15 m), the upper
     arm 0.08 m, the forearm (elbow's link) 0.07 m, the tool 0.05 m. The shoulder's and wrist's
     links have no length (d = a = 0), so their radius bounds nothing.
+
+    Masses and efforts (for simulators loading the URDF; nor does the paper give them) are the
+    estimates `Joint` and `Robot` make from the capsules: about 191 kg of mast tube, 17 kg of
+    upper arm, 14 kg of forearm, 6 kg of tool and 2 kg at each of the shoulder and wrist, and
+    twice the static load at full stretch (the mast 4.6 kN).
     """
     pi = math.pi
     return Robot(name="dpso-paper-arm", joints=(
