@@ -66,7 +66,7 @@ def test_limits_velocities_and_the_downward_mast(robot):
 def test_served_for_the_loaded_robot_and_printed_by_the_cli(tmp_path):
     with TestClient(create_app(OTHER, station_settings(api_only=True))) as client:
         r = client.get("/robot.urdf")
-    assert r.status_code == 200 and r.headers["content-type"].startswith("application/xml")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/xml")
     assert r.text == robot_urdf(OTHER)
     robot_file = tmp_path / "arm.json"
     robot_file.write_text(json.dumps(OTHER.as_dict()))

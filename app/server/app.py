@@ -139,7 +139,10 @@ def create_app(robot: Robot, settings: Settings, access: Access | None = None) -
                   description="Inverse kinematics by Dual Particle Swarm Optimization for the "
                               "nuclear-dismantling arm, a gamepad teleop websocket and a live "
                               "viser scene. Metres and radians; RPY is intrinsic X-Y-Z.",
-                  version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None)
+                  version="0.1.0", lifespan=lifespan, docs_url=None, redoc_url=None,
+                  # operation ids are the routes' names (solve, robot_urdf, ...): what a
+                  # generated client calls them
+                  generate_unique_id_function=lambda route: route.name)
     # Added innermost first: headers go on every response, the 413s included.
     app.add_middleware(guards.BodyLimit)
     app.add_middleware(guards.CountRequests)

@@ -12,9 +12,9 @@ from fastapi.responses import FileResponse
 
 from app import recording
 from app.server.station import Station
+from app.wire.ops import RecordingOut, errors
 
-router = APIRouter(tags=["recordings"], responses={
-    401: {"description": "The station wants an observer token and this request has none"}})
+router = APIRouter(tags=["recordings"], responses=errors(401))
 
 
 def _recordings_dir(request: Request):
@@ -30,7 +30,8 @@ def _recordings_dir(request: Request):
     return request.app.state.api.settings.recordings_dir
 
 
-@router.get("/recordings", summary="The recorded operator sessions, newest first")
+@router.get("/recordings", summary="The recorded operator sessions, newest first",
+            response_model=list[RecordingOut])
 async def list_recordings(request: Request) -> list[dict]:
     """Each: id, start, end, operator (client id), address, estops (latches), size (bytes),
     complete (false: still recording, or cut short by a crash), end_reason, dropped."""
@@ -39,8 +40,9 @@ async def list_recordings(request: Request) -> list[dict]:
 
 @router.get("/recordings/{recording_id}", summary="Download one recording (MCAP)",
             response_class=FileResponse, responses={
-                200: {"content": {"application/octet-stream": {}}},
-                404: {"description": "No recording with this id"}})
+                200: {"content": {"application/octet-stream": {
+                    "schema": {"type": "string", "format": "binary"}}}},
+                **errors(404, 422)})
 async def download(recording_id: str, request: Request) -> FileResponse:
     path = recording.recording_path(_recordings_dir(request), recording_id)
     if path is None:

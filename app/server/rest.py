@@ -27,6 +27,7 @@ from app.server.metrics import Metrics
 from app.server.pool import SHUTDOWN, PoolFull, SolverPool
 from app.teleop.motion.output import stopping_figures
 from app.teleop.workspace import Workspace
+from app.wire.ops import HealthResponse, RobotResponse, SettingsResponse, errors
 from app.wire.rest import (
     MAX_BATCH,
     BatchRequest,
@@ -43,10 +44,7 @@ BATCH_TIME_CAP = 30.0  # s a /solve/batch request may take in all, its wait for 
 POLL_INTERVAL = 0.1  # s between checks that the client is still connected
 
 router = APIRouter()
-ERRORS = {413: {"description": "Body over 1 MiB"},
-          422: {"description": "Invalid input; `detail` names the field"},
-          503: {"description": "Solver queue full or server shutting down; retry after the "
-                               "Retry-After seconds"}}
+ERRORS = errors(413, 422, 503)
 
 
 @dataclass
@@ -238,7 +236,8 @@ async def cell(request: Request) -> dict:
             "pairs": [] if loaded is None else loaded.pairs()}
 
 
-@router.get("/robot", tags=["kinematics"], summary="The robot model and its conventions")
+@router.get("/robot", tags=["kinematics"], summary="The robot model and its conventions",
+            response_model=RobotResponse)
 async def robot(request: Request) -> dict:
     st = api(request)
     return {**st.robot.as_dict(), "dof": st.robot.dof,
@@ -260,20 +259,25 @@ async def robot(request: Request) -> dict:
 
 
 @router.get("/robot.urdf", tags=["kinematics"], summary="The robot as URDF",
-            response_class=Response, responses={200: {"content": {"application/xml": {}}}})
+            response_class=Response,
+            # text/xml (RFC 7303: the same as application/xml, for text a person may read):
+            # client generators read text/* as a string, and have no reader for application/xml
+            responses={200: {"content": {"text/xml": {"schema": {"type": "string"}}}}})
 async def robot_urdf(request: Request) -> Response:
     """Generated from the DH model this process runs (app/urdf.py): the API's joint order, the
     model's limits and velocities; its FK equals /fk's."""
-    return Response(urdf.robot_urdf(api(request).robot), media_type="application/xml")
+    return Response(urdf.robot_urdf(api(request).robot), media_type="text/xml")
 
 
-@router.get("/settings", tags=["ops"], summary="The effective settings, tokens masked")
+@router.get("/settings", tags=["ops"], summary="The effective settings, tokens masked",
+            response_model=SettingsResponse)
 async def settings(request: Request) -> dict:
     """Defaults, the TOML file, DPSO_ variables and flags, merged as this process runs them."""
     return api(request).settings.public()
 
 
-@router.get("/healthz", tags=["ops"])
+@router.get("/healthz", tags=["ops"], response_model=HealthResponse,
+            response_model_exclude_unset=True)  # a replica has no teleop side to show
 async def healthz(request: Request) -> dict:
     """Liveness; a station adds its teleop side, an api-only replica has none."""
     st = api(request)
@@ -286,6 +290,7 @@ async def healthz(request: Request) -> dict:
     return body
 
 
-@router.get("/metrics", tags=["ops"], response_class=PlainTextResponse)
+@router.get("/metrics", tags=["ops"], response_class=PlainTextResponse, responses={
+    200: {"content": {"text/plain": {"schema": {"type": "string"}}}}})
 async def metrics(request: Request) -> PlainTextResponse:
     return PlainTextResponse(api(request).metrics.render(), media_type=CONTENT_TYPE_LATEST)

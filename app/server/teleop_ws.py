@@ -42,6 +42,7 @@ from app.teleop.faults import describe
 from app.teleop.safety import Refusal
 from app.teleop.service import Caller
 from app.wire import teleop as protocol
+from app.wire.ops import TeleopSchemaResponse
 from app.wire.teleop import Command, ErrorCode, Gamepad, Ping, ProtocolError
 
 router = APIRouter()
@@ -78,7 +79,8 @@ def _count_clients(st: Station) -> None:
         st.metrics.active_clients.labels(role=role).set(st.hub.count(role))
 
 
-@router.get("/schema/teleop", tags=["teleop"], summary="The teleop websocket protocol as JSON Schema")
+@router.get("/schema/teleop", tags=["teleop"], response_model=TeleopSchemaResponse,
+            summary="The teleop websocket protocol as JSON Schema")
 async def teleop_schema() -> dict:
     """Every message a client may send and every message the server sends on /ws/teleop."""
     return protocol.json_schema()
