@@ -94,13 +94,15 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks: paper tables, TRAC-IK protocol, teleop")
     bench.add_argument("suite", nargs="?", default="ik",
                        choices=("ik", "teleop", "load", "faults", "soak", "observers", "motion",
-                                "cell"))
+                                "cell", "scale"))
     bench.add_argument("--quick", action="store_true", help="small run, under a minute")
     bench.add_argument("--out", default="bench-out", help="directory for the report and plots")
     bench.add_argument("--targets", type=int, help="random targets for the TRAC-IK protocol")
     bench.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
     bench.add_argument("--minutes", type=float, default=10.0,
                        help="soak: how long to run (default 10; fractions for short runs)")
+    bench.add_argument("--replicas", type=int, default=2,
+                       help="scale: api-only replicas behind nginx (default 2)")
     bench.add_argument("--paths", type=int,
                        help="cell: random stick paths per mode (default 10000, --quick 16)")
     bench.add_argument("--jobs", type=int, default=1,
@@ -278,6 +280,10 @@ def main(argv: list[str] | None = None) -> int:
             from app.bench.cell import run_cell_bench
 
             return run_cell_bench(args, load_robot(args.robot))
+        if args.command == "bench" and args.suite == "scale":
+            from app.bench.scale import run_scale_bench
+
+            return run_scale_bench(args, load_robot(args.robot))
         if args.command == "bench" and args.suite == "observers":
             from app.bench.observers import run_observer_bench
 

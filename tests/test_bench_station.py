@@ -37,3 +37,21 @@ def test_fault_bench_quick(tmp_path):
     assert f["malformed"]["errors"] == f["malformed"]["frames"]
     assert f["tracebacks_in_log"] == 0
     assert "| fault | figure |" in (tmp_path / "faults.md").read_text()
+
+
+def test_scale_bench_routes_through_nginx_and_survives_a_killed_replica(tmp_path):
+    """docker/nginx.conf, rendered for loopback, in front of real replicas and the station
+    (CI installs nginx): every /solve answered while a replica dies, the station's routes
+    reach the station."""
+    from app.bench.scale import NGINX_CONF, render
+
+    conf = render(NGINX_CONF.read_text(), [1001, 1002], 1003, 1004, tmp_path)
+    assert "server 127.0.0.1:1001" in conf and "server 127.0.0.1:1002" in conf
+    assert "api:8000" not in conf and "listen 127.0.0.1:1004;" in conf
+    out = _bench("scale", tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    f = json.loads((tmp_path / "scale.json").read_text())
+    for run in ("direct", "nginx", "failover"):
+        assert f[run]["requests"] > 0 and f[run]["codes"].get("200", 0) == f[run]["requests"]
+    assert f["failover"]["replica_killed"]
+    assert f["through_nginx_role"] == "station"

@@ -287,7 +287,8 @@ def _teleop(url: str, quick: bool) -> tuple[str, dict]:
     return text, {"stream_60hz": main, "ramp": ramp, "sustained_rate": sustained, "hot_path": hot}
 
 
-async def _load_level(url: str, targets: list[dict], clients: int, seconds: float) -> dict:
+async def load_level(url: str, targets: list[dict], clients: int, seconds: float) -> dict:
+    """`clients` concurrent clients POSTing /solve for `seconds`: throughput, latency, codes."""
     latencies: list[float] = []
     codes: dict[int, int] = {}
     stop_at = time.perf_counter() + seconds
@@ -315,12 +316,16 @@ async def _load_level(url: str, targets: list[dict], clients: int, seconds: floa
             "codes": codes}
 
 
+def solve_bodies(robot: Robot, n: int = 500) -> list[dict]:
+    """/solve bodies of n random reachable targets (the FK of random joints)."""
+    T = robot.fk_batch(robot.random_joints(np.random.default_rng(11), n))
+    return [{"position": t[:3, 3].tolist(), "quaternion": matrix_to_quaternion(t[:3, :3]).tolist(),
+             "random_seed": i} for i, t in enumerate(T)]
+
+
 def _load(url: str, robot: Robot, quick: bool) -> tuple[str, dict]:
-    rng = np.random.default_rng(11)
-    T = robot.fk_batch(robot.random_joints(rng, 500))
-    targets = [{"position": t[:3, 3].tolist(), "quaternion": matrix_to_quaternion(t[:3, :3]).tolist(),
-                "random_seed": i} for i, t in enumerate(T)]
-    levels = [asyncio.run(_load_level(url, targets, c, 2 if quick else 8)) for c in (1, 2, 4, 8)]
+    targets = solve_bodies(robot)
+    levels = [asyncio.run(load_level(url, targets, c, 2 if quick else 8)) for c in (1, 2, 4, 8)]
     rows = [f"| {r['clients']} | {r['requests']} | {r['throughput']:.0f} | {r['median_ms']:.2f} | "
             f"{r['p99_ms']:.2f} | {r['codes']} |" for r in levels]
     text = "\n".join(["POST /solve on random reachable targets (dpso, paper tolerance), "
