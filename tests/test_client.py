@@ -21,7 +21,7 @@ from app.client import (
 from app.pose import rpy_to_matrix
 from app.urdf import robot_urdf
 from app.wire.rest import BatchResponse, SolveResponse
-from app.wire.teleop import ErrorMessage, StateMessage, Welcome
+from app.wire.teleop import ErrorMessage, Pong, StateMessage, Welcome
 
 
 def test_rest_calls(server, robot):
@@ -70,6 +70,8 @@ def test_async_variants(server):
         async with await AsyncTeleopClient.connect(server.url, "observer") as watch:
             await watch.ping(5.0)
             pong = await watch.recv()
+            while not isinstance(pong, Pong):  # states another test's driving broadcasts
+                pong = await watch.recv()
             return answers, watch.first, pong
 
     answers, welcome, pong = asyncio.run(run())

@@ -1,12 +1,16 @@
 """The teleop protocol: parsing of client frames, the published schema against real messages, and
 the protocol page's hand-written section (docs/protocol.md) against the models."""
 
+import importlib
 import json
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import httpx
 import jsonschema
+import pydantic
 import pytest
 from teleop_client import DEADMAN, Pad, operator_pad
 
@@ -59,28 +63,82 @@ def test_nan_is_not_json():
     assert err.value.code in (ErrorCode.bad_json, ErrorCode.bad_sample)
 
 
-def test_real_messages_validate_against_the_published_schema(server):
-    schema = httpx.get(server.url + "/schema/teleop", timeout=10).json()
-    validate = jsonschema.Draft202012Validator(schema["server_to_client"]).validate
-    client = jsonschema.Draft202012Validator(schema["client_to_server"])
+def _documents(server) -> tuple[dict, dict]:
+    get = lambda path: httpx.get(server.url + path, timeout=10)  # noqa: E731
+    client, answer = get("/schema/teleop/client.json"), get("/schema/teleop/server.json")
+    assert answer.headers["content-type"] == "application/schema+json"
+    both = get("/schema/teleop").json()
+    assert both == {"client_to_server": client.json(), "server_to_client": answer.json()}
+    return client.json(), answer.json()
+
+
+def _seen_messages(server) -> list[dict]:
+    """Real server messages of every type: welcomes, states, a pong, an error."""
     pad = operator_pad(server)
     try:
-        validate(pad.first)
-        state = pad.sample((0.4, 0, 0, 0), (DEADMAN,))
-        validate(state)
+        seen = [pad.first, pad.sample((0.4, 0, 0, 0), (DEADMAN,))]
         pad.ws.send(json.dumps({"type": "ping", "t": 5}))
-        validate(pad.recv_until(lambda m: m["type"] == "pong"))
+        seen.append(pad.recv_until(lambda m: m["type"] == "pong"))
         pad.ws.send("not json")
-        validate(pad.recv_until(lambda m: m["type"] == "error"))
+        seen.append(pad.recv_until(lambda m: m["type"] == "error"))
         observer = Pad(server, role="observer")
-        validate(observer.first)
+        seen.append(observer.first)
         observer.close()
     finally:
         pad.close()
+    return seen
+
+
+def test_real_messages_validate_against_the_published_schema(server):
+    client_doc, server_doc = _documents(server)
+    for doc in (client_doc, server_doc):
+        assert doc["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+        assert doc["discriminator"]["propertyName"] == "type" and doc["oneOf"]
+        jsonschema.Draft202012Validator.check_schema(doc)
+    answers = jsonschema.Draft202012Validator(server_doc)
+    client = jsonschema.Draft202012Validator(client_doc)
+    seen = _seen_messages(server)
+    assert {m["type"] for m in seen} == {"welcome", "state", "pong", "error"}
+    for message in seen:
+        answers.validate(message)
+    state = next(m for m in seen if m["type"] == "state")
+    # off the protocol: no type, a status or an error code nobody defined
+    assert not answers.is_valid({k: v for k, v in state.items() if k != "type"})
+    assert not answers.is_valid({**state, "status": "flying"})
+    assert not answers.is_valid({"type": "error", "code": "nope", "message": "x"})
     sample = {"type": "gamepad", "seq": 1, "axes": [0.1], "buttons": [{"pressed": True}, 0.3]}
     client.validate(sample)
     client.validate({"type": "command", "action": "mode", "value": "absolute"})
     assert not client.is_valid({"type": "command", "action": "fly"})
+    assert not client.is_valid({k: v for k, v in sample.items() if k != "type"})
+
+
+def test_types_generated_from_the_schema_parse_the_real_messages(server, tmp_path):
+    """datamodel-codegen, a third-party generator, turns the server document into pydantic
+    models; those parse every real message, and refuse one off the protocol."""
+    _, server_doc = _documents(server)
+    (tmp_path / "server.json").write_text(json.dumps(server_doc))
+    done = subprocess.run([str(Path(sys.executable).parent / "datamodel-codegen"),
+                           "--input", str(tmp_path / "server.json"), "--input-file-type",
+                           "jsonschema", "--output", str(tmp_path / "teleop_types.py"),
+                           "--output-model-type", "pydantic_v2.BaseModel"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    sys.path.insert(0, str(tmp_path))
+    try:
+        types = importlib.import_module("teleop_types")
+    finally:
+        sys.path.remove(str(tmp_path))
+    root = next(v for v in vars(types).values() if isinstance(v, type)
+                and issubclass(v, pydantic.RootModel) and v.__module__ == "teleop_types")
+    seen = _seen_messages(server)
+    parsed = [root.model_validate(m).root for m in seen]
+    assert [type(p).__name__ for p in parsed] == \
+        [{"welcome": "Welcome", "state": "StateMessage", "pong": "Pong",
+          "error": "ErrorMessage"}[m["type"]] for m in seen]
+    state = next(m for m in seen if m["type"] == "state")
+    with pytest.raises(pydantic.ValidationError):
+        root.model_validate({**state, "status": "flying"})
 
 
 def _page_fields(item: str) -> set[str]:

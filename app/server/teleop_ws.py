@@ -32,6 +32,7 @@ import time
 from concurrent.futures import Future
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi.responses import JSONResponse
 
 from app.recording import COMMAND, ERROR, SAMPLE, CommandRecord, ErrorRecord, SampleRecord
 from app.server.access import SOCKET_FAILURES
@@ -84,6 +85,24 @@ def _count_clients(st: Station) -> None:
 async def teleop_schema() -> dict:
     """Every message a client may send and every message the server sends on /ws/teleop."""
     return protocol.json_schema()
+
+
+SCHEMA_DOCUMENT = {200: {"content": {"application/schema+json": {"schema": {"type": "object"}}}}}
+
+
+@router.get("/schema/teleop/client.json", tags=["teleop"], response_class=JSONResponse,
+            responses=SCHEMA_DOCUMENT, summary="What a client sends on /ws/teleop (JSON Schema)")
+async def teleop_client_schema() -> JSONResponse:
+    """A JSON Schema (2020-12) document: a `oneOf` of the messages, discriminated by `type`."""
+    return JSONResponse(protocol.client_schema(), media_type="application/schema+json")
+
+
+@router.get("/schema/teleop/server.json", tags=["teleop"], response_class=JSONResponse,
+            responses=SCHEMA_DOCUMENT, summary="What the server sends on /ws/teleop (JSON Schema)")
+async def teleop_server_schema() -> JSONResponse:
+    """A JSON Schema (2020-12) document: a `oneOf` of the messages, discriminated by `type`;
+    a state's `status` one of the statuses, an error's `code` one of the codes."""
+    return JSONResponse(protocol.server_schema(), media_type="application/schema+json")
 
 
 @router.websocket("/ws/teleop")

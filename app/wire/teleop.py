@@ -13,6 +13,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 from app.teleop.mapping import MAX_AXES, MAX_BUTTONS, MODES, SPEEDS, Sample
+from app.wire.statuses import STATUSES
 
 MAX_MESSAGE = 16384  # bytes of one text frame
 MAX_TOKEN = 256
@@ -254,8 +255,37 @@ def error(code: ErrorCode, message: str) -> str:
     return ErrorMessage(code=code, message=message[:MAX_ERROR_TEXT]).model_dump_json()
 
 
+SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
+
+
+def _document(messages: object, title: str, description: str) -> dict:
+    """One direction's messages as a JSON Schema document: a `oneOf` discriminated by `type`,
+    the messages in `$defs`, `type` required in each (pydantic leaves a field with a default
+    optional), a state's `status` one of STATUSES (the model keeps a string: the control loop
+    must never fail on its own state)."""
+    schema = TypeAdapter(Annotated[messages, Field(discriminator="type")]).json_schema()
+    for definition in schema["$defs"].values():
+        kind = definition.get("properties", {}).get("type", {})
+        if "const" in kind:
+            definition["required"] = ["type", *(r for r in definition.get("required", ())
+                                                if r != "type")]
+    if "StateMessage" in schema["$defs"]:
+        schema["$defs"]["StateMessage"]["properties"]["status"]["enum"] = list(STATUSES)
+    return {"$schema": SCHEMA_DIALECT, "title": title, "description": description, **schema}
+
+
+def client_schema() -> dict:
+    """What a client may send on /ws/teleop (GET /schema/teleop/client.json)."""
+    return _document(ClientMessage, "Teleop client-to-server message",
+                     "Every message a client may send on /ws/teleop, by its `type`.")
+
+
+def server_schema() -> dict:
+    """What the server sends on /ws/teleop (GET /schema/teleop/server.json)."""
+    return _document(ServerMessage, "Teleop server-to-client message",
+                     "Every message the server sends on /ws/teleop, by its `type`.")
+
+
 def json_schema() -> dict:
-    """The protocol as JSON Schema (GET /schema/teleop): what clients send and receive."""
-    client = TypeAdapter(Annotated[ClientMessage, Field(discriminator="type")])
-    server = TypeAdapter(Annotated[ServerMessage, Field(discriminator="type")])
-    return {"client_to_server": client.json_schema(), "server_to_client": server.json_schema()}
+    """Both directions' documents (GET /schema/teleop)."""
+    return {"client_to_server": client_schema(), "server_to_client": server_schema()}
