@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import re
 import threading
 import time
@@ -450,14 +451,16 @@ class Replay:
         self.trail, self.trail_index = trail_of(self.states)
         gui = server.gui
         gui.main_panel.expand()
-        duration = float(self.times[-1])
+        # The slider's end, its label too, on its 0.01 s steps (never "77.380751").
+        duration = max(math.ceil(float(self.times[-1]) * 100) / 100, 0.01)
         # Above the scene's own panel (its status, views and plots): negative orders come first.
-        self.slider = gui.add_slider("time (s)", min=0.0, max=max(duration, 0.01), step=0.01,
+        self.slider = gui.add_slider("time (s)", min=0.0, max=duration, step=0.01,
                                      initial_value=0.0, order=-3)
         self.playing = gui.add_checkbox("play", initial_value=False, order=-2)
         self.speed = gui.add_dropdown("speed", SPEEDS, initial_value="1", order=-1)
         self.slider.on_update(lambda _: self.seek(float(self.slider.value)))
         self._stop = threading.Event()
+        self._showing = threading.Lock()  # a typed time and the player draw one instant at a time
         self._thread = threading.Thread(target=self._play, name="replay", daemon=True)
         self.seek(0.0)
 
@@ -466,8 +469,9 @@ class Replay:
         `t` s into the recording."""
         index = max(int(np.searchsorted(self.times, t, side="right")) - 1, 0)
         shown = int(np.searchsorted(self.trail_index, index, side="right"))
-        self.scene.show_history(self.errors[:index + 1], self.trail[:shown, 0],
-                                self.trail[:shown, 1], self.states[index])
+        with self._showing:
+            self.scene.show_history(self.errors[:index + 1], self.trail[:shown, 0],
+                                    self.trail[:shown, 1], self.states[index])
 
     def start(self) -> None:
         self._thread.start()

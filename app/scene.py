@@ -24,6 +24,10 @@ writes it), and shadows are off. The ghost is the arm's own geometry, translucen
 writes as the arm), so it is rewritten only when it moves by more than GHOST_STEP and at most
 GHOST_REFRESH_HZ times a second. The control panel starts minimised: the view is for
 the arm; a viewer opens the panel with its button.
+
+Each viewer's camera follows the arm: aimed when the browser first reports its camera, re-aimed
+(at the trails' pace) when the arm, the tool or the target leaves the inner part of the view,
+until the viewer orbits (a camera the scene did not set); a view button aims it and follows again.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import viser
@@ -54,6 +58,12 @@ PLOT_POINTS = 600
 SLOW_REFRESH_HZ = 5.0
 ARM_REFRESH_HZ = 30.0
 FOV = math.radians(50.0)
+IN_VIEW = 0.85  # the followed points stay inside this share of the view's half-width / height
+AIMS_KEPT = 8  # the cameras a viewer's reports are compared with (the browser reports late)
+AIM_TOLERANCE = 0.01  # m: a reported camera this close to one the scene set is that camera
+CAMERA_SETTLE = 2.0  # s after the scene moves a camera in which the browser's reports are its glide
+CAMERA_QUIET = 0.5  # s: ... and while they keep coming this often
+ASPECT_CHANGE = 0.02  # a browser's aspect this much off the one aimed for re-aims its camera
 STEEL, JOINT, MAST, BASE = (150, 160, 175), (240, 140, 40), (200, 200, 205), (70, 75, 85)
 DESIRED, ACTUAL = (235, 50, 45), (45, 120, 245)
 LINK_RADIUS, JOINT_RADIUS = 0.07, 0.1
@@ -106,6 +116,27 @@ def frame_points(points: np.ndarray, look: tuple[float, float, float], up: tuple
     return centre - d * f, centre
 
 
+def in_view(points: np.ndarray, position: np.ndarray, look_at: np.ndarray,
+            up: np.ndarray, fov: float, aspect: float, share: float = IN_VIEW) -> bool:
+    """Whether every point is in front of the camera and inside `share` of the view's half
+    width and height (the same pinhole camera as `frame_points`)."""
+    f = np.asarray(look_at, float) - np.asarray(position, float)
+    if not np.linalg.norm(f) > 0:
+        return False
+    f /= np.linalg.norm(f)
+    r = np.cross(f, up)
+    if not np.linalg.norm(r) > 0:
+        return False
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    rel = points - np.asarray(position, float)
+    z = rel @ f
+    if not (z > 0).all():
+        return False
+    t = math.tan(fov / 2) * share
+    return bool((np.abs(rel @ u) <= t * z).all() and (np.abs(rel @ r) <= t * aspect * z).all())
+
+
 def nice_ceiling(x: float, floor: float) -> float:
     """The smallest 1-2-5 step at or above x (at least `floor`): a y-axis top that reads well."""
     if x <= floor:
@@ -121,12 +152,18 @@ def _axis_labels(top: float) -> tuple[str, ...]:
 
 @dataclass
 class _Viewer:
-    """One viewer's own part of the scene: its trails and where it last cleared them."""
+    """One viewer's own part of the scene: its trails and where it last cleared them, and its
+    camera: the view it asked for, whether the camera still follows the arm (until the viewer
+    orbits) and the cameras the scene set (a report of one of those is not an orbit)."""
 
     desired: viser.LineSegmentsHandle | None = None
     actual: viser.LineSegmentsHandle | None = None
     cleared_at: int = 0
     drawn: int = -1
+    view: str = "default"
+    following: bool = True
+    aimed: deque[np.ndarray] = field(default_factory=lambda: deque(maxlen=AIMS_KEPT))  # pos, look, aspect
+    settle_until: float = -math.inf
 
 
 @dataclass
@@ -175,6 +212,7 @@ class ArmScene:
         self._plot: deque[tuple[float, float, float]] = deque(maxlen=PLOT_POINTS)
         self._reach = reach
         self._joints = np.array(robot.home)
+        self._target: np.ndarray | None = None  # the target frame's position as drawn
         server.gui.configure_theme(show_share_button=False, dark_mode=True, control_width="medium")
         server.gui.main_panel.minimize()
         server.scene.set_up_direction("+z")
@@ -301,30 +339,77 @@ class ArmScene:
 
     # ----- viewers and their cameras -----------------------------------------------------------
     def _connect(self, client: viser.ClientHandle) -> None:
+        """A new viewer: its camera is aimed at the arm on its first report (the browser is up
+        and knows its aspect), and then follows the arm until the viewer orbits."""
         self._viewers[client.client_id] = _Viewer()
-        self.point_camera(client, "default")
+        client.camera.on_update(lambda _: self._camera_reported(client))
 
     def camera_for(self, view: str, aspect: float, fov: float = FOV) -> tuple[np.ndarray, np.ndarray]:
-        """Where the camera goes for a view: the whole arm (and, from the top, its trail) in frame."""
-        frames = self.robot.frames(self._joints)[:, :3, 3]
-        points = np.vstack([frames, [(0.7, 0.7, 0.35), (-0.7, -0.7, 0.35)]])
+        """Where the camera goes for a view: the whole arm, the tool and the target (and, from the
+        top, the trail) in frame."""
+        points = self._followed()
         if view == "top":
             with self._lock:
                 trail = np.array(self._desired, dtype=float).reshape(-1, 3)
-            points = np.vstack([frames, trail])
+            points = np.vstack([points, trail])
+        else:
+            points = np.vstack([points, [(0.7, 0.7, 0.35), (-0.7, -0.7, 0.35)]])
         look, up = VIEWS[view]
         return frame_points(points, look, up, fov, aspect, fill=0.7 if view == "top" else 0.8)
 
+    def _followed(self) -> np.ndarray:
+        """The points a following camera keeps in view: the arm's frames, the tool, the target."""
+        marks = _arm_marks(self.robot.frames(self._joints))
+        return marks if self._target is None else np.vstack([marks, self._target])
+
     def point_camera(self, client: viser.ClientHandle | None, view: str) -> None:
+        """Aim a viewer's camera for `view`; it follows the arm again from here."""
         if client is None:
             return
+        viewer = self._viewers.setdefault(client.client_id, _Viewer())
         camera = client.camera
         aspect = camera.aspect if camera.aspect and camera.aspect > 0 else 1.6
         position, look_at = self.camera_for(view, aspect, camera.fov or FOV)
+        viewer.view, viewer.following = view, True
+        viewer.aimed.append(np.r_[position, look_at, aspect])
+        viewer.settle_until = time.monotonic() + CAMERA_SETTLE
         with client.atomic():
             camera.up_direction = VIEWS[view][1]
             camera.position = tuple(position)
             camera.look_at = tuple(look_at)
+
+    def _camera_reported(self, client: viser.ClientHandle) -> None:
+        """The browser reported its camera. The first report aims it; reports while the camera
+        glides to where the scene put it (viser animates a move) are the scene's own; after that,
+        a camera the scene did not set means the viewer orbited: it stops following."""
+        viewer = self._viewers.get(client.client_id)
+        if viewer is None:
+            return
+        camera, now = client.camera, time.monotonic()
+        if not viewer.aimed:
+            self.point_camera(client, viewer.view)
+        elif now < viewer.settle_until:
+            viewer.settle_until = max(viewer.settle_until, now + CAMERA_QUIET)
+            if abs(camera.aspect - viewer.aimed[-1][6]) > ASPECT_CHANGE * viewer.aimed[-1][6]:
+                self.point_camera(client, viewer.view)  # the browser's aspect was not known yet
+        elif viewer.following:
+            reported = np.r_[camera.position, camera.look_at]
+            if min(float(np.max(np.abs(reported - aim[:6]))) for aim in viewer.aimed) > AIM_TOLERANCE:
+                viewer.following = False
+            else:
+                self._follow(client)
+
+    def _follow(self, client: viser.ClientHandle) -> None:
+        """Re-aim a following viewer's camera when the arm, the tool or the target leaves the
+        inner IN_VIEW share of the view it was aimed at."""
+        viewer = self._viewers.get(client.client_id)
+        if viewer is None or not viewer.following or not viewer.aimed:
+            return
+        aim, camera = viewer.aimed[-1], client.camera
+        aspect = camera.aspect if camera.aspect and camera.aspect > 0 else float(aim[6])
+        if not in_view(self._followed(), aim[:3], aim[3:6], np.asarray(VIEWS[viewer.view][1]),
+                       camera.fov or FOV, aspect):
+            self.point_camera(client, viewer.view)
 
     # ----- updates -----------------------------------------------------------------------------
     def _set(self, handle: object, attr: str, value: object) -> None:
@@ -390,7 +475,8 @@ class ArmScene:
             self._set(self.ee_frame, "position", T[:3, 3])
             self._set(self.ee_frame, "wxyz", matrix_to_quaternion(T[:3, :3]))
             if target_pose is not None:
-                self._set(self.target_frame, "position", np.asarray(target_pose.position))
+                self._target = np.asarray(target_pose.position, dtype=float)
+                self._set(self.target_frame, "position", self._target)
                 self._set(self.target_frame, "wxyz", np.asarray(target_pose.quaternion))
 
     def show_state(self, state: StateMessage, moving: bool) -> None:
@@ -458,18 +544,22 @@ class ArmScene:
             shown = np.array(self._plot).reshape(-1, 3)
             for key, column, unit in (("position", 1, "mm"), ("orientation", 2, "mrad")):
                 top = nice_ceiling(1.1 * float(shown[:, column].max(initial=0.0)), 0.01)
+                span = time_span(shown[:, 0])
                 plot_handle = self.plots[key]
                 plot_handle.data = (shown[:, 0], shown[:, column])
                 self._set(plot_handle, "title", f"{key.capitalize()} error: {shown[-1, column]:.3f} {unit}")
+                if self._written.get((id(plot_handle), "scales")) != (top, *span):
+                    self._written[(id(plot_handle), "scales")] = (top, *span)
+                    plot_handle.scales = _plot_scales(top, span)
                 if self._written.get((id(plot_handle), "top")) != (top,):
                     self._written[(id(plot_handle), "top")] = (top,)
-                    plot_handle.scales = _plot_scales(top)
                     plot_handle.axes = _plot_axes(top, unit)
             self._set(self.status_panel, "content", status_html(
                 state.status, state.message, state.estop_reason if state.estop else None))
             self._set(self.telemetry, "content", telemetry_markdown(state))
         for client in self.server.get_clients().values():
             self._draw_trails(client)
+            self._follow(client)
 
     def _draw_trails(self, client: viser.ClientHandle) -> None:
         """This viewer's trails: the points since it last cleared them, as thick lines."""
@@ -541,8 +631,18 @@ def _draw_polyline(client: viser.ClientHandle, handle: viser.LineSegmentsHandle 
     return handle
 
 
-def _plot_scales(top: float) -> dict[str, viser.uplot.Scale]:
-    return {"x": viser.uplot.Scale(time=False, auto=True),
+def time_span(t: np.ndarray) -> tuple[float, float]:
+    """The time axis's range for these sample times (s): from the first to the last, at least
+    one second wide, on the clock the samples carry (a replay's: the recording's), so the axis
+    never autoscales round a lone sample."""
+    if not len(t):
+        return 0.0, 1.0
+    first, last = float(t[0]), float(t[-1])
+    return first, max(last, first + 1.0)
+
+
+def _plot_scales(top: float, span: tuple[float, float] = (0.0, 1.0)) -> dict[str, viser.uplot.Scale]:
+    return {"x": viser.uplot.Scale(time=False, auto=False, range=span),
             "y": viser.uplot.Scale(auto=False, range=(0.0, top))}
 
 

@@ -275,7 +275,7 @@ window.addEventListener("gamepaddisconnected", (ev) => log.add("warn", `gamepad 
 const { token, fromUrl } = takeTokenFromUrl(TOKEN_KEY);
 ui.token.value = token;
 banner.showOffline("connecting to the station…");
-loadViewer($("#viewport"));
+loadViewer($("#viewport"), $("#btn-frame"));
 refreshControls(true);
 loop.start();
 setInterval(() => drawInputs(performance.now()), 1000 / UI_HZ);

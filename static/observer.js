@@ -22,8 +22,8 @@ const log = new EventLog($("#log"), $("#errorbox"));
 const telemetry = new Telemetry(document);
 const banner = new StatusBanner($("#status"));
 const plots = {
-  position: new ErrorPlot($("#plot-position"), $("#plot-position-value"), { color: "#ff6b5b", digits: 3 }),
-  orientation: new ErrorPlot($("#plot-orientation"), $("#plot-orientation-value"), { color: "#4ea1ff", digits: 3 }),
+  position: new ErrorPlot($("#plot-position"), $("#plot-position-value"), { color: "#ff6b5b", digits: 3, unit: "mm" }),
+  orientation: new ErrorPlot($("#plot-orientation"), $("#plot-orientation-value"), { color: "#4ea1ff", digits: 3, unit: "mrad" }),
 };
 const stateTimes = [];
 const dbg = exposeForTests({ state: null, welcome: null, errors: [], states: 0 });
@@ -115,5 +115,5 @@ setInterval(() => {
 const { token, fromUrl } = takeTokenFromUrl(TOKEN_KEY);
 $("#token").value = token;
 banner.showOffline("connecting to the station…");
-loadViewer($("#viewport"));
+loadViewer($("#viewport"), $("#btn-frame"));
 link.connect("observer", fromUrl ? token : "");

@@ -160,6 +160,28 @@ def test_replay_puts_the_arm_where_the_recording_says(recorded, robot, tmp_path)
         server.stop()
 
 
+def test_replay_slider_and_time_axis_read_on_the_recordings_clock(recorded, robot, tmp_path):
+    """The slider ends on a 0.01 s step at or after the last state; at every position the error
+    plots' time axis spans the states shown, in recording seconds (never a range round nothing)."""
+    path = tmp_path / "session.mcap"
+    path.write_bytes(recorded["data"])
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        player = Replay(server, robot, scan(path, states=True).states)
+        end = float(player.times[-1])
+        assert end <= player.slider.max < end + 0.01 + 1e-9
+        assert round(player.slider.max, 2) == player.slider.max
+        for t in np.linspace(0.0, player.slider.max, 7):
+            player.seek(float(t))
+            for plot in player.scene.plots.values():
+                times, _ = plot.data
+                low, high = plot.scales["x"]["range"]
+                assert low == pytest.approx(times[0]) and high >= times[-1]
+                assert high - low >= 1.0 and low >= 0.0 and times[-1] <= t + 1e-9
+    finally:
+        server.stop()
+
+
 def _state_text(robot) -> str:
     from app.server.states import state_message
     from app.teleop.session import TeleopSession

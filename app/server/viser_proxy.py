@@ -3,21 +3,37 @@ proxied to the viser server bound to 127.0.0.1 (viser has no authentication of i
 FastAPI app is the only door, and it checks the browser's Origin as the teleop socket does).
 The browser asks for subprotocol viser-v<version>; the proxy
 accepts with the same one and opens the upstream connection with it, or viser closes (1002).
+
+The page is viser's own with one script put first: below Mantine's xs breakpoint (36em) viser
+swaps its control panel for a bottom sheet that opens expanded over the whole view and ignores
+the server's `main_panel.minimize()` (viser 1.1.1 has no option for it; `control_layout` is
+deprecated). The script answers that one media query "no", so a phone gets the docked panel,
+minimised like everywhere else.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 from pathlib import Path
 
 import viser
 import websockets
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse, RedirectResponse
+from fastapi.responses import HTMLResponse, RedirectResponse
 
 router = APIRouter()
 CLIENT_PAGE = Path(viser.__file__).parent / "client" / "build" / "index.html"
+NO_PHONE_SHEET = ("<script>(() => { const ask = window.matchMedia.bind(window); window.matchMedia = "
+                  "(q) => ask(/max-width:\\s*36em/.test(q) ? 'not all' : q); })();</script>")
+
+
+@functools.cache
+def _client_page() -> str:
+    page = CLIENT_PAGE.read_text(encoding="utf-8")
+    head = page.index("<head>") + len("<head>")
+    return page[:head] + NO_PHONE_SHEET + page[head:]
 
 
 @router.get("/viser", include_in_schema=False)
@@ -26,8 +42,8 @@ async def viser_redirect() -> RedirectResponse:
 
 
 @router.get("/viser/", include_in_schema=False)
-async def viser_page() -> FileResponse:
-    return FileResponse(CLIENT_PAGE, media_type="text/html")
+async def viser_page() -> HTMLResponse:
+    return HTMLResponse(_client_page())
 
 
 @router.websocket("/viser")  # the client drops the trailing slash of its page's URL

@@ -17,6 +17,13 @@ export function viewerUrl() {
   return url.href;
 }
 
-export function loadViewer(frame) {
+/** Load the view; `frameButton` (the page's "Frame the arm") loads it afresh: the viewer in
+ * the frame is another site, so the page cannot reach its camera, and the station aims a new
+ * viewer's camera at the arm, the tool and the target and follows them until the user orbits. */
+export function loadViewer(frame, frameButton) {
   frame.src = viewerUrl();
+  frameButton?.addEventListener("click", () => {
+    frameButton.blur(); // a focused button would take the console's Space / Enter keys
+    frame.src = viewerUrl();
+  });
 }
