@@ -4,6 +4,7 @@ the state stream, the CSP the station's pages are served under, and element-box 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import threading
@@ -19,6 +20,20 @@ BROWSER_ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-gpu",
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 # The pages expose window.__teleop (their state, welcome, link) only when asked before they load.
 TEST_HOOKS = "window.__teleopHooks = true;"
+
+
+@contextlib.contextmanager
+def launched_chromium():
+    """System Chromium under Playwright (it downloads no browser of its own)."""
+    from playwright.sync_api import sync_playwright
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=BROWSER_ARGS)
+        try:
+            yield browser
+        finally:
+            browser.close()
 
 
 def without_3d_view(target) -> None:

@@ -21,10 +21,10 @@ import pytest
 from browser_support import (
     ARTIFACTS,
     BOXES,
-    BROWSER_ARGS,
     CHROMIUM,
     FAKE_PAD,
     TEST_HOOKS,
+    launched_chromium,
     overlap,
     without_3d_view,
 )
@@ -37,7 +37,6 @@ if not os.path.exists(CHROMIUM):
     pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
 
 from playwright.sync_api import Error as PlaywrightError
-from playwright.sync_api import sync_playwright
 
 # A real server (a station of its own: the module drives its arm) and headless Chromium. Its
 # watchdog allows 0.5 s between samples (0.25 s by default): a Chromium the other test worker
@@ -55,13 +54,8 @@ MOVING = ["moving", "joint_speed_limit", "workspace_limit", "singularity",
 
 @pytest.fixture(scope="module")
 def browser():
-    ARTIFACTS.mkdir(exist_ok=True)
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=BROWSER_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
+    with launched_chromium() as b:
+        yield b
 
 
 @pytest.fixture

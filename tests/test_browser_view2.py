@@ -13,13 +13,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from browser_support import ARTIFACTS, BROWSER_ARGS, CHROMIUM, FAKE_PAD, TEST_HOOKS, overlap, without_3d_view
+from browser_support import ARTIFACTS, CHROMIUM, FAKE_PAD, TEST_HOOKS, launched_chromium, overlap, without_3d_view
 from live_server import TOKEN
 
 if not os.path.exists(CHROMIUM):
     pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
 
-from playwright.sync_api import sync_playwright
 from test_browser import MOVING, projected, unlatch, wait_for_scene, wait_status, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.browser]
@@ -28,13 +27,8 @@ PHONE = {"width": 390, "height": 844}
 
 @pytest.fixture(scope="module")
 def browser():
-    ARTIFACTS.mkdir(exist_ok=True)
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=BROWSER_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
+    with launched_chromium() as b:
+        yield b
 
 
 @pytest.fixture
