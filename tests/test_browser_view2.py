@@ -13,7 +13,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from browser_support import ARTIFACTS, CHROMIUM, FAKE_PAD, TEST_HOOKS, launched_chromium, overlap, without_3d_view
+import browser_support
+from browser_support import ARTIFACTS, CHROMIUM, FAKE_PAD, TEST_HOOKS, launched_chromium, overlap
 from live_server import TOKEN
 
 if not os.path.exists(CHROMIUM):
@@ -168,7 +169,7 @@ def test_phone_view_shows_the_arm_with_the_panel_minimised(local_server, browser
 
 def test_dashboard_plots_label_distinct_ticks_with_units(local_server, browser):
     ctx = browser.new_context(viewport={"width": 1280, "height": 720})
-    without_3d_view(ctx)
+    browser_support.without_3d_view(ctx)
     try:
         page = ctx.new_page()
         page.goto(f"{local_server.url}/observer")
