@@ -11,9 +11,9 @@ import os
 import time
 from types import SimpleNamespace
 
+import browser_support
 import numpy as np
 import pytest
-import browser_support
 from browser_support import ARTIFACTS, CHROMIUM, FAKE_PAD, TEST_HOOKS, launched_chromium, overlap
 from live_server import TOKEN
 
