@@ -432,24 +432,62 @@ PLAY_PERIOD = 1 / 30  # s between replayed frames
 
 
 class Replay:
-    """A recording's states played into an ArmScene, with a timeline slider, play / pause and
-    speed in viser's GUI panel."""
+    """A recording's states, played to viser's viewers: each viewer gets a `Player` of its own
+    (its arm, plots and timeline on its own stage), so one viewer's play, pause or seek never
+    moves another's."""
 
-    def __init__(self, server, robot: Robot, states: list[tuple[int, StateMessage]]) -> None:
-        from app.scene import ArmScene, trail_of
-        from app.teleop.workspace import Workspace
+    def __init__(self, robot: Robot, states: list[tuple[int, StateMessage]]) -> None:
+        from app.scene import trail_of
 
         if not states:
             raise RecordingError("the recording has no states to replay")
-        ws = Workspace.of(robot)
-        self.server, self.robot = server, robot
-        self.scene = ArmScene(server, robot, ws.radius, (ws.z_min, ws.z_max))
+        self.robot = robot
         self.times = (np.array([t for t, _ in states], dtype=np.int64) - states[0][0]) / 1e9
         self.states = [s for _, s in states]
         self.errors = np.array([(t, 1000 * s.position_error, 1000 * s.orientation_error)
                                 for t, s in zip(self.times, self.states, strict=True)])
         self.trail, self.trail_index = trail_of(self.states)
-        gui = server.gui
+        self.players: dict[int, Player] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._play, name="replay", daemon=True)
+
+    def player(self, stage) -> Player:
+        """A player drawing into `stage`: a viser server (everyone's scene) or one viewer's."""
+        return Player(self, stage)
+
+    def serve(self, server) -> None:
+        """Give every viewer of `server` a player of its own while it stays."""
+        from app.scene_stage import ViewerStage
+
+        server.on_client_connect(lambda client: self.players.__setitem__(
+            client.client_id, self.player(ViewerStage(client))))
+        server.on_client_disconnect(lambda client: self.players.pop(client.client_id, None))
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _play(self) -> None:
+        while not self._stop.wait(PLAY_PERIOD):
+            for player in list(self.players.values()):
+                if player.playing.value:
+                    player.advance(PLAY_PERIOD)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+
+class Player:
+    """One replay's timeline in viser's GUI panel (slider, play / pause, speed) and the arm
+    scene it drives."""
+
+    def __init__(self, replay: Replay, stage) -> None:
+        from app.scene import ArmScene
+        from app.teleop.workspace import Workspace
+
+        ws = Workspace.of(replay.robot)
+        self.replay, self.times = replay, replay.times
+        self.scene = ArmScene(stage, replay.robot, ws.radius, (ws.z_min, ws.z_max))
+        gui = stage.gui
         gui.main_panel.expand()
         # The slider's end, its label too, on its 0.01 s steps (never "77.380751").
         duration = max(math.ceil(float(self.times[-1]) * 100) / 100, 0.01)
@@ -458,23 +496,19 @@ class Replay:
                                      initial_value=0.0, order=-3)
         self.playing = gui.add_checkbox("play", initial_value=False, order=-2)
         self.speed = gui.add_dropdown("speed", SPEEDS, initial_value="1", order=-1)
-        self.slider.on_update(lambda _: self.seek(float(self.slider.value)))
-        self._stop = threading.Event()
         self._showing = threading.Lock()  # a typed time and the player draw one instant at a time
-        self._thread = threading.Thread(target=self._play, name="replay", daemon=True)
+        self.slider.on_update(lambda _: self.seek(float(self.slider.value)))
         self.seek(0.0)
 
     def seek(self, t: float) -> None:
         """Show the arm, the target, the status, the error plots and the trails as they were
         `t` s into the recording."""
+        r = self.replay
         index = max(int(np.searchsorted(self.times, t, side="right")) - 1, 0)
-        shown = int(np.searchsorted(self.trail_index, index, side="right"))
+        shown = int(np.searchsorted(r.trail_index, index, side="right"))
         with self._showing:
-            self.scene.show_history(self.errors[:index + 1], self.trail[:shown, 0],
-                                    self.trail[:shown, 1], self.states[index])
-
-    def start(self) -> None:
-        self._thread.start()
+            self.scene.show_history(r.errors[:index + 1], r.trail[:shown, 0], r.trail[:shown, 1],
+                                    r.states[index])
 
     def advance(self, dt: float) -> None:
         """Play `dt` s of wall time at the chosen speed (stops at the end)."""
@@ -484,14 +518,6 @@ class Replay:
         self.slider.value = t  # a value set here does not call on_update (only a viewer's does)
         self.seek(t)
 
-    def _play(self) -> None:
-        while not self._stop.wait(PLAY_PERIOD):
-            if self.playing.value:
-                self.advance(PLAY_PERIOD)
-
-    def stop(self) -> None:
-        self._stop.set()
-
 
 def replay(path: str | Path, host: str, port: int, robot: Robot | None = None) -> int:
     """`python -m app replay FILE`: serve the recording's scene until Ctrl-C."""
@@ -500,7 +526,8 @@ def replay(path: str | Path, host: str, port: int, robot: Robot | None = None) -
     found = scan(Path(path), states=True)
     robot = robot or _recorded_robot(Path(path))
     server = viser.ViserServer(host=host, port=port, label="DPSO replay", verbose=False)
-    player = Replay(server, robot, found.states)
+    player = Replay(robot, found.states)
+    player.serve(server)
     player.start()
     session = found.metadata.get("session", {})
     print(f"replaying {path}: operator {session.get('operator')}, {len(found.states)} states, "

@@ -47,6 +47,7 @@ import viser.uplot
 from app.cell import Box, CellClearance, Cylinder, Plane, Sphere
 from app.pose import matrix_to_quaternion
 from app.robot import Robot
+from app.scene_stage import ViewerStage
 from app.teleop.records import TeleopConfig
 from app.wire.statuses import MOVING, STATUSES
 from app.wire.teleop import PoseOut, StateMessage
@@ -191,11 +192,12 @@ def _apart(a: np.ndarray, b: np.ndarray) -> float:
 class ArmScene:
     """Draws one robot in a viser server and mirrors teleop / solve states into it."""
 
-    def __init__(self, server: viser.ViserServer, robot: Robot, reach: float,
+    def __init__(self, server: viser.ViserServer | ViewerStage, robot: Robot, reach: float,
                  z_range: tuple[float, float], clearance: CellClearance | None = None,
                  band: tuple[float, float] = BAND) -> None:
-        """`clearance`: the arm in its cell (drawn with the closest pair's line, coloured by
-        `band`: slow_distance, stop_distance); None draws no cell."""
+        """`server`: everyone's scene, or one viewer's stage (a replay's). `clearance`: the arm
+        in its cell (drawn with the closest pair's line, coloured by `band`: slow_distance,
+        stop_distance); None draws no cell."""
         self.server, self.robot = server, robot
         self.clearance, self.band = clearance, band
         self._lock = threading.Lock()

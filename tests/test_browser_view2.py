@@ -198,3 +198,40 @@ def test_dashboard_plots_label_distinct_ticks_with_units(local_server, browser):
         assert head["y"] + head["height"] <= plot["y"] + 0.5, "the heading overlaps the plot"
     finally:
         ctx.close()
+
+
+def test_replay_plays_per_viewer(browser, robot):
+    """Two browsers on one replay: play in one moves its own timeline only."""
+    import viser
+
+    from app.recording import Replay
+    from app.server.states import state_message
+    from app.teleop.session import TeleopSession
+
+    state = state_message(TeleopSession(robot).state())
+    home = np.array(robot.home)
+    states = [(k * 100_000_000, state.model_copy(update={"joints": (home + 0.01 * k).tolist()}))
+              for k in range(60)]  # 5.9 s
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    replay = Replay(robot, states)
+    replay.serve(server)
+    replay.start()
+    contexts = [browser.new_context(viewport={"width": 1280, "height": 720}) for _ in range(2)]
+    try:
+        pages = []
+        for ctx in contexts:
+            known = set(replay.players)
+            page = ctx.new_page()
+            page.goto(f"http://127.0.0.1:{server.get_port()}/")
+            wait_until(lambda k=known: set(replay.players) - k, 30, "the viewer's player")
+            pages.append((page, max(set(replay.players) - known)))
+        (page_a, a), (_, b) = pages
+        page_a.get_by_label("play").check(timeout=30000)
+        wait_until(lambda: replay.players[a].slider.value > 0.5, 30, "viewer A's replay to play")
+        assert replay.players[b].slider.value == 0.0 and not replay.players[b].playing.value
+        assert replay.players[a].slider.max == pytest.approx(5.9)
+    finally:
+        for ctx in contexts:
+            ctx.close()
+        replay.stop()
+        server.stop()

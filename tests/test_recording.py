@@ -128,7 +128,7 @@ def test_replay_puts_the_arm_where_the_recording_says(recorded, robot, tmp_path)
                        if topic == STATE]
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        player = Replay(server, robot, scan(path, states=True).states)
+        player = Replay(robot, scan(path, states=True).states).player(server)
         t0 = recorded_states[0][0]
         for k in (0, len(recorded_states) // 2, len(recorded_states) - 1):
             at, state = recorded_states[k]
@@ -167,7 +167,7 @@ def test_replay_slider_and_time_axis_read_on_the_recordings_clock(recorded, robo
     path.write_bytes(recorded["data"])
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        player = Replay(server, robot, scan(path, states=True).states)
+        player = Replay(robot, scan(path, states=True).states).player(server)
         end = float(player.times[-1])
         assert end <= player.slider.max < end + 0.01 + 1e-9
         assert round(player.slider.max, 2) == player.slider.max
