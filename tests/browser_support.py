@@ -11,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import websockets
 
 CHROMIUM = "/usr/bin/chromium"
@@ -157,3 +158,17 @@ def overlap(a, b) -> float:
 
 def load_average() -> float:
     return os.getloadavg()[0]
+
+
+def projected(camera, points: np.ndarray) -> np.ndarray:
+    """Normalised image coordinates (x right, y up, -1..1 across the view) of world points."""
+    f = np.asarray(camera.look_at) - np.asarray(camera.position)
+    f /= np.linalg.norm(f)
+    r = np.cross(f, camera.up_direction)
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    rel = points - np.asarray(camera.position)
+    z = rel @ f
+    assert (z > 0).all(), "part of the arm is behind the camera"
+    t = np.tan(camera.fov / 2)
+    return np.stack([(rel @ r) / z / (t * camera.aspect), (rel @ u) / z / t], axis=1)

@@ -26,6 +26,7 @@ from browser_support import (
     TEST_HOOKS,
     launched_chromium,
     overlap,
+    projected,
     without_3d_view,
 )
 from live_server import TOKEN
@@ -490,20 +491,6 @@ def test_dashboard_shows_the_state_stream(server, robot, context_2d, browser):
 
 
 # ----- the 3D view -----------------------------------------------------------------------------
-def projected(camera, points: np.ndarray) -> np.ndarray:
-    """Normalised image coordinates (x right, y up, -1..1 across the view) of world points."""
-    f = np.asarray(camera.look_at) - np.asarray(camera.position)
-    f /= np.linalg.norm(f)
-    r = np.cross(f, camera.up_direction)
-    r /= np.linalg.norm(r)
-    u = np.cross(r, f)
-    rel = points - np.asarray(camera.position)
-    z = rel @ f
-    assert (z > 0).all(), "part of the arm is behind the camera"
-    t = np.tan(camera.fov / 2)
-    return np.stack([(rel @ r) / z / (t * camera.aspect), (rel @ u) / z / t], axis=1)
-
-
 def test_camera_is_framed_on_the_arm(local_server, context):
     """On the station in this process: the test reads viser's clients and their cameras."""
     server = local_server

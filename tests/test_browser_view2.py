@@ -14,13 +14,13 @@ from types import SimpleNamespace
 import browser_support
 import numpy as np
 import pytest
-from browser_support import ARTIFACTS, CHROMIUM, FAKE_PAD, TEST_HOOKS, launched_chromium, overlap
+from browser_support import ARTIFACTS, CHROMIUM, FAKE_PAD, TEST_HOOKS, launched_chromium, overlap, projected
 from live_server import TOKEN
 
 if not os.path.exists(CHROMIUM):
     pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
 
-from test_browser import MOVING, projected, unlatch, wait_for_scene, wait_status, wait_until
+from test_browser import MOVING, unlatch, wait_for_scene, wait_status, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.browser]
 PHONE = {"width": 390, "height": 844}
