@@ -370,7 +370,7 @@ class ArmScene:
             return
         viewer = self._viewers.setdefault(client.client_id, _Viewer())
         camera = client.camera
-        aspect = camera.aspect if camera.aspect and camera.aspect > 0 else 1.6
+        aspect = _aspect_of(camera)
         position, look_at = self.camera_for(view, aspect, camera.fov or FOV)
         viewer.view, viewer.following = view, True
         viewer.aimed.append(np.r_[position, look_at, aspect])
@@ -392,11 +392,12 @@ class ArmScene:
             self.point_camera(client, viewer.view)
         elif now < viewer.settle_until:
             viewer.settle_until = max(viewer.settle_until, now + CAMERA_QUIET)
-            if abs(camera.aspect - viewer.aimed[-1][6]) > ASPECT_CHANGE * viewer.aimed[-1][6]:
+            aimed_for = float(viewer.aimed[-1][6])
+            if abs(_aspect_of(camera, aimed_for) - aimed_for) > ASPECT_CHANGE * aimed_for:
                 self.point_camera(client, viewer.view)  # the browser's aspect was not known yet
         elif viewer.following:
             reported = np.r_[camera.position, camera.look_at]
-            if min(float(np.max(np.abs(reported - aim[:6]))) for aim in viewer.aimed) > AIM_TOLERANCE:
+            if min(float(np.max(np.abs(reported - aim[:6]))) for aim in list(viewer.aimed)) > AIM_TOLERANCE:
                 viewer.following = False
             else:
                 self._follow(client)
@@ -408,9 +409,8 @@ class ArmScene:
         if viewer is None or not viewer.following or not viewer.aimed:
             return
         aim, camera = viewer.aimed[-1], client.camera
-        aspect = camera.aspect if camera.aspect and camera.aspect > 0 else float(aim[6])
         if not in_view(self._followed(), aim[:3], aim[3:6], np.asarray(VIEWS[viewer.view][1]),
-                       camera.fov or FOV, aspect):
+                       camera.fov or FOV, _aspect_of(camera, float(aim[6]))):
             self.point_camera(client, viewer.view)
 
     # ----- updates -----------------------------------------------------------------------------
@@ -584,6 +584,11 @@ class ArmScene:
             return
         viewer.cleared_at, viewer.drawn = self._trail_count, -1
         self._draw_trails(client)
+
+
+def _aspect_of(camera: viser.CameraHandle, unknown: float = 1.6) -> float:
+    """A browser's width / height, or `unknown` before it reported one."""
+    return camera.aspect if camera.aspect and camera.aspect > 0 else unknown
 
 
 def shown_target(state: StateMessage) -> PoseOut:

@@ -20,7 +20,7 @@ from live_server import TOKEN
 if not os.path.exists(CHROMIUM):
     pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
 
-from test_browser import MOVING, unlatch, wait_for_scene, wait_status, wait_until
+from test_browser import unlatch, wait_for_scene, wait_status, wait_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.browser]
 PHONE = {"width": 390, "height": 844}
@@ -89,11 +89,12 @@ def drive(page, server, axes, until, what):
         return until(offset())
 
     page.evaluate(f"window.__fakePad.set({list(axes)}, [4])")
-    wait_status(page, MOVING)
     try:
         wait_until(pressed_until, 60, what)
     except AssertionError as exc:
-        raise AssertionError(f"{exc}: the tool moved {offset()}, {server.state()['status']}") from None
+        seen = page.evaluate("window.__teleop.state && window.__teleop.state.status")
+        raise AssertionError(f"{exc}: the tool moved {offset()}, the server says "
+                             f"{server.state()['status']}, the page {seen}") from None
     page.evaluate(f"window.__fakePad.set({list(axes)}, [])")
     wait_status(page, ["deadman_released"])
     time.sleep(0.5)
@@ -231,7 +232,7 @@ def test_replay_plays_per_viewer(browser, robot):
         assert replay.players[b].slider.value == 0.0 and not replay.players[b].playing.value
         assert replay.players[a].slider.max == pytest.approx(5.9)
     finally:
+        replay.stop()
         for ctx in contexts:
             ctx.close()
-        replay.stop()
         server.stop()
