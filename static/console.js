@@ -330,7 +330,7 @@ ui.token.value = token;
 link.name = loadName();
 ui.name.value = link.name;
 banner.showOffline("connecting to the station…");
-loadViewer($("#viewport"));
+loadViewer($("#viewport"), $("#btn-frame"));
 refreshControls(true);
 loop.start();
 setInterval(() => drawInputs(performance.now()), 1000 / UI_HZ);

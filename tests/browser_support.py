@@ -4,12 +4,14 @@ the state stream, the CSP the station's pages are served under, and element-box 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import websockets
 
 CHROMIUM = "/usr/bin/chromium"
@@ -19,6 +21,20 @@ BROWSER_ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-gpu",
 ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 # The pages expose window.__teleop (their state, welcome, link) only when asked before they load.
 TEST_HOOKS = "window.__teleopHooks = true;"
+
+
+@contextlib.contextmanager
+def launched_chromium():
+    """System Chromium under Playwright (it downloads no browser of its own)."""
+    from playwright.sync_api import sync_playwright
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=BROWSER_ARGS)
+        try:
+            yield browser
+        finally:
+            browser.close()
 
 
 def without_3d_view(target) -> None:
@@ -142,3 +158,17 @@ def overlap(a, b) -> float:
 
 def load_average() -> float:
     return os.getloadavg()[0]
+
+
+def projected(camera, points: np.ndarray) -> np.ndarray:
+    """Normalised image coordinates (x right, y up, -1..1 across the view) of world points."""
+    f = np.asarray(camera.look_at) - np.asarray(camera.position)
+    f /= np.linalg.norm(f)
+    r = np.cross(f, camera.up_direction)
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    rel = points - np.asarray(camera.position)
+    z = rel @ f
+    assert (z > 0).all(), "part of the arm is behind the camera"
+    t = np.tan(camera.fov / 2)
+    return np.stack([(rel @ r) / z / (t * camera.aspect), (rel @ u) / z / t], axis=1)

@@ -21,11 +21,12 @@ import pytest
 from browser_support import (
     ARTIFACTS,
     BOXES,
-    BROWSER_ARGS,
     CHROMIUM,
     FAKE_PAD,
     TEST_HOOKS,
+    launched_chromium,
     overlap,
+    projected,
     without_3d_view,
 )
 from live_server import TOKEN
@@ -37,7 +38,6 @@ if not os.path.exists(CHROMIUM):
     pytest.skip(f"{CHROMIUM} is not installed", allow_module_level=True)
 
 from playwright.sync_api import Error as PlaywrightError
-from playwright.sync_api import sync_playwright
 
 # A real server (a station of its own: the module drives its arm) and headless Chromium. Its
 # watchdog allows 0.5 s between samples (0.25 s by default): a Chromium the other test worker
@@ -55,13 +55,8 @@ MOVING = ["moving", "joint_speed_limit", "workspace_limit", "singularity",
 
 @pytest.fixture(scope="module")
 def browser():
-    ARTIFACTS.mkdir(exist_ok=True)
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=BROWSER_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
+    with launched_chromium() as b:
+        yield b
 
 
 @pytest.fixture
@@ -497,20 +492,6 @@ def test_dashboard_shows_the_state_stream(server, robot, context_2d, browser):
 
 
 # ----- the 3D view -----------------------------------------------------------------------------
-def projected(camera, points: np.ndarray) -> np.ndarray:
-    """Normalised image coordinates (x right, y up, -1..1 across the view) of world points."""
-    f = np.asarray(camera.look_at) - np.asarray(camera.position)
-    f /= np.linalg.norm(f)
-    r = np.cross(f, camera.up_direction)
-    r /= np.linalg.norm(r)
-    u = np.cross(r, f)
-    rel = points - np.asarray(camera.position)
-    z = rel @ f
-    assert (z > 0).all(), "part of the arm is behind the camera"
-    t = np.tan(camera.fov / 2)
-    return np.stack([(rel @ r) / z / (t * camera.aspect), (rel @ u) / z / t], axis=1)
-
-
 def test_camera_is_framed_on_the_arm(local_server, context):
     """On the station in this process: the test reads viser's clients and their cameras."""
     server = local_server
