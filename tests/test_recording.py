@@ -254,5 +254,5 @@ def test_a_session_names_its_operator_beside_the_id(robot, tmp_path):
     path = next(tmp_path.glob("*.mcap"))
     session = scan(path).metadata["session"]
     assert (session["operator"], session["operator_name"]) == ("client-4", "Ada")
-    claim = [body for topic, _, _, body in messages(path.read_bytes()) if topic == CONTROL][0]
+    claim = next(body for topic, _, _, body in messages(path.read_bytes()) if topic == CONTROL)
     assert (claim["event"], claim["client"], claim["name"]) == ("claim", "client-4", "Ada")
