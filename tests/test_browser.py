@@ -492,6 +492,7 @@ def test_dashboard_shows_the_state_stream(server, robot, context_2d, browser):
 
 
 # ----- the 3D view -----------------------------------------------------------------------------
+@pytest.mark.slow  # software WebGL's camera glide, judged once settled: the slow tier, serially
 def test_camera_is_framed_on_the_arm(local_server, context):
     """On the station in this process: the test reads viser's clients and their cameras."""
     server = local_server
@@ -511,7 +512,7 @@ def test_camera_is_framed_on_the_arm(local_server, context):
             wait_until(lambda t=asked: client.camera.update_timestamp > t, 20,
                        f"the browser to report its camera after the {view} view")
         # ... once it has settled (a loaded browser reports its first cameras while it lays out)
-        wait_until(lambda: time.time() - client.camera.update_timestamp > 0.5, 20,
+        wait_until(lambda: time.time() - client.camera.update_timestamp > 1.0, 20,
                    f"the browser's camera to settle on the {view} view")
         xy = projected(client.camera, arm)
         assert (np.abs(xy) <= 1.0).all(), f"{view}: the arm leaves the view {xy}"

@@ -22,7 +22,9 @@ if not os.path.exists(CHROMIUM):
 
 from test_browser import unlatch, wait_for_scene, wait_status, wait_until
 
-pytestmark = [pytest.mark.e2e, pytest.mark.browser]
+# Software WebGL in four real viser views, one driven at a time: heavy enough that another test
+# worker's load starves it, so the slow tier runs it (serially: `make test-slow`, CI runs both).
+pytestmark = [pytest.mark.e2e, pytest.mark.browser, pytest.mark.slow]
 PHONE = {"width": 390, "height": 844}
 
 

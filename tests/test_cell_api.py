@@ -128,7 +128,9 @@ def test_a_station_with_a_cell_shows_the_closest_pair_in_its_states_and_scene(ro
     with live_server(robot, cell="vessel") as live:
         pad = Pad(live, role="observer")
         state = pad.first["state"]
-        assert pad.first["statuses"]["collision"] == {"level": "warn", "label": "NEAR OBSTACLE"}
+        collision = pad.first["statuses"]["collision"]
+        assert (collision["level"], collision["label"]) == ("warn", "NEAR OBSTACLE")
+        assert "obstacle" in collision["plain"]  # the visitors' words
         pad.client.close()
         fk = httpx.post(f"{live.url}/fk", json={"joints": state["joints"]}).json()
         assert state["clearance"] == fk["clearance"] and fk["clearance"]["distance"] > 0

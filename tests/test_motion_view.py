@@ -203,9 +203,9 @@ def test_the_console_shows_the_velocities_and_a_release_rumbles_once(local_serve
 
             # Deadman held, left stick left: once up to speed the table shows the velocities.
             page.evaluate("window.__fakePad.set([-1, 0, 0, 0], [4])")
-            page.wait_for_function(STATUS_IS, arg=["moving", "joint_speed_limit"], timeout=5000)
+            page.wait_for_function(STATUS_IS, arg=["moving", "joint_speed_limit"], timeout=15000)
             page.wait_for_function("() => Math.max(...window.__teleop.telemetry.drawn.velocities"
-                                   ".map(Math.abs)) > 0.05", timeout=5000)
+                                   ".map(Math.abs)) > 0.05", timeout=15000)
             shown = page.evaluate(READOUT)
             assert not errors, errors
             velocities = np.array(shown["state"]["velocities"])

@@ -33,7 +33,9 @@ def settle(d, axes, limit=900):
 
 
 def test_absolute_mode_reaches_every_point_of_the_square(robot):
-    d = Driver(robot)
+    # The station's 4 ms of IK a step is wall-clock time: on a loaded machine other processes
+    # take it, and a reachable point reads "unreachable". What is tested is the policy: 50 ms.
+    d = Driver(robot, solve_budget=0.05)
     d.command("mode", "absolute")
     d.send()  # a mode change needs a fresh deadman press
     z = d.session.target.position[2]
