@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from teleop_client import DEADMAN, ESTOP, FASTER, PERIOD, TOKEN, Pad, operator_pad
 from websockets.sync.client import connect
 
+from app.teleop.arm import IN_POSITION
 from app.teleop.workspace import Workspace
 
 pytestmark = [pytest.mark.e2e, pytest.mark.drives_arm]  # a real server (tests/live_server.py) or process
@@ -259,7 +260,8 @@ def test_home_command_returns_home_smoothly(robot, operator):
         states += operator.drive(60)
     assert states[0]["status"] == "homing"
     assert states[-1]["status"] == "holding"
-    assert np.allclose(states[-1]["joints"], robot.home, atol=1e-9)
+    # home to within the simulated servo's in-position window (it then holds its command)
+    assert np.allclose(states[-1]["joints"], robot.home, atol=IN_POSITION)
     steps = np.abs(np.diff([s["joints"] for s in states], axis=0))
     assert np.all(steps <= robot.max_velocity * 0.05 + 1e-9)
 
