@@ -47,6 +47,7 @@ PATH_STEPS = 30  # 1.5 s of stick per path
 START_CLEARANCE = (0.03, 0.3)
 KEPT = 0.95  # of the motion without the cell, for a step away from or along an obstacle
 VIOLATION = 1e-3  # m under stop_distance that counts as a violation
+KEPT_VIOLATIONS = 20  # per mode and process: where they happened (seed, path, step), to replay
 # s of IK per step, for the session and its twin without the cell alike: on a shared machine the
 # station's 4 ms is often cut short by other processes, and the comparison must not be the load's
 SOLVE_BUDGET = 0.02
@@ -146,7 +147,8 @@ def _teleop_part(robot: Robot, clearance: CellClearance, paths: int, seed: int) 
         violations, steps, near, collision = 0, 0, 0, 0
         ratios: list[float] = []
         least = np.inf
-        for q in _starts(robot, clearance, rng, paths):
+        where: list[dict] = []  # the first violations, enough to replay their paths
+        for index, q in enumerate(_starts(robot, clearance, rng, paths)):
             speed = SPEEDS[int(rng.integers(len(SPEEDS)))]
             session = TeleopSession(robot, config, SavedState(None, tuple(q), mode, speed),
                                     estop=EstopLatch(), clearance=clearance)
@@ -159,7 +161,7 @@ def _teleop_part(robot: Robot, clearance: CellClearance, paths: int, seed: int) 
             session.claim("bench", 0.0)
             session.samples("bench", [released(0)], 0.0)
             now = 0.0
-            for sample in random_samples(config, rng, PATH_STEPS):
+            for steps_in_path, sample in enumerate(random_samples(config, rng, PATH_STEPS)):
                 shaped.last = None
                 joints, target, goal = session.joints, session.target, session.goal.copy()
                 memory, commanded = session._memory, session.output.state
@@ -173,7 +175,12 @@ def _teleop_part(robot: Robot, clearance: CellClearance, paths: int, seed: int) 
                 steps += 1
                 distance = reference_pairs(clearance, state.joints, CHECKED_WITHIN)[0][0]
                 least = min(least, distance)
-                violations += distance < stop - VIOLATION
+                if distance < stop - VIOLATION:
+                    violations += 1
+                    if len(where) < KEPT_VIOLATIONS:
+                        where.append({"seed": seed, "path": index, "step": steps_in_path,
+                                      "speed": speed, "distance": float(distance),
+                                      "status": state.status, "joints": state.joints.tolist()})
                 collision += state.status == "collision"
                 if mode != "rate" or not d0 or shaped.last is None:
                     continue
@@ -187,7 +194,8 @@ def _teleop_part(robot: Robot, clearance: CellClearance, paths: int, seed: int) 
                                               for k, d in d0.items()):
                     ratios.append(_length(target, state.target) / free_length)
             out["limit_us"] += timed_limit.us
-        out[mode] = {"steps": steps, "violations": int(violations), "least": float(least),
+        out[mode] = {"steps": steps, "violations": int(violations), "where": where,
+                     "least": float(least),
                      "collision": collision, "near": near, "ratios": ratios}
     return out
 
@@ -202,6 +210,7 @@ def _merged(parts: list[dict], paths: int) -> dict:
         r = np.array([x for p in parts for x in p[mode]["ratios"]])
         out[mode] = {"steps": sum(p[mode]["steps"] for p in parts),
                      "violations": sum(p[mode]["violations"] for p in parts),
+                     "violations_first": [w for p in parts for w in p[mode]["where"]],
                      "least_distance_m": min(p[mode]["least"] for p in parts),
                      "steps_collision_status": sum(p[mode]["collision"] for p in parts),
                      "steps_starting_near": sum(p[mode]["near"] for p in parts),
@@ -236,4 +245,7 @@ def teleop_report(f: dict) -> str:
         "near pair closer; kept: their target step with the cell at >= 95 % of it without.", "",
         table(["mode", "steps", "violations", "least m (coal)", "collision status",
                "away/along steps", "kept >= 95 %", "least ratio"], rows), "",
-        table(["cost", "median us", "p99 us"], cost)])
+        table(["cost", "median us", "p99 us"], cost), "",
+        *(f"- {mode} violation: seed {w['seed']}, path {w['path']}, step {w['step']} "
+          f"({w['speed']}, {w['status']}): {w['distance']:.4f} m"
+          for mode in ("rate", "absolute") for w in f[mode]["violations_first"][:10])])
