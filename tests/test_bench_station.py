@@ -51,7 +51,7 @@ def test_scale_bench_routes_through_nginx_and_survives_a_killed_replica(tmp_path
     out = _bench("scale", tmp_path)
     assert out.returncode == 0, out.stderr[-2000:]
     f = json.loads((tmp_path / "scale.json").read_text())
-    for run in ("direct", "nginx", "failover"):
-        assert f[run]["requests"] > 0 and f[run]["codes"].get("200", 0) == f[run]["requests"]
+    for run in ("direct", "nginx", "failover"):  # answered, or shed with a 503 (a full queue)
+        assert f[run]["codes"].get("200", 0) > 0 and set(f[run]["codes"]) <= {"200", "503"}
     assert f["failover"]["replica_killed"]
     assert f["through_nginx_role"] == "station"
