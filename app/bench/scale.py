@@ -20,6 +20,7 @@ import asyncio
 import contextlib
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -38,7 +39,7 @@ from app.errors import DpsoError
 from app.robot import Robot
 
 NGINX_CONF = Path(__file__).resolve().parents[2] / "docker" / "nginx.conf"
-REPLICA_UPSTREAM = "server api:8000 max_fails=2 fail_timeout=5s;"
+REPLICA_UPSTREAM = re.compile(r"server api:8000([^;]*);")  # its parameters kept per replica
 STATION_UPSTREAM = "server station:8000;"
 LISTEN = "listen 80;"
 REPLICA_WORKERS = 1  # solver threads per replica: N replicas share this machine's cores
@@ -58,11 +59,13 @@ def _free_port() -> int:
 def render(conf: str, replicas: list[int], station: int, listen: int, prefix: Path) -> str:
     """docker/nginx.conf for loopback: the replicas' and the station's ports for Docker's
     names, 127.0.0.1:`listen` for port 80, and the files nginx writes under `prefix`."""
-    for needle in (REPLICA_UPSTREAM, STATION_UPSTREAM, LISTEN, "http {"):
+    for needle in (STATION_UPSTREAM, LISTEN, "http {"):
         if needle not in conf:
             raise ScaleError(f"docker/nginx.conf has no {needle!r} to render for loopback")
-    conf = conf.replace(REPLICA_UPSTREAM, "\n        ".join(
-        f"server 127.0.0.1:{port} max_fails=2 fail_timeout=5s;" for port in replicas))
+    if not REPLICA_UPSTREAM.search(conf):
+        raise ScaleError("docker/nginx.conf has no 'server api:8000 ...;' to render for loopback")
+    conf = REPLICA_UPSTREAM.sub(lambda m: "\n        ".join(
+        f"server 127.0.0.1:{port}{m.group(1)};" for port in replicas), conf)
     conf = conf.replace(STATION_UPSTREAM, f"server 127.0.0.1:{station};")
     conf = conf.replace(LISTEN, f"listen 127.0.0.1:{listen};")
     temp = "".join(f"    {kind}_temp_path {prefix}/{kind};\n"
