@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import viser
 from browser_support import BROWSER_ARGS, CHROMIUM, FAKE_PAD, TEST_HOOKS, without_3d_view
-from live_server import TOKEN
+from live_server import TOKEN, live_server
 from oracle import oracle_fk
 from scipy.spatial.transform import Rotation
 
@@ -175,6 +175,15 @@ READOUT = """() => ({
   units: Array.from(document.querySelectorAll("[data-velocity]"), (n) => n.nextSibling.textContent),
   shares: Array.from(document.querySelectorAll(".vbar"), (n) => n.dataset.share),
 })"""
+
+
+@pytest.fixture(scope="module")
+def local_server():
+    """This module's station in this process, its watchdog allowing 0.5 s between samples: a
+    Chromium the other test worker starves for a few frames would otherwise show `stale` and
+    need a fresh deadman press, which the fake pad (held) never makes."""
+    with live_server(teleop={"stale_after": 0.5}) as live:
+        yield live
 
 
 @pytest.mark.browser

@@ -16,6 +16,7 @@ import pytest
 import viser
 from live_server import TOKEN, live_server
 from teleop_client import DEADMAN, ESTOP, Pad, operator_pad
+from test_faults import drive_until_moving
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
@@ -408,9 +409,8 @@ def test_a_restart_keeps_a_latched_estop_and_the_joints(tmp_path):
     with live_server(state_dir=tmp_path) as server:
         pad = operator_pad(server)
         assert "no saved safety state" in pad.first["state"]["estop_reason"]
-        driven = pad.drive(30, axes=(0.6, 0.4, 0, 0))
-        moved = driven[-1]
-        assert moved["status"] in MOVING, [(s["status"], s["message"]) for s in driven]
+        # (pressing afresh after a stale link: the station shares this process's GIL)
+        drive_until_moving(pad, (0.6, 0.4, 0, 0))
         latched = pad.sample(buttons=(ESTOP,))
         pad.close()
     saved = json.loads((tmp_path / FILE_NAME).read_text())
