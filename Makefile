@@ -22,9 +22,12 @@ setup: $(VENV)/.installed
 serve: setup
 	$(PY) -m app serve --host $(HOST) --port $(PORT)
 
+# Two workers for all but the browser tests, then the browser tests on their own: a Chromium
+# beside the other worker's real-time tests starved both (stale links, missed waits).
 test: setup
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q -n 2 --dist loadfile
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow and not browser"
+	$(PY) -m pytest -q -m "browser and not slow"
 
 # The slow tier (the `slow` marker): the wheel installed in a fresh venv, the benchmarks run end
 # to end. Minutes each, so not in `make test`; CI runs both.
