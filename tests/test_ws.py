@@ -91,7 +91,8 @@ def test_estop_latches_until_reset(operator):
     assert {x["status"] for x in after} == {"estop"}
     assert np.allclose(after[-1]["joints"], held)
     operator.command("reset")
-    reset = operator.recv_until(lambda m: m["type"] == "state")
+    reset = operator.recv_until(lambda m: m["type"] == "error"
+                                or (m["type"] == "state" and not m["estop"]))
     # Reset with the deadman still held: it must be released and pressed again.
     assert reset["status"] == "deadman_released" and reset["needs_rearm"] and not reset["estop"]
     assert operator.sample((1, 0, 0, 0), (DEADMAN,))["status"] == "deadman_released"
@@ -102,11 +103,16 @@ def test_estop_latches_until_reset(operator):
 def test_reset_refused_while_the_estop_button_is_held(operator):
     operator.sample(buttons=(ESTOP,))
     operator.command("reset")
-    s = operator.recv_until(lambda m: m["type"] == "state")
-    assert s["estop"] and s["status"] == "estop"
+    refused = operator.recv_until(lambda m: m["type"] == "error")
+    assert refused["code"] == "estop_held"
+    assert operator.sample(buttons=(ESTOP,))["estop"]
     operator.sample()
     operator.command("reset")
-    assert not operator.recv_until(lambda m: m["type"] == "state")["estop"]
+    # States broadcast before the reset was applied may come first: the reset's own state, or an
+    # error, ends the wait (a refused reset would time out or answer an error here).
+    answer = operator.recv_until(lambda m: m["type"] == "error"
+                                 or (m["type"] == "state" and not m["estop"]))
+    assert answer["type"] == "state", answer
 
 
 def test_observer_cannot_drive_but_sees_the_stream(server, operator):
