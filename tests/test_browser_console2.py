@@ -10,6 +10,7 @@ of this is about it). Screenshots of what these tests show go to test-artifacts/
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -85,14 +86,23 @@ def shots(page, what: str) -> None:
     page.set_viewport_size(LAPTOP)
 
 
-def hold_until(page, server, key: str, pred, what: str) -> dict:
-    """Hold `key` until the server's state satisfies `pred`, then let it go; that state."""
-    page.keyboard.down(key)
-    try:
-        wait_until(lambda: pred(server.state()), 5, what)
-        return server.state()
-    finally:
-        page.keyboard.up(key)
+def hold_until(page, server, key: str, pred, what: str, timeout: float = 5.0) -> dict:
+    """Press `key`, holding it up to a second, again until the server's state satisfies `pred`
+    (as an operator presses again: a reset pressed in the same sample as the e-stop key's tap
+    is refused, the button being still down, and a held key makes no new press); that state."""
+    deadline = time.monotonic() + timeout
+    while True:
+        page.keyboard.down(key)
+        try:
+            wait_until(lambda: pred(server.state()), min(1.0, max(deadline - time.monotonic(),
+                                                                   0.05)), what)
+            return server.state()
+        except AssertionError:
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout} s waiting for {what}") from None
+        finally:
+            page.keyboard.up(key)
+        time.sleep(0.1)
 
 
 def test_keys_act_on_the_arm_wherever_focus_is(server, robot, context_2d):
