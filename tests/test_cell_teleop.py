@@ -222,13 +222,13 @@ def test_absolute_mode_judges_the_trajectory_the_arm_follows_not_the_straight_li
     assert min(coal_closest(clearance, q0 + t * (goal - q0))[0]
                for t in np.linspace(0, 1, 20)) > SLOW
     down = JointState(q0, np.array([robot.max_velocity[0], 0, 0, 0, 0, 0]), np.zeros(6))
-    pair = ClearPath(clearance, STOP).blocked(down, goal)
+    pair = ClearPath(clearance, SLOW, STOP).blocked(down, goal)
     assert pair is not None and pair.other == "slab"
     stage = Forecast(robot).start_at(down)
     followed = [stage.track(goal, None, DT).position for _ in range(60)]
     assert min(coal_closest(clearance, q)[0] for q in followed) < STOP - 1e-3
     np.testing.assert_allclose(followed[-1], goal, atol=1e-6)  # it gets there in the end
-    assert ClearPath(clearance, STOP).blocked(JointState.at_rest(q0), goal) is None  # from rest
+    assert ClearPath(clearance, SLOW, STOP).blocked(JointState.at_rest(q0), goal) is None  # from rest
 
 
 def test_avoidance_out_of_step_time_refuses_rather_than_lets_the_arm_close_in(robot, monkeypatch):
@@ -247,3 +247,50 @@ def test_avoidance_out_of_step_time_refuses_rather_than_lets_the_arm_close_in(ro
         assert coal_closest(d.clearance, s.joints)[0] >= STOP - 1e-3
     assert "collision" in {s.status for s in states}
     assert states[-1].joints[0] > start[0] + 0.1  # the mast went down before the wall
+
+
+# Found by a random search in the vessel cell: a move whose time-optimal trajectory keeps clear,
+# while a controlled stop from its 10th step, braking along the straight joint line, does not.
+CURVED_FROM = [9.187640529751873, -1.0146889446407457, -2.9542016361393286, -2.2626122263926964,
+               -0.9954720136269766, 3.5276841457740833]
+CURVED_TO = [8.899743092587784, -1.6847010887437703, -3.3322647944462, -2.1665790107391345,
+             -1.4063420590425353, 4.6756032295433805]
+
+
+def _stop_states(robot, state: JointState) -> list[np.ndarray]:
+    """The joints along the controlled stop from `state`, as the output stage brakes it."""
+    stage = Forecast(robot).start_at(state)
+    out = [state.position]
+    while not stage.state.resting:
+        out.append(stage.stop(DT / 2).position)
+    return out
+
+
+def test_absolute_moves_keep_a_clear_stop_from_every_state(robot):
+    """A deadman release, a stale link or a refused step stops the arm from wherever it is on
+    its way to an absolute goal, along the straight joint line, off the curved trajectory the
+    path rule checked. Each step is therefore taken only when the stop from the state after it
+    is clear (`ClearPath.unstoppable`), else the arm brakes along the stop checked a step
+    earlier: every stop from every state keeps the stop distance, by coal."""
+    clearance = CellClearance(robot, load_cell("vessel"))
+    rule = ClearPath(clearance, SLOW, STOP)
+    q0, goal = np.array(CURVED_FROM), np.array(CURVED_TO)
+    assert rule.blocked(JointState.at_rest(q0), goal) is None
+    # The hazard: stopped on the way (the path rule alone), the arm ends in something.
+    free = OutputStage(robot, q0)
+    stops = [_stop_states(robot, free.track(goal, None, DT)) for _ in range(12)]
+    assert min(coal_closest(clearance, q)[0] for stop in stops for q in stop) < STOP - 0.05
+    # With the rule.
+    stage, braked, least = OutputStage(robot, q0), 0, np.inf
+    for _ in range(120):
+        if rule.unstoppable(stage.state, stage.rest_joints(), goal, DT) is None:
+            state = stage.track(goal, None, DT)
+        else:
+            braked += 1
+            state = stage.stop(DT)
+        least = min(least, *(reference_pairs(clearance, q, 0.25)[0][0]
+                             for q in _stop_states(robot, state)))
+        if state.resting and braked:
+            break
+    assert braked > 0
+    assert least >= STOP - 1e-3

@@ -21,7 +21,8 @@ Layers, each knowing nothing of the ones above it:
   judges the goal and the arm's own motion, the output stage's next state and its controlled
   stop, forecast by `motion.forecast`), and absolute mode and homing take a goal only when the
   output stage's trajectory to it is clear (`ClearPath`: else the target is held at the last
-  clear pose).
+  clear pose), and take each step only when the controlled stop from the state after it is
+  clear (else the arm brakes along the stop checked a step earlier).
 Not thread-safe, by design: the control loop (`teleop.control`) is the one thread that calls it.
 Nothing here knows HTTP or websockets; callers pass parsed samples and a monotonic `now`.
 """
@@ -102,7 +103,8 @@ class TeleopSession:
         self._feed = FeedForward(robot)
         avoid: tuple[ClearanceLimit, ...] = () if clearance is None else (
             ClearanceLimit(clearance, c.slow_distance, c.stop_distance, self._feed),)
-        self._clear_path = None if clearance is None else ClearPath(clearance, c.stop_distance)
+        self._clear_path = None if clearance is None else ClearPath(
+            clearance, c.slow_distance, c.stop_distance)
         self._rate = RatePolicy(self.workspace, (guard, joint_speed, *avoid, lag),
                                 (guard, joint_speed, *avoid, lag))
         self._absolute, self._home = AbsolutePolicy(self.workspace), HomePolicy(robot)
@@ -309,8 +311,14 @@ class TeleopSession:
             self.target = Target.of_pose(T)
 
     def _home_step(self, dt: float) -> None:
-        outcome = self._cleared(self._home.step(), self.goal, self.target)
+        outcome = self._cleared(self._home.step(), self.goal, self.target, dt)
         self._memory = StatusMemory()
+        if outcome.refused and not self.output.state.resting:  # no clear stop after the step
+            if not self.output.stopping:
+                self._rest_goal()
+            self._stop_step(dt)
+            self._status = outcome.status
+            return
         self.goal, self.target = outcome.goal, outcome.target
         limited = self._arm_step(dt, None)
         with self.seams.part("the arm backend"):
@@ -332,7 +340,7 @@ class TeleopSession:
             outcome = self._rate.step(cmd, ctx, self._memory)
         else:
             outcome = self._cleared(self._absolute.step(absolute_command(m, sample, pad1), ctx,
-                                                        self._memory), ctx.goal, ctx.target)
+                                                        self._memory), ctx.goal, ctx.target, dt)
         if outcome.refused and not self.output.state.resting:
             # The target is held while the arm moves: it stops as for a hold (a controlled stop
             # along its path, the target its rest pose) rather than chasing the held goal and
@@ -366,16 +374,26 @@ class TeleopSession:
             status = MOVING
         self._status = status
 
-    def _cleared(self, outcome: Outcome, goal: np.ndarray, target: Target) -> Outcome:
-        """The outcome, or the last clear goal and target held when the output stage's
-        trajectory to its goal is not clear (absolute mode and homing, with a cell)."""
-        if self._clear_path is None or np.array_equal(outcome.goal, goal):
+    def _cleared(self, outcome: Outcome, goal: np.ndarray, target: Target, dt: float
+                 ) -> Outcome:
+        """Absolute mode and homing, with a cell: the outcome; or the last clear goal and target
+        held when the output stage's trajectory to its goal is not clear; or, refused, the same
+        when no clear controlled stop would be left after this step (the arm then brakes)."""
+        if self._clear_path is None:
             return outcome
-        pair = self._clear_path.blocked(self.output.state, outcome.goal)
+        if not np.array_equal(outcome.goal, goal):
+            pair = self._clear_path.blocked(self.output.state, outcome.goal)
+            if pair is not None:
+                outcome = Outcome(goal, target, Status("collision", describe(
+                    pair, "target held at the last clear pose")))
+        if self.output.state.resting and np.array_equal(outcome.goal, self.output.state.position):
+            return outcome  # at rest where it stays: nothing moves
+        pair = self._clear_path.unstoppable(self.output.state, self.output.rest_joints(),
+                                            outcome.goal, dt)
         if pair is None:
             return outcome
         return Outcome(goal, target, Status("collision", describe(
-            pair, "target held at the last clear pose")))
+            pair, "braking to a stop (it could not stop clear otherwise)")), refused=True)
 
     def _arm_step(self, dt: float, goal_velocity: np.ndarray | None,
                   goal_acceleration: np.ndarray | None = None) -> bool:

@@ -30,7 +30,9 @@ shortened along its approach (the longest such step, so the goal stays ahead of 
 or, failing that, refused, and the session brakes along the stop checked one step earlier. The
 band itself counts from each pair's distance at the arm or, closer, at its rest pose: where a
 braking arm will get anyway. Absolute mode and homing (`ClearPath`) sweep the stage's own
-trajectory to the goal, sampled.
+trajectory to the goal, sampled, and keep the same invariant: a step is taken only when the
+controlled stop from the state after it is clear (else the arm brakes along the stop checked a
+step earlier), since a stop brakes along the straight joint line, off a curved trajectory.
 """
 
 from __future__ import annotations
@@ -170,6 +172,47 @@ def _project(twist: np.ndarray, rows: list[tuple[np.ndarray, float]]) -> np.ndar
     return twist
 
 
+class StopCheck:
+    """Whether the arm, after a step, can still make a controlled stop that keeps clear: rate
+    mode's avoidance and absolute mode's (and homing's) path rule ask it alike."""
+
+    def __init__(self, clearance: CellClearance, band: Band) -> None:
+        self.clearance, self.band = clearance, band
+
+    def bounds(self, position: np.ndarray, rest: np.ndarray, dt: float
+               ) -> tuple[dict[tuple[str, str], float], float]:
+        """What the motion after a step from `position` must keep, where a stop begun now ends
+        at `rest`: each near pair's distance at that rest (no pair's rest may come closer
+        unless it stays beyond the stop distance), and the least distance (m) for the state
+        after the step and along its stop."""
+        before = {_key(p): p.distance for p in self.clearance.within(
+            rest, self.band.slow + MAX_APPROACH * dt)}
+        nearest = min(self.clearance.distance(rest), self.clearance.distance(position))
+        return before, min(self.band.stop - SLACK, nearest - TOLERANCE)
+
+    def fault(self, position: np.ndarray, after: np.ndarray, rest: np.ndarray,
+              before: dict[tuple[str, str], float], least: float) -> Closest | None:
+        """The pair the arm's motion from `position` to `after` (the output stage's next
+        state), then its controlled stop to `rest`, would bring too close, or None. The rest is
+        judged pair by pair; `after` and points along the stop keep `least` (m); both paths are
+        swept with half of it (conservative advancement proves a path that runs along an
+        obstacle just beyond its margin only in many small steps: the sweep is there for thin
+        walls)."""
+        for pair in self.clearance.within(rest, self.band.slow):
+            if pair.distance < min(self.band.stop - SLACK,
+                                   before.get(_key(pair), self.band.slow) - TOLERANCE):
+                return pair
+        for fraction in STOP_SAMPLES:
+            pair = self.clearance.closest(after + fraction * (rest - after))
+            if pair.distance < least:
+                return pair
+        for a, b in ((position, after), (after, rest)):
+            sweep = self.clearance.sweep(a, b, 0.5 * least)
+            if sweep.clear_fraction < 1.0:
+                return sweep.limit
+        return None
+
+
 class ClearanceLimit(Limit):
     """Rate mode's avoidance (the module's docstring says how)."""
 
@@ -179,6 +222,7 @@ class ClearanceLimit(Limit):
         before)."""
         self.clearance = clearance
         self.band = Band(slow, stop)
+        self.stops = StopCheck(clearance, self.band)
         self.forecast = Forecast(clearance.robot)
         self.feed = feed or FeedForward(clearance.robot)
 
@@ -259,12 +303,8 @@ class ClearanceLimit(Limit):
         there would bring the arm to rest (no pair under the stop distance, or closer than at
         the rest pose before the step; the straight joint paths of the step and of that stop
         swept). The longest such step keeps the goal ahead of the braking arm, not behind it."""
-        state = ctx.motion.state
-        rest = ctx.motion.rest_joints()
-        before = {_key(p): p.distance for p in self.clearance.within(
-            rest, self.band.slow + MAX_APPROACH * ctx.dt)}
-        nearest = min(self.clearance.distance(rest), self.clearance.distance(state.position))
-        least = min(self.band.stop - SLACK, nearest - TOLERANCE)
+        before, least = self.stops.bounds(ctx.motion.state.position, ctx.motion.rest_joints(),
+                                          ctx.dt)
         fault = self._stop_fault(before, ctx, step, least)
         if fault is None:
             return step
@@ -294,26 +334,11 @@ class ClearanceLimit(Limit):
     def _stop_fault(self, before: dict[tuple[str, str], float], ctx: StepContext,
                     step: Step, least: float) -> Closest | None:
         """The pair the arm's motion after `step` (to the output stage's next state, then its
-        controlled stop) would bring too close, or None. Its rest is judged pair by pair; the
-        state after the step and points along the stop keep `least` (m); both paths are swept
-        with half of it (conservative advancement proves a path that runs along an obstacle
-        just beyond its margin only in many small steps: the sweep is there for thin walls)."""
+        controlled stop) would bring too close, or None (`StopCheck.fault`)."""
         velocity, speeding = self.feed.of(ctx.target, step.target, step.solved.joints, ctx.dt)
         after, rest = self.forecast.step(ctx.motion.state, step.solved.joints, velocity, ctx.dt,
                                          speeding)
-        for pair in self.clearance.within(rest, self.band.slow):
-            if pair.distance < min(self.band.stop - SLACK,
-                                   before.get(_key(pair), self.band.slow) - TOLERANCE):
-                return pair
-        for fraction in STOP_SAMPLES:
-            pair = self.clearance.closest(after.position + fraction * (rest - after.position))
-            if pair.distance < least:
-                return pair
-        for a, b in ((ctx.motion.state.position, after.position), (after.position, rest)):
-            sweep = self.clearance.sweep(a, b, 0.5 * least)
-            if sweep.clear_fraction < 1.0:
-                return sweep.limit
-        return None
+        return self.stops.fault(ctx.motion.state.position, after.position, rest, before, least)
 
     def _noted(self, step: Step) -> Step:
         """The corrected step, its note naming the nearest pair it ends at."""
@@ -325,11 +350,14 @@ class ClearPath:
     """Absolute mode's and homing's rule: a goal is taken only when it, and the trajectory the
     output stage takes to it (each joint on its own time-optimal profile, from the commanded
     state: not the straight joint line), keep the stop distance (or, from closer, come no
-    closer)."""
+    closer); and each step towards it only when a controlled stop from the state after it is
+    clear too (`unstoppable`: a stop brakes along the straight joint line from where the arm is,
+    which leaves a curved trajectory)."""
 
-    def __init__(self, clearance: CellClearance, stop: float) -> None:
+    def __init__(self, clearance: CellClearance, slow: float, stop: float) -> None:
         self.clearance = clearance
         self.stop = stop
+        self.stops = StopCheck(clearance, Band(slow, stop))
         self.forecast = Forecast(clearance.robot)
 
     def blocked(self, state: JointState, q1: np.ndarray) -> Closest | None:
@@ -348,3 +376,12 @@ class ClearPath:
             if sweep.clear_fraction < 1.0:
                 return sweep.limit
         return None
+
+    def unstoppable(self, state: JointState, rest: np.ndarray, goal: np.ndarray, dt: float
+                    ) -> Closest | None:
+        """The pair that the stage's next step from `state` towards `goal`, then a controlled
+        stop, would bring too close, or None. `rest`: where a stop begun at `state` ends (it was
+        checked a step earlier: the session brakes along it instead)."""
+        before, least = self.stops.bounds(state.position, rest, dt)
+        after, after_rest = self.forecast.step(state, goal, None, dt)
+        return self.stops.fault(state.position, after.position, after_rest, before, least)
