@@ -12,7 +12,7 @@ from app.pose import Target
 from app.teleop.faults import Seams
 from app.teleop.mapping import Sample
 from app.teleop.motion.forecast import Forecast
-from app.teleop.motion.limits import ClearanceLimit, ClearPath, Step, StepContext
+from app.teleop.motion.limits import ClearanceLimit, ClearPath, Step, StepContext, StopCheck
 from app.teleop.motion.limits.clearance import MAX_APPROACH, Band
 from app.teleop.motion.output import JointState, OutputStage
 from app.teleop.motion.solver import StepSolver
@@ -222,13 +222,13 @@ def test_absolute_mode_judges_the_trajectory_the_arm_follows_not_the_straight_li
     assert min(coal_closest(clearance, q0 + t * (goal - q0))[0]
                for t in np.linspace(0, 1, 20)) > SLOW
     down = JointState(q0, np.array([robot.max_velocity[0], 0, 0, 0, 0, 0]), np.zeros(6))
-    pair = ClearPath(clearance, SLOW, STOP).blocked(down, goal)
+    pair = ClearPath(clearance, STOP).blocked(down, goal)
     assert pair is not None and pair.other == "slab"
     stage = Forecast(robot).start_at(down)
     followed = [stage.track(goal, None, DT).position for _ in range(60)]
     assert min(coal_closest(clearance, q)[0] for q in followed) < STOP - 1e-3
     np.testing.assert_allclose(followed[-1], goal, atol=1e-6)  # it gets there in the end
-    assert ClearPath(clearance, SLOW, STOP).blocked(JointState.at_rest(q0), goal) is None  # from rest
+    assert ClearPath(clearance, STOP).blocked(JointState.at_rest(q0), goal) is None  # from rest
 
 
 def test_avoidance_out_of_step_time_refuses_rather_than_lets_the_arm_close_in(robot, monkeypatch):
@@ -270,12 +270,13 @@ def test_absolute_moves_keep_a_clear_stop_from_every_state(robot):
     """A deadman release, a stale link or a refused step stops the arm from wherever it is on
     its way to an absolute goal, along the straight joint line, off the curved trajectory the
     path rule checked. Each step is therefore taken only when the stop from the state after it
-    is clear (`ClearPath.unstoppable`), else the arm brakes along the stop checked a step
-    earlier: every stop from every state keeps the stop distance, by coal."""
+    is clear (`StopCheck.after`, which the session asks of every step), else the arm brakes
+    along the stop checked a step earlier: every stop from every state keeps the stop distance,
+    by coal."""
     clearance = CellClearance(robot, load_cell("vessel"))
-    rule = ClearPath(clearance, SLOW, STOP)
+    check = StopCheck(clearance, Band(SLOW, STOP))
     q0, goal = np.array(CURVED_FROM), np.array(CURVED_TO)
-    assert rule.blocked(JointState.at_rest(q0), goal) is None
+    assert ClearPath(clearance, STOP).blocked(JointState.at_rest(q0), goal) is None
     # The hazard: stopped on the way (the path rule alone), the arm ends in something.
     free = OutputStage(robot, q0)
     stops = [_stop_states(robot, free.track(goal, None, DT)) for _ in range(12)]
@@ -283,7 +284,7 @@ def test_absolute_moves_keep_a_clear_stop_from_every_state(robot):
     # With the rule.
     stage, braked, least = OutputStage(robot, q0), 0, np.inf
     for _ in range(120):
-        if rule.unstoppable(stage.state, stage.rest_joints(), goal, DT) is None:
+        if check.after(stage, goal, None, None, DT) is None:
             state = stage.track(goal, None, DT)
         else:
             braked += 1

@@ -21,8 +21,9 @@ Layers, each knowing nothing of the ones above it:
   judges the goal and the arm's own motion, the output stage's next state and its controlled
   stop, forecast by `motion.forecast`), and absolute mode and homing take a goal only when the
   output stage's trajectory to it is clear (`ClearPath`: else the target is held at the last
-  clear pose), and take each step only when the controlled stop from the state after it is
-  clear (else the arm brakes along the stop checked a step earlier).
+  clear pose); and in every mode a step is commanded only when the controlled stop from the
+  state after it is clear (`StopCheck`: else the arm brakes along the stop checked a step
+  earlier), so every stop, from every commanded state, is clear.
 Not thread-safe, by design: the control loop (`teleop.control`) is the one thread that calls it.
 Nothing here knows HTTP or websockets; callers pass parsed samples and a monotonic `now`.
 """
@@ -49,8 +50,9 @@ from app.teleop.motion.limits import (
     JointSpeedSlowDown,
     LagRule,
     StepContext,
+    StopCheck,
 )
-from app.teleop.motion.limits.clearance import describe
+from app.teleop.motion.limits.clearance import Band, describe
 from app.teleop.motion.limits.singularity import SingularitySlowDown, scaled
 from app.teleop.motion.outcome import HOLDING, MOVING, Outcome, Status
 from app.teleop.motion.output import OutputStage
@@ -101,10 +103,11 @@ class TeleopSession:
         self.clearance = clearance
         # rate mode's feed-forward to the output stage (the avoidance forecasts with it)
         self._feed = FeedForward(robot)
-        avoid: tuple[ClearanceLimit, ...] = () if clearance is None else (
-            ClearanceLimit(clearance, c.slow_distance, c.stop_distance, self._feed),)
-        self._clear_path = None if clearance is None else ClearPath(
-            clearance, c.slow_distance, c.stop_distance)
+        self._stops = None if clearance is None else StopCheck(
+            clearance, Band(c.slow_distance, c.stop_distance))
+        avoid: tuple[ClearanceLimit, ...] = () if clearance is None else (ClearanceLimit(
+            clearance, c.slow_distance, c.stop_distance, self._feed, self._stops),)
+        self._clear_path = None if clearance is None else ClearPath(clearance, c.stop_distance)
         self._rate = RatePolicy(self.workspace, (guard, joint_speed, *avoid, lag),
                                 (guard, joint_speed, *avoid, lag))
         self._absolute, self._home = AbsolutePolicy(self.workspace), HomePolicy(robot)
@@ -311,7 +314,8 @@ class TeleopSession:
             self.target = Target.of_pose(T)
 
     def _home_step(self, dt: float) -> None:
-        outcome = self._cleared(self._home.step(), self.goal, self.target, dt)
+        outcome = self._cleared(self._home.step(), self.goal, self.target)
+        outcome = self._stoppable(outcome, self.goal, self.target, None, None, dt)
         self._memory = StatusMemory()
         if outcome.refused and not self.output.state.resting:  # no clear stop after the step
             if not self.output.stopping:
@@ -340,7 +344,14 @@ class TeleopSession:
             outcome = self._rate.step(cmd, ctx, self._memory)
         else:
             outcome = self._cleared(self._absolute.step(absolute_command(m, sample, pad1), ctx,
-                                                        self._memory), ctx.goal, ctx.target, dt)
+                                                        self._memory), ctx.goal, ctx.target)
+        # The goal's feed-forward (a held target stands still: none)
+        velocity, speeding = self._feed.of(self.target, outcome.target, outcome.goal, dt) \
+            if rate and not outcome.refused else (None, None)
+        if not outcome.refused:
+            outcome = self._stoppable(outcome, ctx.goal, ctx.target, velocity, speeding, dt)
+        if outcome.refused:
+            velocity = speeding = None
         if outcome.refused and not self.output.state.resting:
             # The target is held while the arm moves: it stops as for a hold (a controlled stop
             # along its path, the target its rest pose) rather than chasing the held goal and
@@ -354,8 +365,6 @@ class TeleopSession:
                 self._rest_goal()
             self._stop_step(dt)
             return
-        velocity, speeding = self._feed.of(self.target, outcome.target, outcome.goal, dt) \
-            if rate else (None, None)
         if rate and velocity is None:  # a target that stood still: the arm comes to rest at the goal
             self._shaper.reset()
         self._feed.last = velocity
@@ -374,22 +383,28 @@ class TeleopSession:
             status = MOVING
         self._status = status
 
-    def _cleared(self, outcome: Outcome, goal: np.ndarray, target: Target, dt: float
-                 ) -> Outcome:
-        """Absolute mode and homing, with a cell: the outcome; or the last clear goal and target
-        held when the output stage's trajectory to its goal is not clear; or, refused, the same
-        when no clear controlled stop would be left after this step (the arm then brakes)."""
-        if self._clear_path is None:
+    def _cleared(self, outcome: Outcome, goal: np.ndarray, target: Target) -> Outcome:
+        """The outcome, or the last clear goal and target held when the output stage's
+        trajectory to its goal is not clear (absolute mode and homing, with a cell)."""
+        if self._clear_path is None or np.array_equal(outcome.goal, goal):
             return outcome
-        if not np.array_equal(outcome.goal, goal):
-            pair = self._clear_path.blocked(self.output.state, outcome.goal)
-            if pair is not None:
-                outcome = Outcome(goal, target, Status("collision", describe(
-                    pair, "target held at the last clear pose")))
-        if self.output.state.resting and np.array_equal(outcome.goal, self.output.state.position):
-            return outcome  # at rest where it stays: nothing moves
-        pair = self._clear_path.unstoppable(self.output.state, self.output.rest_joints(),
-                                            outcome.goal, dt)
+        pair = self._clear_path.blocked(self.output.state, outcome.goal)
+        if pair is None:
+            return outcome
+        return Outcome(goal, target, Status("collision", describe(
+            pair, "target held at the last clear pose")))
+
+    def _stoppable(self, outcome: Outcome, goal: np.ndarray, target: Target,
+                   velocity: np.ndarray | None, speeding: np.ndarray | None, dt: float
+                   ) -> Outcome:
+        """With a cell, every mode: the outcome, or refused (the goal and target held, and the
+        arm brakes along the stop checked a step earlier) when the step the output stage would
+        take towards it, at the goal's `velocity` and `speeding`, leaves no clear controlled
+        stop (rate mode's avoidance judged its own steps: asking again costs nothing)."""
+        if self._stops is None or (self.output.state.resting
+                                   and np.array_equal(outcome.goal, self.output.state.position)):
+            return outcome
+        pair = self._stops.after(self.output, outcome.goal, velocity, speeding, dt)
         if pair is None:
             return outcome
         return Outcome(goal, target, Status("collision", describe(

@@ -4,10 +4,10 @@ is a speed scale of rate mode's stick, applied before the command shaping, not a
 solved step."""
 
 from app.teleop.motion.limits.branch import BranchGuard, LagRule
-from app.teleop.motion.limits.clearance import ClearanceLimit, ClearPath
+from app.teleop.motion.limits.clearance import ClearanceLimit, ClearPath, StopCheck
 from app.teleop.motion.limits.joint_speed import SLOWED, JointSpeedSlowDown
 from app.teleop.motion.limits.limit import Limit, Note, Step, StepContext, apply
 from app.teleop.motion.limits.workspace import WorkspaceClamp
 
 __all__ = ["SLOWED", "BranchGuard", "ClearPath", "ClearanceLimit", "JointSpeedSlowDown", "LagRule",
-           "Limit", "Note", "Step", "StepContext", "WorkspaceClamp", "apply"]
+           "Limit", "Note", "Step", "StepContext", "StopCheck", "WorkspaceClamp", "apply"]

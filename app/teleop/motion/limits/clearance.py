@@ -30,9 +30,11 @@ shortened along its approach (the longest such step, so the goal stays ahead of 
 or, failing that, refused, and the session brakes along the stop checked one step earlier. The
 band itself counts from each pair's distance at the arm or, closer, at its rest pose: where a
 braking arm will get anyway. Absolute mode and homing (`ClearPath`) sweep the stage's own
-trajectory to the goal, sampled, and keep the same invariant: a step is taken only when the
-controlled stop from the state after it is clear (else the arm brakes along the stop checked a
-step earlier), since a stop brakes along the straight joint line, off a curved trajectory.
+trajectory to the goal, sampled. And in every mode the session asks `StopCheck` once more of
+the step it commands (a step the avoidance did not judge: a target standing still, absolute
+mode, homing): a stop brakes along the straight joint line, off a curved trajectory, so each
+step is taken only when the stop from the state after it is clear (else the arm brakes along
+the stop checked a step earlier).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ from app.robot import Robot
 from app.teleop.motion.forecast import FeedForward, Forecast
 from app.teleop.motion.limits.limit import Limit, Note, Step, StepContext
 from app.teleop.motion.outcome import Status
-from app.teleop.motion.output import JointState
+from app.teleop.motion.output import JointState, OutputStage
 
 MAX_APPROACH = 1.0  # m/s of approach allowed at slow_distance, falling to 0 at stop_distance
 KEEP = 0.5  # one step closes at most this fraction of a pair's distance beyond stop_distance
@@ -173,11 +175,33 @@ def _project(twist: np.ndarray, rows: list[tuple[np.ndarray, float]]) -> np.ndar
 
 
 class StopCheck:
-    """Whether the arm, after a step, can still make a controlled stop that keeps clear: rate
-    mode's avoidance and absolute mode's (and homing's) path rule ask it alike."""
+    """Whether the arm, after the step the session is about to command, can still make a
+    controlled stop that keeps clear. Rate mode's avoidance asks it of each step it tries; the
+    session asks it once more of the step it commands, in every mode (a step the avoidance
+    did not see: a target standing still, absolute mode, homing). Answers are kept for the
+    commanded state they start from, so asking again for a judged step costs nothing."""
 
     def __init__(self, clearance: CellClearance, band: Band) -> None:
         self.clearance, self.band = clearance, band
+        self.forecast = Forecast(clearance.robot)
+        # the state the answers start from, its bounds, and the answers per step asked
+        self._seen: tuple[JointState, float, tuple[dict[tuple[str, str], float], float],
+                          dict[tuple, Closest | None]] | None = None
+
+    def after(self, motion: OutputStage, goal: np.ndarray, velocity: np.ndarray | None,
+              acceleration: np.ndarray | None, dt: float) -> Closest | None:
+        """The pair that `motion`'s next step towards `goal` (at the goal's `velocity` and
+        `acceleration`, as `OutputStage.track` takes them), then a controlled stop, would bring
+        too close; None when the arm can take that step and still stop clear."""
+        state = motion.state
+        if self._seen is None or self._seen[0] is not state or self._seen[1] != dt:
+            self._seen = (state, dt, self.bounds(state.position, motion.rest_joints(), dt), {})
+        _, _, (before, least), answers = self._seen
+        key = tuple(None if x is None else x.tobytes() for x in (goal, velocity, acceleration))
+        if key not in answers:
+            after, rest = self.forecast.step(state, goal, velocity, dt, acceleration)
+            answers[key] = self.fault(state.position, after.position, rest, before, least)
+        return answers[key]
 
     def bounds(self, position: np.ndarray, rest: np.ndarray, dt: float
                ) -> tuple[dict[tuple[str, str], float], float]:
@@ -217,13 +241,12 @@ class ClearanceLimit(Limit):
     """Rate mode's avoidance (the module's docstring says how)."""
 
     def __init__(self, clearance: CellClearance, slow: float, stop: float,
-                 feed: FeedForward | None = None) -> None:
+                 feed: FeedForward | None = None, stops: StopCheck | None = None) -> None:
         """`feed`: the session's feed-forward to its output stage (by default one with no step
-        before)."""
+        before); `stops`: the session's stop check (by default one of its own)."""
         self.clearance = clearance
         self.band = Band(slow, stop)
-        self.stops = StopCheck(clearance, self.band)
-        self.forecast = Forecast(clearance.robot)
+        self.stops = stops or StopCheck(clearance, self.band)
         self.feed = feed or FeedForward(clearance.robot)
 
     def _near(self, q: np.ndarray, dt: float) -> list[Closest]:
@@ -303,9 +326,7 @@ class ClearanceLimit(Limit):
         there would bring the arm to rest (no pair under the stop distance, or closer than at
         the rest pose before the step; the straight joint paths of the step and of that stop
         swept). The longest such step keeps the goal ahead of the braking arm, not behind it."""
-        before, least = self.stops.bounds(ctx.motion.state.position, ctx.motion.rest_joints(),
-                                          ctx.dt)
-        fault = self._stop_fault(before, ctx, step, least)
+        fault = self._stop_fault(ctx, step)
         if fault is None:
             return step
         twist = _twist(ctx.target, step.target)
@@ -316,7 +337,7 @@ class ClearanceLimit(Limit):
             target, answer = ctx.solver.local(_moved(ctx.target, twist - (1 - scale) * approach),
                                               ctx.joints, step.priority)
             shorter = None if answer is None else replace(step, target=target, answer=answer)
-            if shorter is not None and self._stop_fault(before, ctx, shorter, least) is None:
+            if shorter is not None and self._stop_fault(ctx, shorter) is None:
                 best, low = shorter, scale
             elif scale == 0.0:
                 break
@@ -331,14 +352,11 @@ class ClearanceLimit(Limit):
                 here, "braking to a stop (it could not stop clear otherwise)")))
         return self._noted(best)
 
-    def _stop_fault(self, before: dict[tuple[str, str], float], ctx: StepContext,
-                    step: Step, least: float) -> Closest | None:
+    def _stop_fault(self, ctx: StepContext, step: Step) -> Closest | None:
         """The pair the arm's motion after `step` (to the output stage's next state, then its
-        controlled stop) would bring too close, or None (`StopCheck.fault`)."""
+        controlled stop) would bring too close, or None (`StopCheck.after`)."""
         velocity, speeding = self.feed.of(ctx.target, step.target, step.solved.joints, ctx.dt)
-        after, rest = self.forecast.step(ctx.motion.state, step.solved.joints, velocity, ctx.dt,
-                                         speeding)
-        return self.stops.fault(ctx.motion.state.position, after.position, rest, before, least)
+        return self.stops.after(ctx.motion, step.solved.joints, velocity, speeding, ctx.dt)
 
     def _noted(self, step: Step) -> Step:
         """The corrected step, its note naming the nearest pair it ends at."""
@@ -350,14 +368,11 @@ class ClearPath:
     """Absolute mode's and homing's rule: a goal is taken only when it, and the trajectory the
     output stage takes to it (each joint on its own time-optimal profile, from the commanded
     state: not the straight joint line), keep the stop distance (or, from closer, come no
-    closer); and each step towards it only when a controlled stop from the state after it is
-    clear too (`unstoppable`: a stop brakes along the straight joint line from where the arm is,
-    which leaves a curved trajectory)."""
+    closer). Each step on the way is judged by `StopCheck` as every step is."""
 
-    def __init__(self, clearance: CellClearance, slow: float, stop: float) -> None:
+    def __init__(self, clearance: CellClearance, stop: float) -> None:
         self.clearance = clearance
         self.stop = stop
-        self.stops = StopCheck(clearance, Band(slow, stop))
         self.forecast = Forecast(clearance.robot)
 
     def blocked(self, state: JointState, q1: np.ndarray) -> Closest | None:
@@ -376,12 +391,3 @@ class ClearPath:
             if sweep.clear_fraction < 1.0:
                 return sweep.limit
         return None
-
-    def unstoppable(self, state: JointState, rest: np.ndarray, goal: np.ndarray, dt: float
-                    ) -> Closest | None:
-        """The pair that the stage's next step from `state` towards `goal`, then a controlled
-        stop, would bring too close, or None. `rest`: where a stop begun at `state` ends (it was
-        checked a step earlier: the session brakes along it instead)."""
-        before, least = self.stops.bounds(state.position, rest, dt)
-        after, after_rest = self.forecast.step(state, goal, None, dt)
-        return self.stops.fault(state.position, after.position, after_rest, before, least)
