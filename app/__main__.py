@@ -1,5 +1,5 @@
-"""Command line: `python -m app serve | solve | bench | urdf | replay | docs` (installed:
-`dpso-teleop`)."""
+"""Command line: `python -m app serve | solve | bench | urdf | foxglove-layout | replay | docs`
+(installed: `dpso-teleop`)."""
 
 from __future__ import annotations
 
@@ -57,6 +57,14 @@ def build_parser() -> argparse.ArgumentParser:
     urdf = sub.add_parser("urdf", help="print the arm's URDF (generated from its DH model)")
     urdf.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
     urdf.add_argument("--out", help="write it to this file instead of stdout")
+
+    fox = sub.add_parser("foxglove-layout", help="print a Foxglove layout for the recordings "
+                                                 "(3D arm, target and cell; error, velocity "
+                                                 "and status plots; raw states)")
+    fox.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
+    fox.add_argument("--cell", metavar="FILE|NAME", help="the station's cell (a cell file or a "
+                                                         "shipped cell's name): draw /cell")
+    fox.add_argument("--out", help="write it to this file instead of stdout")
 
     replay = sub.add_parser("replay", help="play a recorded operator session in a 3D scene")
     replay.add_argument("file", help="an MCAP recording (GET /recordings/{id})")
@@ -217,15 +225,27 @@ def run_serve(args: argparse.Namespace) -> int:
     return serve(settings, load_robot(None if settings.robot is None else str(settings.robot)))
 
 
+def _emit(text: str, out: str | None) -> int:
+    """Print `text`, or write it to the file `out`."""
+    if out is None:
+        print(text)
+    else:
+        Path(out).write_text(text + "\n")
+    return 0
+
+
 def run_urdf(args: argparse.Namespace) -> int:
     from app.urdf import robot_urdf
 
-    text = robot_urdf(load_robot(args.robot))
-    if args.out is None:
-        print(text)
-    else:
-        Path(args.out).write_text(text + "\n")
-    return 0
+    return _emit(robot_urdf(load_robot(args.robot)), args.out)
+
+
+def run_foxglove_layout(args: argparse.Namespace) -> int:
+    from app.cell import load_cell
+    from app.foxglove_layout import layout
+
+    cell = None if args.cell is None else load_cell(args.cell)
+    return _emit(json.dumps(layout(load_robot(args.robot), cell), indent=2), args.out)
 
 
 def run_docs(args: argparse.Namespace) -> int:
@@ -256,6 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "urdf":
             return run_urdf(args)
+        if args.command == "foxglove-layout":
+            return run_foxglove_layout(args)
         if args.command == "replay":
             return run_replay(args)
         if args.command == "docs":

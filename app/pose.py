@@ -98,6 +98,18 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
     return -quat if quat[0] < 0 else quat
 
 
+def z_onto(direction: np.ndarray) -> np.ndarray:
+    """Quaternion (w, x, y, z) turning +z onto `direction` (cylinders and planes stand along
+    +z)."""
+    d = direction / np.linalg.norm(direction)
+    axis = np.cross([0.0, 0.0, 1.0], d)
+    s, c = float(np.linalg.norm(axis)), float(d[2])
+    if s < 1e-12:
+        return np.array([1.0, 0, 0, 0]) if c > 0 else np.array([0.0, 1.0, 0, 0])
+    half = math.atan2(s, c) / 2
+    return np.r_[math.cos(half), axis / s * math.sin(half)]
+
+
 def geodesic_angle(R_target: np.ndarray, R_actual: np.ndarray) -> float:
     """Angle of R_target^T R_actual in [0, pi], accurate near 0 and near pi."""
     D = R_target.T @ R_actual

@@ -13,6 +13,8 @@ JSON channels whose schemas are the protocol's own models (`app.wire.teleop`):
   /teleop/estop    each e-stop latch (with its reason) and reset  EstopEvent
 plus the metadata `session` (operator, address, start, robot) at the start, `session_end`
 (end, why, e-stops, records dropped) at the end, and the robot's URDF and JSON as attachments.
+Beside them, what Foxglove draws in 3D (app/foxglove_topics.py): /tf and /target from every
+state, the URDF on /robot_description and the cell on /cell at the start.
 
 Never in the control loop's way: producers (the control thread, the event loop) only append to a
 bounded in-memory queue; a writer thread serialises and writes. If the queue is full a record is
@@ -46,6 +48,8 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
 
+from app import foxglove_topics as fox
+from app.cell import Cell, Plane
 from app.config import RecordingSettings
 from app.errors import DpsoError
 from app.robot import Robot
@@ -138,8 +142,9 @@ class Recorder:
     """One MCAP file per operator session in `directory`, written by its own thread."""
 
     def __init__(self, directory: Path, robot: Robot, settings: RecordingSettings,
-                 start: bool = True) -> None:
+                 start: bool = True, cell: Cell | None = None) -> None:
         self.directory, self.robot, self.settings = directory, robot, settings
+        self._scene = _Scene(robot, cell)
         self._items: deque[_Begin | _End | _Record] = deque()
         self._cond = threading.Condition()
         self._active = False  # a session is open (as the producers see it)
@@ -250,7 +255,7 @@ class Recorder:
             self._file = None
         rotate(self.directory, self.settings)
         if isinstance(item, _Begin):
-            self._file = _File.open(self.directory, self.robot, item)
+            self._file = _File.open(self.directory, self.robot, item, self._scene)
 
     def _stop(self, exc: Exception) -> None:
         """Stop recording for good after a failed write, and say so once (log and `failure`)."""
@@ -271,17 +276,37 @@ class Recorder:
         return None if file is None else file.path.stem
 
 
+class _Scene:
+    """What the writer thread derives for Foxglove's 3D panel (app/foxglove_topics.py), made
+    once per recorder: the arm's /tf, the URDF, the cell."""
+
+    def __init__(self, robot: Robot, cell: Cell | None) -> None:
+        from app.teleop.workspace import Workspace
+
+        self.frames = fox.ArmFrames(robot)
+        self.urdf = robot_urdf(robot)
+        self.cell = cell
+        # a plane's square spans the arm's reach and every obstacle, 1 m beyond
+        reach = max([Workspace.of(robot).radius] + [
+            float(np.linalg.norm(o.point if isinstance(o, Plane) else o.center))
+            for o in (cell.obstacles if cell is not None else ())])
+        self.plane_size = 2 * reach + 2
+        self.schemas = fox.schemas()
+
+
 class _File:
     """One open recording."""
 
-    def __init__(self, path: Path, stream, writer: Writer, channels: dict[str, int]) -> None:
+    def __init__(self, path: Path, stream, writer: Writer, channels: dict[str, int],
+                 scene: _Scene) -> None:
         self.path, self._stream, self.writer, self.channels = path, stream, writer, channels
+        self.scene = scene
         self.sequence = 0
         self.estops = 0
         self.flushed_at = time.monotonic()
 
     @classmethod
-    def open(cls, directory: Path, robot: Robot, begin: _Begin) -> _File:
+    def open(cls, directory: Path, robot: Robot, begin: _Begin, scene: _Scene) -> _File:
         stamp = datetime.fromtimestamp(begin.at / 1e9, UTC).strftime("%Y%m%dT%H%M%S.%fZ")
         event = begin.event
         path = directory / f"{stamp}-{event.client}.mcap"
@@ -294,17 +319,30 @@ class _File:
                                             data=json.dumps(model.model_json_schema()).encode())
             channels[topic] = writer.register_channel(topic=topic, message_encoding="json",
                                                       schema_id=schema)
+        registered: dict[str, int] = {}
+        for topic, (name, encoding, data) in scene.schemas.items():
+            if topic == fox.CELL and scene.cell is None:
+                continue
+            if name not in registered:
+                registered[name] = writer.register_schema(name=name, encoding=encoding, data=data)
+            channels[topic] = writer.register_channel(
+                topic=topic, message_encoding=fox.message_encoding(topic),
+                schema_id=registered[name])
         writer.add_metadata("session", {"operator": event.client, "operator_name": event.name or "",
                                         "address": event.address or "",
                                         "how": event.event, "start": _iso(begin.at),
                                         "start_ns": str(begin.at), "robot": robot.name,
                                         "estop_at_start": begin.estop or ""})
         writer.add_attachment(begin.at, begin.at, "robot.urdf", "application/xml",
-                              robot_urdf(robot).encode())
+                              scene.urdf.encode())
         writer.add_attachment(begin.at, begin.at, "robot.json", "application/json",
                               json.dumps(robot.as_dict()).encode())
-        file = cls(path, stream, writer, channels)
+        file = cls(path, stream, writer, channels, scene)
         file.add(_Record(CONTROL, event, begin.at))
+        file._write(fox.ROBOT_DESCRIPTION, fox.robot_description(scene.urdf), begin.at)
+        if scene.cell is not None:
+            file._write(fox.CELL, fox.cell_update(scene.cell, begin.at, scene.plane_size),
+                        begin.at)
         return file
 
     def add(self, record: _Record) -> None:
@@ -312,9 +350,16 @@ class _File:
         data = payload if isinstance(payload, str) else payload.model_dump_json()
         if record.topic == ESTOP and isinstance(payload, EstopEvent) and payload.event == "latch":
             self.estops += 1
+        self._write(record.topic, data.encode(), record.at)
+        if record.topic == STATE:  # what Foxglove's 3D panel draws of it
+            state = json.loads(data)
+            self._write(fox.TF, self.scene.frames.transforms(state["joints"], record.at),
+                        record.at)
+            self._write(fox.TARGET, fox.target_update(state["target"], record.at), record.at)
+
+    def _write(self, topic: str, data: bytes, at: int) -> None:
         self.sequence += 1
-        self.writer.add_message(self.channels[record.topic], log_time=record.at,
-                                data=data.encode(), publish_time=record.at,
+        self.writer.add_message(self.channels[topic], log_time=at, data=data, publish_time=at,
                                 sequence=self.sequence)
 
     def flush_if_due(self) -> None:

@@ -45,7 +45,7 @@ import viser
 import viser.uplot
 
 from app.cell import Box, CellClearance, Cylinder, Plane, Sphere
-from app.pose import matrix_to_quaternion
+from app.pose import matrix_to_quaternion, z_onto
 from app.robot import Robot
 from app.scene_stage import ViewerStage
 from app.teleop.records import TeleopConfig
@@ -80,17 +80,6 @@ LEVEL_COLOURS = {"stop": "#e5484d", "warn": "#f0b429", "ok": "#2fbf71", "idle": 
 VIEWS = {"default": ((-1.0, 1.0, -0.45), (0.0, 0.0, 1.0)),
          "side": ((0.0, 1.0, -0.08), (0.0, 0.0, 1.0)),
          "top": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0))}
-
-
-def _z_to(direction: np.ndarray) -> np.ndarray:
-    """Quaternion (w, x, y, z) turning +z onto `direction` (cylinders stand along +z)."""
-    d = direction / np.linalg.norm(direction)
-    axis = np.cross([0.0, 0.0, 1.0], d)
-    s, c = float(np.linalg.norm(axis)), float(d[2])
-    if s < 1e-12:
-        return np.array([1.0, 0, 0, 0]) if c > 0 else np.array([0.0, 1.0, 0, 0])
-    half = math.atan2(s, c) / 2
-    return np.r_[math.cos(half), axis / s * math.sin(half)]
 
 
 def _dh_local(frames: np.ndarray) -> list[np.ndarray]:
@@ -265,7 +254,7 @@ class ArmScene:
             name = f"/cell/{o.name}"
             if isinstance(o, Plane):
                 scene.add_grid(name, width=2 * self._reach + 2, height=2 * self._reach + 2,
-                               position=o.point, wxyz=_z_to(np.array(o.normal)), cell_size=0.5,
+                               position=o.point, wxyz=z_onto(np.array(o.normal)), cell_size=0.5,
                                plane_color=OBSTACLE, plane_opacity=0.15, shadow_opacity=0.0)
                 continue
             wxyz = matrix_to_quaternion(o.rotation)
@@ -311,7 +300,7 @@ class ArmScene:
             if abs(joint.a) > 1e-9:  # along x_j by a, fixed in frame j
                 scene.add_cylinder(f"{path}/link{j + 1}", radius=girth * LINK_RADIUS, height=abs(joint.a),
                                    color=colour(STEEL), position=(-joint.a / 2, 0.0, 0.0),
-                                   wxyz=_z_to(np.array([1.0, 0.0, 0.0])), **style)
+                                   wxyz=z_onto(np.array([1.0, 0.0, 0.0])), **style)
         scene.add_box(f"{path}/tool", color=colour(JOINT), dimensions=(girth * TOOL_SIZE,) * 3, **style)
         return nodes
 

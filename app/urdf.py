@@ -31,6 +31,11 @@ MIN_RADIUS = 0.01  # m: a link of radius 0 is still given this much girth for it
 STEEL, MAST = ("steel", "0.59 0.63 0.69 1"), ("mast", "0.78 0.78 0.8 1")
 
 
+def link_name(j: Joint) -> str:
+    """The URDF link joint j moves (the name Foxglove's /tf frames use too)."""
+    return f"{j.name}_link"
+
+
 def _numbers(values: object) -> str:
     """Floats in repr form: writing the text loses no precision."""
     return " ".join(repr(float(v)) for v in np.ravel(values))
@@ -116,18 +121,18 @@ def robot_urdf(robot: Robot) -> str:
     _frame(root, BASE_LINK)
     parent, xyz, rpy = BASE_LINK, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
     for j in robot.joints:
-        link = ET.SubElement(root, "link", name=f"{j.name}_link")
+        link = ET.SubElement(root, "link", name=link_name(j))
         for start, end, tube in _segments(j):
             _rod(link, start, end, *((MAST_RADIUS, MAST) if tube else (LINK_RADIUS, STEEL)))
         _inertial(link, j.mass, *link_inertia(j))
         joint = ET.SubElement(root, "joint", name=j.name, type=j.kind)
         ET.SubElement(joint, "parent", link=parent)
-        ET.SubElement(joint, "child", link=f"{j.name}_link")
+        ET.SubElement(joint, "child", link=link_name(j))
         _origin(joint, xyz, rpy)
         ET.SubElement(joint, "axis", xyz=_numbers((0.0, 0.0, -1.0 if j.flip else 1.0)))
         ET.SubElement(joint, "limit", lower=repr(j.lower), upper=repr(j.upper),
                       effort=repr(j.effort), velocity=repr(j.max_velocity))
-        parent = f"{j.name}_link"
+        parent = link_name(j)
         xyz, rpy = _dh_constant(j)
     _frame(root, TOOL_LINK)
     tool = ET.SubElement(root, "joint", name=f"{TOOL_LINK}_joint", type="fixed")

@@ -138,7 +138,8 @@ def create_app(robot: Robot, settings: Settings, access: Access | None = None) -
                      loop=asyncio.get_running_loop(), persister=persister,
                      startup_problem=problem,
                      recorder=None if recordings is None else
-                     Recorder(recordings, robot, settings.recording))
+                     Recorder(recordings, robot, settings.recording,
+                              cell=None if clearance is None else clearance.cell))
         app.state.station = st
         try:
             yield

@@ -1,7 +1,7 @@
 """The audit trail over HTTP: `GET /recordings` lists the recorded operator sessions,
-`GET /recordings/{id}` downloads one MCAP file (app.recording). Who may read them is who may
-watch: anyone, unless the station wants an observer token, then `Authorization: Bearer <the
-observer or the operator token>`."""
+`GET /recordings/{id}` downloads one MCAP file (app.recording), `GET /recordings/layout.json`
+is a Foxglove layout for them. Who may read them is who may watch: anyone, unless the station
+wants an observer token, then `Authorization: Bearer <the observer or the operator token>`."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse
 
 from app import recording
+from app.foxglove_layout import layout
 from app.server.station import Station
-from app.wire.ops import RecordingOut, errors
+from app.wire.ops import FoxgloveLayoutOut, RecordingOut, errors
 
 router = APIRouter(tags=["recordings"], responses=errors(401))
 
@@ -36,6 +37,18 @@ async def list_recordings(request: Request) -> list[dict]:
     """Each: id, start, end, operator (client id), address, estops (latches), size (bytes),
     complete (false: still recording, or cut short by a crash), end_reason, dropped."""
     return recording.recordings(_recordings_dir(request))
+
+
+@router.get("/recordings/layout.json", summary="A Foxglove layout for the recordings",
+            response_model=FoxgloveLayoutOut)
+async def foxglove_layout(request: Request) -> dict:
+    """Import it in Foxglove (Layouts, Import from file), then open a recording: the arm, the
+    target and the cell in 3D, the errors, joint velocities and status over time, the raw
+    states. For this station's robot and cell. Declared before `/recordings/{id}`; no
+    recording is shadowed, as every id begins with its start time."""
+    _recordings_dir(request)  # who may read the recordings may read their layout
+    api = request.app.state.api
+    return layout(api.robot, None if api.clearance is None else api.clearance.cell)
 
 
 @router.get("/recordings/{recording_id}", summary="Download one recording (MCAP)",

@@ -108,6 +108,19 @@ class RecordingOut(BaseModel):
     dropped: int = Field(description="Records dropped (the writer fell behind).")
 
 
+class FoxgloveLayoutOut(BaseModel):
+    """A Foxglove layout, in the form Foxglove exports and imports (app/foxglove_layout.py)."""
+
+    configById: dict[str, dict[str, Any]] = Field(description="Each panel's config, by panel "
+                                                              "id (`Type!name`).")
+    globalVariables: dict[str, Any]
+    userNodes: dict[str, Any]
+    linkedGlobalVariables: list[Any]
+    playbackConfig: dict[str, Any]
+    layout: dict[str, Any] | str = Field(description="The panels' arrangement: a react-mosaic "
+                                                     "tree of panel ids.")
+
+
 class TeleopSchemaResponse(BaseModel):
     """The teleop protocol's messages as JSON Schema, one document per direction."""
 
