@@ -19,6 +19,7 @@ from oracle import oracle_fk
 from teleop_client import Pad, operator_pad
 
 from app.config import RecordingSettings
+from app.foxglove_topics import ROBOT_DESCRIPTION
 from app.recording import (
     CONTROL,
     ESTOP,
@@ -47,12 +48,14 @@ def eventually(predicate, timeout=15.0):
 
 
 def messages(data: bytes):
-    """(topic, schema, log time, decoded JSON) of every message, read by mcap's own reader."""
+    """(topic, schema, log time, decoded JSON) of every JSON message, read by mcap's own reader
+    (the protobuf channels Foxglove draws in 3D: tests/test_foxglove.py)."""
     import json
 
     reader = make_reader(io.BytesIO(data))
     return [(channel.topic, json.loads(schema.data), message.log_time, json.loads(message.data))
-            for schema, channel, message in reader.iter_messages(log_time_order=True)]
+            for schema, channel, message in reader.iter_messages(log_time_order=True)
+            if channel.message_encoding == "json"]
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +101,7 @@ def test_the_session_is_listed_and_downloadable(recorded):
 
 def test_every_message_matches_its_channel_schema_and_nothing_is_missing(recorded, robot):
     found = messages(recorded["data"])
-    assert {topic for topic, *_ in found} <= set(TOPICS)
+    assert {topic for topic, *_ in found} <= set(TOPICS) | {ROBOT_DESCRIPTION}
     for _, schema, _, body in found:
         jsonschema.validate(body, schema)
     samples = [body for topic, _, _, body in found if topic == SAMPLE]
