@@ -72,6 +72,9 @@ def test_the_model_routes_parse_into_typed_answers(generated, robot):
     schema = api(package, "teleop_schema").sync(client=client)
     assert isinstance(schema, models.TeleopSchemaResponse)
     assert isinstance(api(package, "list_recordings").sync(client=client), list)
+    layout = api(package, "foxglove_layout").sync(client=client)
+    assert isinstance(layout, models.FoxgloveLayoutOut)
+    assert "3D!recording" in layout.config_by_id.additional_properties
 
 
 def test_solve_and_fk_answers_agree_with_an_independent_fk(generated, robot):
