@@ -283,3 +283,14 @@ def test_a_station_records_what_foxglove_draws_and_serves_its_layout(robot, tmp_
     assert served.status_code == 200
     assert served.json() == json.loads(json.dumps(layout(robot, load_cell("vessel"))))
     assert panel_topics(served.json()) <= set(schemas(data))
+
+
+def test_the_recording_bench_runs_and_reports(tmp_path):
+    """`python -m app bench recording --quick` writes its report (its figures are not timed
+    here: that is the bench's job on a quiet machine)."""
+    out = call_cli("bench", "recording", "--quick", "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    figures = json.loads((tmp_path / "recording.json").read_text())
+    assert figures["states"] == 300 and figures["json_us"] > 0
+    assert figures["with_foxglove_us"] > 0 and figures["foxglove_bytes"] > 0
+    assert "with /tf and /target" in (tmp_path / "recording.md").read_text()
