@@ -259,20 +259,23 @@ def test_the_layout_parses_and_names_topics_of_the_recording(robot, session, tmp
 def test_a_station_records_what_foxglove_draws_and_serves_its_layout(robot, tmp_path):
     """End to end: a station with a cell records a driven session; the download holds /tf at
     every state (the tool frame at the recorded joints) and /cell; the station's layout is the
-    generated one for its robot and cell."""
+    generated one for its robot and cell, for who may read the recordings."""
     from app.cell import load_cell
 
-    with live_server(state_dir=tmp_path, cell="vessel") as server:
+    watch = {"Authorization": "Bearer watch"}
+    with live_server(state_dir=tmp_path, cell="vessel", observer_token="watch") as server:
         pad = operator_pad(server)
         pad.drive(15, axes=(0.4, 0.3, 0, 0))
         pad.command("release")
         pad.recv_until(lambda m: m["type"] == "welcome")
-        assert eventually(lambda: [r for r in httpx.get(server.url + "/recordings").json()
-                                   if r["complete"]])
-        (row,) = httpx.get(server.url + "/recordings").json()
-        data = httpx.get(server.url + f"/recordings/{row['id']}").content
-        served = httpx.get(server.url + "/recordings/layout.json")
+        assert eventually(lambda: [r for r in httpx.get(server.url + "/recordings",
+                                                        headers=watch).json() if r["complete"]])
+        (row,) = httpx.get(server.url + "/recordings", headers=watch).json()
+        data = httpx.get(server.url + f"/recordings/{row['id']}", headers=watch).content
+        served = httpx.get(server.url + "/recordings/layout.json", headers=watch)
+        anonymous = httpx.get(server.url + "/recordings/layout.json")
         pad.close()
+    assert anonymous.status_code == 401
     found = read(data)
     assert len(found[TF]) == len(found[STATE]) > 15 and len(found[CELL]) == 1
     moved = {tuple(np.round(s["joints"], 6)) for _, s in found[STATE]}
