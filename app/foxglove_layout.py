@@ -27,7 +27,8 @@ THREE_D, ERRORS, VELOCITIES, STATUS, RAW = ("3D!recording", "Plot!errors", "Plot
                                             "StateTransitions!status", "RawMessages!state")
 
 
-def _config(config: fl._BaseModel, title: str) -> dict:
+def _config(config: fl.ThreeDeeConfig | fl.PlotConfig | fl.StateTransitionsConfig
+            | fl.RawMessagesConfig, title: str) -> dict:
     """A panel config as Foxglove stores it (camelCase, unset fields left out), titled."""
     return {**json.loads(config.to_json()), "foxglovePanelTitle": title}
 

@@ -144,7 +144,7 @@ class Recorder:
     def __init__(self, directory: Path, robot: Robot, settings: RecordingSettings,
                  start: bool = True, cell: Cell | None = None) -> None:
         self.directory, self.robot, self.settings = directory, robot, settings
-        self._scene = _Scene(robot, cell)
+        self._scene = _FoxgloveScene(robot, cell)
         self._items: deque[_Begin | _End | _Record] = deque()
         self._cond = threading.Condition()
         self._active = False  # a session is open (as the producers see it)
@@ -276,7 +276,7 @@ class Recorder:
         return None if file is None else file.path.stem
 
 
-class _Scene:
+class _FoxgloveScene:
     """What the writer thread derives for Foxglove's 3D panel (app/foxglove_topics.py), made
     once per recorder: the arm's /tf, the URDF, the cell."""
 
@@ -298,7 +298,7 @@ class _File:
     """One open recording."""
 
     def __init__(self, path: Path, stream, writer: Writer, channels: dict[str, int],
-                 scene: _Scene) -> None:
+                 scene: _FoxgloveScene) -> None:
         self.path, self._stream, self.writer, self.channels = path, stream, writer, channels
         self.scene = scene
         self.sequence = 0
@@ -306,7 +306,7 @@ class _File:
         self.flushed_at = time.monotonic()
 
     @classmethod
-    def open(cls, directory: Path, robot: Robot, begin: _Begin, scene: _Scene) -> _File:
+    def open(cls, directory: Path, robot: Robot, begin: _Begin, scene: _FoxgloveScene) -> _File:
         stamp = datetime.fromtimestamp(begin.at / 1e9, UTC).strftime("%Y%m%dT%H%M%S.%fZ")
         event = begin.event
         path = directory / f"{stamp}-{event.client}.mcap"

@@ -17,8 +17,7 @@ import time
 from pathlib import Path
 
 from app import foxglove_topics as fox
-from app.cell import load_cell
-from app.recording import STATE, ControlEvent, _Begin, _File, _Record, _Scene
+from app.recording import STATE, ControlEvent, _Begin, _File, _FoxgloveScene, _Record
 from app.robot import Robot
 from app.server.states import state_message
 from app.teleop.control import TICK_PERIOD
@@ -36,7 +35,7 @@ def measure(robot: Robot, n: int) -> dict:
     rng = np.random.default_rng(2026)
     texts = [base.model_copy(update={"joints": q.tolist()}).model_dump_json()
              for q in robot.random_joints(rng, n)]
-    scene = _Scene(robot, load_cell("vessel"))
+    scene = _FoxgloveScene(robot, None)  # the cell is written once, not per state
     json_only, full = [], []
     with tempfile.TemporaryDirectory() as directory:
         file = _File.open(Path(directory), robot, _Begin(ControlEvent(event="claim", client="bench"),
