@@ -43,7 +43,7 @@ from foxglove.messages import (
 
 from app.cell import Box, Cell, Cylinder, Plane, Sphere
 from app.pose import matrix_to_quaternion, z_onto
-from app.robot import Joint, Robot
+from app.robot import Robot
 from app.urdf import BASE_LINK, TOOL_LINK, link_name
 
 TF, TARGET, CELL, ROBOT_DESCRIPTION = "/tf", "/target", "/cell", "/robot_description"
@@ -107,26 +107,21 @@ class _JointOrigin:
     sign: float
 
 
-def _dh_constant(j: Joint) -> np.ndarray:
-    """Rz(theta) Tz(d) Tx(a) Rx(alpha) of joint j's row, at q = 0."""
-    ct, st, ca, sa = math.cos(j.theta), math.sin(j.theta), math.cos(j.alpha), math.sin(j.alpha)
-    return np.array([[ct, -st * ca, st * sa, j.a * ct], [st, ct * ca, -ct * sa, j.a * st],
-                     [0.0, sa, ca, j.d], [0.0, 0.0, 0.0, 1.0]])
-
-
 class ArmFrames:
     """The /tf of one robot: every link's transform from its parent, at any joint vector, in
     closed form (a quaternion product per revolute joint: no matrix per state)."""
 
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
+        frames = robot.frames(np.zeros(robot.dof))  # each row's constant part: its DH at q = 0
+        constants = [np.linalg.inv(frames[i]) @ frames[i + 1] for i in range(robot.dof)]
         origins, parent, before = [], BASE_LINK, np.eye(4)
-        for j in robot.joints:
+        for j, constant in zip(robot.joints, constants, strict=True):
             origins.append(_JointOrigin(parent, link_name(j), tuple(before[:3, 3].tolist()),
                                         tuple(matrix_to_quaternion(before[:3, :3]).tolist()),
                                         tuple(before[:3, 2].tolist()), j.kind == "prismatic",
                                         -1.0 if j.flip else 1.0))
-            parent, before = link_name(j), _dh_constant(j)
+            parent, before = link_name(j), constant
         self.origins = origins
         # the last link -> tool0: the last row's constant part
         self.tool = (parent, Vector3(x=float(before[0, 3]), y=float(before[1, 3]),

@@ -20,15 +20,26 @@ from oracle import oracle_fk
 from scipy.spatial.transform import Rotation
 from teleop_client import operator_pad
 from test_recording import _state_text, eventually
+from test_urdf import OTHER
 
 from app.cell.file import SHIPPED
 from app.config import RecordingSettings
 from app.foxglove_layout import layout
 from app.recording import STATE, ControlEvent, Recorder
+from app.robot import Robot
 from app.urdf import BASE_LINK, TOOL_LINK, robot_urdf
 from app.wire.teleop import PoseOut, StateMessage
 
 TF, TARGET, CELL, ROBOT_DESCRIPTION = "/tf", "/target", "/cell", "/robot_description"
+# Beside test_urdf's other arm (theta offsets, an upward prismatic joint): a flipped prismatic
+# joint whose axis the row before has tilted (alpha), so it slides along no axis of the base.
+TILTED = Robot.from_dict({"name": "tilted-arm", "home": [0.1, 0.2, 0.0], "joints": [
+    {"name": "turn", "kind": "revolute", "theta": 0.4, "d": 0.3, "a": 0.1, "alpha": -1.2,
+     "lower": -3.0, "upper": 3.0},
+    {"name": "slide", "kind": "prismatic", "theta": 0.9, "d": 0.05, "a": 0.2, "alpha": 1.1,
+     "lower": -0.5, "upper": 0.6, "flip": True},
+    {"name": "end", "kind": "revolute", "theta": 1.3, "d": 0.1, "a": 0.05, "alpha": 0.0,
+     "lower": -1.0, "upper": 1.0}]})
 
 
 def read(data: bytes) -> dict[str, list[tuple[int, object]]]:
@@ -122,12 +133,23 @@ def test_the_tool_frame_from_tf_is_fk_of_the_recorded_joints(robot, session):
 def test_every_link_of_tf_is_the_urdfs_at_the_recorded_joints(robot, session):
     """Foxglove's URDF layer and /tf agree: the same parent -> child pairs as the URDF's joints,
     every link where yourdfpy's FK of the URDF puts it."""
-    _, _, found = session
+    links_agree_with_the_urdf(robot, session[2])
+
+
+@pytest.mark.parametrize("arm", [OTHER, TILTED], ids=lambda r: r.name)
+def test_tf_of_arms_with_offsets_and_a_prismatic_joint_mid_chain(arm, tmp_path):
+    found = read(record(arm, tmp_path, states(arm, np.random.default_rng(5), 12)))
+    for (_, state), (_, tf) in zip(found[STATE], found[TF], strict=True):
+        assert np.allclose(frames_of(tf)[TOOL_LINK], oracle_fk(arm, state["joints"]), atol=1e-9)
+    links_agree_with_the_urdf(arm, found)
+
+
+def links_agree_with_the_urdf(robot, found) -> None:
     root = ET.fromstring(robot_urdf(robot))
     pairs = {(j.find("parent").get("link"), j.find("child").get("link"))
              for j in root.iter("joint")}
     urdf = yourdfpy.URDF.load(io.StringIO(robot_urdf(robot)))
-    for (_, state), (_, tf) in zip(found[STATE][::7], found[TF][::7], strict=True):
+    for (_, state), (_, tf) in zip(found[STATE][::3], found[TF][::3], strict=True):
         first = tf.transforms[0]
         assert (first.parent_frame_id, first.child_frame_id) == ("world", BASE_LINK)
         assert {(t.parent_frame_id, t.child_frame_id) for t in tf.transforms[1:]} == pairs
