@@ -57,6 +57,10 @@ AXES = (Color(r=0.9, g=0.1, b=0.1, a=1.0), Color(r=0.1, g=0.8, b=0.1, a=1.0),
 TARGET_RADIUS, AXIS_LENGTH = 0.06, 0.4  # m
 PLANE_THICKNESS = 0.01  # m: a plane is drawn as a cube this thin, its top face on the plane
 IDENTITY = (1.0, 0.0, 0.0, 0.0)
+# made once and shared by every message that holds them
+ORIGIN, UNTURNED = Vector3(x=0.0, y=0.0, z=0.0), Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+FOREVER = Duration(sec=0, nsec=0)  # an entity's lifetime: until it is replaced
+TARGET_SIZE = Vector3(x=2 * TARGET_RADIUS, y=2 * TARGET_RADIUS, z=2 * TARGET_RADIUS)
 # arrows along x, y, z: an arrow points along its +x
 ARROW_TURNS = (IDENTITY, (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)),
                (math.sqrt(0.5), 0.0, -math.sqrt(0.5), 0.0))
@@ -134,8 +138,7 @@ class ArmFrames:
             raise ValueError(f"a state has {len(joints)} joints, the robot {len(self.origins)}")
         stamp = _stamp(at)
         out = [FrameTransform(timestamp=stamp, parent_frame_id=WORLD, child_frame_id=BASE_LINK,
-                              translation=Vector3(x=0.0, y=0.0, z=0.0),
-                              rotation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))]
+                              translation=ORIGIN, rotation=UNTURNED)]
         for o, q in zip(self.origins, joints, strict=True):
             (tx, ty, tz), (w, x, y, z) = o.translation, o.rotation
             move = o.sign * q
@@ -174,9 +177,9 @@ def target_update(target: dict, at: int) -> bytes:
                        head_length=AXIS_LENGTH * 0.2, head_diameter=0.05, color=colour)
         for turn, colour in zip(ARROW_TURNS, AXES, strict=True)]
     entity = SceneEntity(timestamp=_stamp(at), frame_id=WORLD, id="target",
-                         lifetime=Duration(sec=0, nsec=0), frame_locked=False,
+                         lifetime=FOREVER, frame_locked=False,
                          spheres=[SpherePrimitive(pose=_pose(position),
-                                                  size=_size(*(3 * (2 * TARGET_RADIUS,))),
+                                                  size=TARGET_SIZE,
                                                   color=TARGET_COLOUR)],
                          arrows=arrows)
     return SceneUpdate(entities=[entity]).encode()
@@ -208,7 +211,7 @@ def obstacle_entity(o: Box | Sphere | Cylinder | Plane, at: int, plane_size: flo
                                          size=_size(plane_size, plane_size, PLANE_THICKNESS),
                                          color=OBSTACLE)]
     return SceneEntity(timestamp=_stamp(at), frame_id=WORLD, id=o.name,
-                       lifetime=Duration(sec=0, nsec=0), frame_locked=True, **shapes)
+                       lifetime=FOREVER, frame_locked=True, **shapes)
 
 
 def cell_update(cell: Cell, at: int, plane_size: float) -> bytes:

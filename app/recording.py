@@ -47,6 +47,7 @@ from mcap.records import Attachment, Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
+from pydantic_core import from_json
 
 from app import foxglove_topics as fox
 from app.cell import Cell, Plane
@@ -352,7 +353,7 @@ class _File:
             self.estops += 1
         self._write(record.topic, data.encode(), record.at)
         if record.topic == STATE:  # what Foxglove's 3D panel draws of it
-            state = json.loads(data)
+            state = from_json(data)  # pydantic's parser: ~4x json's on a state's floats
             self._write(fox.TF, self.scene.frames.transforms(state["joints"], record.at),
                         record.at)
             self._write(fox.TARGET, fox.target_update(state["target"], record.at), record.at)
