@@ -26,13 +26,13 @@ serve: setup
 # beside the other worker's real-time tests starved both (stale links, missed waits).
 test: setup
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q -n 2 --dist loadfile -m "not slow and not browser"
-	$(PY) -m pytest -q -m "browser and not slow"
+	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15 -m "not slow and not browser"
+	$(PY) -m pytest -q --durations=5 -m "browser and not slow"
 
 # The slow tier (the `slow` marker): the wheel installed in a fresh venv, the benchmarks run end
 # to end. Minutes each, so not in `make test`; CI runs both.
 test-slow: setup
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q --durations=10 -m slow
 
 bench: setup
 	$(PY) -m app bench --quick

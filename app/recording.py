@@ -282,13 +282,14 @@ class _FoxgloveScene:
     once per recorder: the arm's /tf, the URDF, the cell."""
 
     def __init__(self, robot: Robot, cell: Cell | None) -> None:
-        from app.teleop.workspace import Workspace
-
         self.frames = fox.ArmFrames(robot)
         self.urdf = robot_urdf(robot)
         self.cell = cell
-        # a plane's square spans the arm's reach and every obstacle, 1 m beyond
-        reach = max([Workspace.of(robot).radius] + [
+        # a plane's square spans the arm's reach (a bound: every link's length and offset, a
+        # slide's longest stroke) and every obstacle, 1 m beyond
+        arm = sum(abs(j.a) + max(abs(j.d), abs(j.lower), abs(j.upper)) if j.kind == "prismatic"
+                  else abs(j.a) + abs(j.d) for j in robot.joints)
+        reach = max([arm] + [
             float(np.linalg.norm(o.point if isinstance(o, Plane) else o.center))
             for o in (cell.obstacles if cell is not None else ())])
         self.plane_size = 2 * reach + 2
