@@ -33,9 +33,10 @@ def settle(d, axes, limit=900):
 
 
 def test_absolute_mode_reaches_every_point_of_the_square(robot):
-    # The station's 4 ms of IK a step is wall-clock time: on a loaded machine other processes
-    # take it, and a reachable point reads "unreachable". What is tested is the policy: 50 ms.
-    d = Driver(robot, solve_budget=0.05)
+    # The station's 4 ms of IK a step (at most half the step) is wall-clock time: on a loaded
+    # machine other processes take it, and a reachable point reads "unreachable". What is
+    # tested is the policy: 200 ms a step, which a solve that converges never spends.
+    d = Driver(robot, solve_budget=0.2, min_solve_budget=0.2)
     d.command("mode", "absolute")
     d.send()  # a mode change needs a fresh deadman press
     z = d.session.target.position[2]
