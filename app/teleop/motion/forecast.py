@@ -6,8 +6,9 @@ goal, brakes at its acceleration limits (so it can carry past a goal that stops 
 can), and travels to an absolute goal along each joint's own time-optimal profile. A `Forecast`
 is a second stage that starts from the session's commanded state and answers, without touching
 the session's stage:
-- `step`: the commanded state one rate step on, and where a controlled stop from it would end
-  (phase-synchronised, so along the straight joint line from that state to its rest);
+- `stop_after`: the joints along the controlled stop from the commanded state one step on,
+  to its rest (along the straight joint line where the stop is phase-synchronised, else a
+  curve), sampled as `path` is;
 - `path`: the joints along the trajectory to a goal at rest, sampled closely enough that the
   straight pieces between them are what the sweep checks.
 `FeedForward` is rate mode's feed-forward to the stage, the session's and the forecast's alike.
@@ -16,12 +17,13 @@ the session's stage:
 from __future__ import annotations
 
 import numpy as np
+from ruckig import Trajectory
 
 from app.pose import Target, rotation_log
 from app.robot import Robot
 from app.teleop.motion.output import JointState, OutputStage
 
-PIECE_SECONDS = 0.02  # s of a trajectory to a goal at rest between two samples of `path`
+PIECE_SECONDS = 0.02  # s of a trajectory between two samples of `path` and of a stop
 MAX_PIECES = 64  # samples of the longest trajectory (a long move is sampled more coarsely)
 
 
@@ -68,21 +70,26 @@ class Forecast:
         self._stage.restart(state)
         return self._stage
 
-    def step(self, state: JointState, goal: np.ndarray, velocity: np.ndarray | None, dt: float,
-             acceleration: np.ndarray | None = None) -> tuple[JointState, np.ndarray]:
-        """The state `track` would command from `state`, and the rest of a controlled stop
-        from it."""
+    def stop_after(self, state: JointState, goal: np.ndarray, velocity: np.ndarray | None,
+                   dt: float, acceleration: np.ndarray | None = None) -> list[np.ndarray]:
+        """The joints along the controlled stop from the state `track` would command from
+        `state`: from that state to the stop's rest."""
         stage = self.start_at(state)
         after = stage.track(goal, velocity, dt, acceleration)
-        return after, stage.rest_joints()
+        return _sampled(stage.stop_trajectory(), after.position)
 
     def path(self, state: JointState, goal: np.ndarray) -> list[np.ndarray] | None:
         """The joints along the trajectory from `state` to `goal` at rest, from its start to its
         end (None: the stage finds none)."""
         trajectory = self.start_at(state).trajectory_to(goal)
-        if trajectory is None:
-            return None
-        duration = float(trajectory.duration)
-        pieces = int(min(max(np.ceil(duration / PIECE_SECONDS), 1), MAX_PIECES))
-        return [state.position, *(np.array(trajectory.at_time(t)[0])
-                                  for t in np.linspace(0.0, duration, pieces + 1)[1:])]
+        return None if trajectory is None else _sampled(trajectory, state.position)
+
+
+def _sampled(trajectory: Trajectory, start: np.ndarray) -> list[np.ndarray]:
+    """The joints along `trajectory` from `start`, PIECE_SECONDS apart (at most MAX_PIECES),
+    its end included: close enough that the straight pieces between them are what a sweep
+    checks."""
+    duration = float(trajectory.duration)
+    pieces = int(min(max(np.ceil(duration / PIECE_SECONDS), 1), MAX_PIECES))
+    return [start, *(np.array(trajectory.at_time(t)[0])
+                     for t in np.linspace(0.0, duration, pieces + 1)[1:])]

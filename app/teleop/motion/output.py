@@ -193,6 +193,11 @@ class OutputStage:
             self._rest = _end(self._stop_from(self._state, emergency=False))
         return self._rest.copy()
 
+    def stop_trajectory(self) -> Trajectory:
+        """The controlled stop a stop begun now would follow (phase-synchronised where Ruckig
+        can, so along the straight joint line; else time-synchronised, a curve)."""
+        return self._stop_from(self._state, emergency=False)
+
     def trajectory_to(self, goal: np.ndarray) -> Trajectory | None:
         """The time-optimal trajectory from the commanded state to `goal`, at rest there (None:
         Ruckig finds none)."""

@@ -57,8 +57,9 @@ KEEP = 0.5  # one step closes at most this fraction of a pair's distance beyond 
 # m: the swept path must keep stop_distance less this (the sweep's own tolerance); a step's goal
 # or its stop's rest may end this far under stop_distance (rounding at the wall, never more)
 SLACK = 5e-4
-# of the way from the state after a step to the rest of its stop: where the distance is checked
-STOP_SAMPLES = (0.0, 0.25, 0.5, 0.75)
+# m: the stop's path, where the braking arm's states lie, is swept with its least distance less
+# this (the sweep's own tolerance)
+STOP_SWEEP_SLACK = 5e-4
 TOLERANCE = 1e-4  # m a corrected step may miss its allowed distance by
 ORIENTATION_WEIGHT = 0.01  # the projection's weight on rotation against translation (m^2/rad^2)
 TRIES = 4  # solves a step may spend on being corrected
@@ -199,8 +200,8 @@ class StopCheck:
         _, _, (before, least), answers = self._seen
         key = tuple(None if x is None else x.tobytes() for x in (goal, velocity, acceleration))
         if key not in answers:
-            after, rest = self.forecast.step(state, goal, velocity, dt, acceleration)
-            answers[key] = self.fault(state.position, after.position, rest, before, least)
+            stop = self.forecast.stop_after(state, goal, velocity, dt, acceleration)
+            answers[key] = self.fault(state.position, stop, before, least)
         return answers[key]
 
     def bounds(self, position: np.ndarray, rest: np.ndarray, dt: float
@@ -214,24 +215,25 @@ class StopCheck:
         nearest = min(self.clearance.distance(rest), self.clearance.distance(position))
         return before, min(self.band.stop - SLACK, nearest - TOLERANCE)
 
-    def fault(self, position: np.ndarray, after: np.ndarray, rest: np.ndarray,
+    def fault(self, position: np.ndarray, stop: list[np.ndarray],
               before: dict[tuple[str, str], float], least: float) -> Closest | None:
-        """The pair the arm's motion from `position` to `after` (the output stage's next
-        state), then its controlled stop to `rest`, would bring too close, or None. The rest is
-        judged pair by pair; `after` and points along the stop keep `least` (m); both paths are
-        swept with half of it (conservative advancement proves a path that runs along an
-        obstacle just beyond its margin only in many small steps: the sweep is there for thin
-        walls)."""
+        """The pair the arm's motion from `position` to the output stage's next state, then its
+        controlled stop (`stop`: its joints from that state to its rest), would bring too
+        close, or None. The rest is judged pair by pair; the state after the step and the
+        whole stop keep `least` (m), swept piece by piece (less STOP_SWEEP_SLACK): the braking
+        arm's states lie along it. The step's own path, between two states, is swept with half
+        of it, for thin walls (conservative advancement proves a path that runs along an
+        obstacle just beyond its margin only in many small steps)."""
+        rest = stop[-1]
         for pair in self.clearance.within(rest, self.band.slow):
             if pair.distance < min(self.band.stop - SLACK,
                                    before.get(_key(pair), self.band.slow) - TOLERANCE):
                 return pair
-        for fraction in STOP_SAMPLES:
-            pair = self.clearance.closest(after + fraction * (rest - after))
-            if pair.distance < least:
-                return pair
-        for a, b in ((position, after), (after, rest)):
-            sweep = self.clearance.sweep(a, b, 0.5 * least)
+        sweep = self.clearance.sweep(position, stop[0], 0.5 * least)
+        if sweep.clear_fraction < 1.0:
+            return sweep.limit
+        for a, b in pairwise(stop):
+            sweep = self.clearance.sweep(a, b, least - STOP_SWEEP_SLACK)
             if sweep.clear_fraction < 1.0:
                 return sweep.limit
         return None
