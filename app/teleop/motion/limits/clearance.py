@@ -22,19 +22,20 @@ refused (held), with status `collision` naming the pair.
 The arm follows the jerk-limited output stage, not the goal: it lags the goal and brakes at its
 acceleration limits, so a goal braked inside the band faster than the arm can brake would be
 overrun. The step is therefore judged on the arm's own motion too (`motion.forecast`): the
-output stage's state after it, and the controlled stop from that state (along the straight
-joint line to its rest: the stop is phase-synchronised). Every step keeps that stop clear (its
-rest no closer than the stop distance, or than the rest before it; its path and the step's own
-checked), so from every commanded state there is a clear stop: a step that would break this is
+output stage's state after it, and the controlled stop from that state (the trajectory the
+braking arm follows, sampled: a straight joint line where the stop is phase-synchronised, a
+curve where it is only time-synchronised). Every step keeps that stop clear (its rest no closer
+than the stop distance, or than the rest before it; the whole stop and the step's own path
+swept), so from every commanded state there is a clear stop: a step that would break this is
 shortened along its approach (the longest such step, so the goal stays ahead of the braking arm)
 or, failing that, refused, and the session brakes along the stop checked one step earlier. The
 band itself counts from each pair's distance at the arm or, closer, at its rest pose: where a
 braking arm will get anyway. Absolute mode and homing (`ClearPath`) sweep the stage's own
 trajectory to the goal, sampled. And in every mode the session asks `StopCheck` once more of
 the step it commands (a step the avoidance did not judge: a target standing still, absolute
-mode, homing): a stop brakes along the straight joint line, off a curved trajectory, so each
-step is taken only when the stop from the state after it is clear (else the arm brakes along
-the stop checked a step earlier).
+mode, homing): a stop leaves the trajectory to the goal, so each step is taken only when the
+stop from the state after it is clear (else the arm brakes along the stop checked a step
+earlier). An e-stop (each joint braking on its own, harder) is not judged: it follows no path.
 """
 
 from __future__ import annotations
