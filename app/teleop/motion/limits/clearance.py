@@ -35,7 +35,7 @@ trajectory to the goal, sampled. And in every mode the session asks `StopCheck` 
 the step it commands (a step the avoidance did not judge: a target standing still, absolute
 mode, homing): a stop leaves the trajectory to the goal, so each step is taken only when the
 stop from the state after it is clear (else the arm brakes along the stop checked a step
-earlier). An e-stop (each joint braking on its own, harder) is not judged: it follows no path.
+earlier). An e-stop (each joint braking on its own, harder) is not judged against the cell.
 """
 
 from __future__ import annotations
