@@ -70,7 +70,7 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
         raise SolveError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
     if options.priority == "position":
         run = _position_priority(method, target, run)
-    if not np.all(np.abs(target.position) <= MAX_POSITION):
+    if not _within_bounds(target.position):
         raise SolveError(f"position must be within +-{MAX_POSITION:g} m per coordinate")
     if options.clearance is not None and not _same_arm(options.clearance.clearance.robot, robot):
         raise SolveError(f"clearance is the cell of robot {options.clearance.clearance.robot.name!r}"
@@ -82,6 +82,14 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
         except RobotError as exc:
             raise SolveError(str(exc)) from exc
     return _run(Problem(robot, target, options, seed), method, run, start)
+
+
+def _within_bounds(position: np.ndarray) -> bool:
+    """Every coordinate within +-MAX_POSITION (False for NaN), in plain floats: numpy's
+    reductions on three numbers cost more than the rest of a warm start's Python."""
+    x, y, z = position.tolist()
+    return -MAX_POSITION <= x <= MAX_POSITION and -MAX_POSITION <= y <= MAX_POSITION \
+        and -MAX_POSITION <= z <= MAX_POSITION
 
 
 def _same_arm(cell_robot: Robot, robot: Robot) -> bool:
@@ -105,9 +113,13 @@ def _run(problem: Problem, method: str, run: Method, start: float) -> IKResult:
     search)."""
     options = problem.options
     attempt = run(problem, options.random_state(), start + options.time_budget)
-    joints = _finite_joints(attempt.joints, problem)
-    pos, ori = dh_kernels.finish(joints, NO_SEED if problem.seed is None else problem.seed,
-                                 problem.robot.model, problem.goal, problem.orient)
+    joints = attempt.joints
+    if attempt.settled is None:
+        joints = _finite_joints(joints, problem)
+        pos, ori = dh_kernels.finish(joints, NO_SEED if problem.seed is None else problem.seed,
+                                     problem.robot.model, problem.goal, problem.orient)
+    else:
+        pos, ori = attempt.settled
     blocked = None if options.clearance is None else options.clearance.blocked(joints)
     position_reached = pos <= options.tolerance_position and blocked is None
     return IKResult(problem.robot, joints, position_reached and ori <= problem.tolerance_orientation,

@@ -45,18 +45,21 @@ class SolveError(DpsoError, ValueError):
 class Cancel:
     """Stops a running solve early: its client went away, its batch hit the time cap, or the
     server is shutting down. The solvers poll it between rounds and swarm steps, so a solve
-    stops within one round and still answers with its best joints so far."""
+    stops within one round and still answers with its best joints so far. Compiled solves
+    (a whole dpso solve is one call) poll `flag`, which set() raises."""
 
     def __init__(self) -> None:
         self._event = threading.Event()
         self._lock = threading.Lock()
         self.reason: str | None = None
+        self.flag = np.zeros(1, dtype=np.uint8)
 
     def set(self, reason: str) -> None:
         """Cancel; the first reason given is the one reported."""
         with self._lock:
             if self.reason is None:
                 self.reason = reason
+                self.flag[0] = 1
                 self._event.set()
 
     def is_set(self) -> bool:
@@ -139,8 +142,9 @@ class SolveOptions:
 
     def random_state(self) -> np.ndarray:
         """The kernels' generator state: from random_seed (reproducible) or fresh entropy."""
-        seed = random.getrandbits(64) if self.random_seed is None else self.random_seed
-        return np.array([seed & MASK64], dtype=np.uint64)
+        state = np.empty(1, dtype=np.uint64)  # then assigned: ~2x faster than np.array([...])
+        state[0] = (random.getrandbits(64) if self.random_seed is None else self.random_seed) & MASK64
+        return state
 
 
 def _finite_number(value: object) -> bool:
@@ -224,13 +228,16 @@ class IKResult:
 @dataclass
 class Attempt:
     """What a method hands back to the dispatcher: joints, how much work they cost, and whether
-    they came from the local solve from seed_joints or from a search (IKResult.branch)."""
+    they came from the local solve from seed_joints or from a search (IKResult.branch).
+    `settled`: the (position, orientation) errors of joints the method already settled as the
+    dispatcher would (finite, clipped, turned nearest the seed: `dh_kernels.finish`), or None."""
 
     joints: np.ndarray
     iterations: dict[str, int]
     evaluations: int
     history: list[float] = field(default_factory=list)
     branch: str = "global"
+    settled: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)

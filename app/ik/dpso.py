@@ -24,8 +24,9 @@ full figures on 1000 targets in the same report):
    arm the iterations do not raise the success rate (polish without any swarm iterations also
    reaches 100 %) and iterating from the second round made the tail longer; they are kept, from
    the third round, because they are the paper's idea and cost nothing at the median.
-4. Each round is one compiled call (app/ik/dpso_kernels.py): Python runs once per round, and
-   most solves take one round.
+4. The whole solve is one compiled call that releases the GIL (app/ik/dpso_solve_kernel.py:
+   the local solve, every round, the deadline and the settled answer): Python builds the
+   arguments once and reads the answer, and threads solve in parallel.
 5. Warm start (seed_joints): the answer is the local one, from a downhill-only, step-limited LM
    from the seed (`lm.local_least_squares`, up to `local_iterations` steps). It aims at the
    polish margin, but once well inside the tolerance it does not chase the last millimetres
@@ -59,13 +60,13 @@ full figures on 1000 targets in the same report):
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 from functools import cache, cached_property
 
 import numpy as np
 
 from app.ik import dpso_kernels as dk
+from app.ik import dpso_solve_kernel as sk
 from app.ik import lm
 from app.ik.base import Attempt, Problem
 from app.ik.dpso_paper import PSO1, PSO2, VMAX_FRACTION, particle_count
@@ -115,6 +116,18 @@ class DpsoSettings:
                        lm.NEAR_FACTOR: self.near_factor, lm.NEAR_SLACK: self.near_slack,
                        lm.INSIDE: self.near_inside})
 
+    @cached_property
+    def packed(self) -> np.ndarray:
+        """Everything the solve kernel reads, as its one settings array (dpso_solve_kernel's
+        layout, built once): one argument instead of seven."""
+        rounds = max(len(self.pso1_schedule), len(self.pso2_schedule))
+        schedule = [steps for i in range(rounds) for steps in (
+            _scheduled(self.pso1_schedule, i), _scheduled(self.pso2_schedule, i))]
+        head = np.array([self.extra_rounds, rounds, len(self.warm_spreads)], dtype=float)
+        return np.concatenate([head, COEFFICIENTS["pso1"], COEFFICIENTS["pso2"], self.params,
+                               self.local_params, np.array(schedule, dtype=float),
+                               np.array(self.warm_spreads, dtype=float)])
+
 
 def _array(values: dict[int, float]) -> np.ndarray:
     out = np.empty(len(values))
@@ -130,6 +143,8 @@ POLISH_MARGIN = 1e-3
 COEFFICIENTS = {name: np.array([c["w"], c["w_damp"], c["c1"], c["c2"], c["rho"], c["sigma"]])
                 for name, c in (("pso1", PSO1), ("pso2", PSO2))}
 NO_CENTERS = np.zeros((1, 1))  # a cold solve draws uniformly: the centers are not read
+NO_SEED = np.empty(0)
+NOT_CANCELLED = np.zeros(1, dtype=np.uint8)  # never set: the flag of a solve without a Cancel
 
 
 @cache
@@ -139,80 +154,25 @@ def _particles(dof: int) -> int:
     return particle_count(dof, PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION)
 
 
-class _Work:
-    """The best answer so far (in the kernels' info layout) and the work the solve has spent."""
-
-    def __init__(self, dof: int) -> None:
-        self.joints = np.empty(dof)
-        self.info = np.zeros(dk.INFO_SIZE)
-        self.info[dk.NOT_REACHED], self.info[dk.ERROR] = 1.0, np.inf
-        self.local = 0
-
-    def offer(self, problem: Problem, q: np.ndarray, pos: float, ori: float) -> bool:
-        """Keep q if it beats the best; True when it is within tolerance and clear of the cell
-        (an answer in collision is missed, ranked by its pose error like any other miss)."""
-        missed = 0.0 if problem.within(pos, ori) and problem.clear(q) else 1.0
-        error = pos + ori if problem.orient else pos
-        if (missed, error) < (self.info[dk.NOT_REACHED], self.info[dk.ERROR]):
-            self.joints[:] = q
-            self.info[dk.NOT_REACHED], self.info[dk.ERROR] = missed, error
-        return not missed
-
-    def attempt(self, rounds: int) -> Attempt:
-        """The search's answer (branch "global") after `rounds` rounds."""
-        info = self.info
-        iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
-                      "polish": int(info[dk.POLISH_IT]), "local": self.local, "rounds": rounds}
-        return Attempt(self.joints, iterations, int(info[dk.EVALUATIONS]))
-
-
 def solve_dpso(problem: Problem, rng: np.ndarray, deadline: float,
                settings: DpsoSettings = DEFAULT_SETTINGS) -> Attempt:
-    work = _Work(problem.robot.dof)
-    seed = problem.seed
-    if seed is not None:
-        local = _local(problem, settings, work)
-        if local is not None:
-            return local
-    centers = NO_CENTERS if seed is None else seed.reshape(1, -1)
-    spreads = settings.warm_spreads if seed is not None else ()
-    # A warm start that had to widen takes the first answer found near the seed rather than
-    # hunt for an exact one on another IK branch.
-    extra_rounds = 0 if seed is not None else settings.extra_rounds
-    args = (problem.robot.model, problem.goal, problem.orient, problem.tolerances(POLISH_MARGIN),
-            rng, centers, _particles(problem.robot.dof))
-    cell = problem.cell
-    first_reached: int | None = None
-    for index in itertools.count():
-        exact = dk.dpso_round(*args, spreads[index] if index < len(spreads) else -1.0,
-                              _scheduled(settings.pso1_schedule, index),
-                              _scheduled(settings.pso2_schedule, index), COEFFICIENTS["pso1"],
-                              COEFFICIENTS["pso2"], settings.params, work.joints, work.info, cell)
-        if first_reached is None and not work.info[dk.NOT_REACHED]:
-            first_reached = index
-        if exact or (first_reached is not None and index - first_reached >= extra_rounds) \
-                or problem.out_of_time(deadline):
-            break
-    return work.attempt(index + 1)
+    """The whole solve in one compiled call (app/ik/dpso_solve_kernel.py), its answer settled."""
+    robot = problem.robot
+    out = np.empty(robot.dof + sk.INFO_SIZE)
+    q, info = out[:robot.dof], out[robot.dof:]
+    info[:] = 0.0
+    cancel = problem.options.cancel
+    sk.dpso_solve(robot.model, problem.goal, problem.orient, problem.tolerances(POLISH_MARGIN), rng,
+                  NO_SEED if problem.seed is None else problem.seed,
+                  _particles(robot.dof), settings.packed, *problem.cell, deadline,
+                  NOT_CANCELLED if cancel is None else cancel.flag, q, info)
+    iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
+                  "polish": int(info[dk.POLISH_IT]), "local": int(info[sk.LOCAL_IT]),
+                  "rounds": int(info[sk.ROUNDS])}
+    return Attempt(q, iterations, int(info[dk.EVALUATIONS]),
+                   branch="local" if info[sk.LOCAL] else "global",
+                   settled=(float(info[sk.POSITION_ERROR]), float(info[sk.ORIENTATION_ERROR])))
 
 
 def _scheduled(schedule: tuple[int, ...], index: int) -> int:
     return schedule[min(index, len(schedule) - 1)]
-
-
-def _local(problem: Problem, settings: DpsoSettings, work: _Work) -> Attempt | None:
-    """The warm start's local solve from the seed: its answer when within tolerance (and clear
-    of the cell), else None with the answer left in `work` (an unreachable target then gets the
-    nearest best effort on the seed's own branch unless the wider search does better)."""
-    assert problem.seed is not None
-    q = problem.seed.copy()
-    it, evaluations, pos, ori = lm.local_least_squares(
-        q, problem.robot.model, problem.goal, problem.orient, problem.tolerances(POLISH_MARGIN),
-        settings.local_params)
-    if problem.within(pos, ori) and problem.clear(q):
-        return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
-                       evaluations, branch="local")
-    work.local = it
-    work.info[dk.EVALUATIONS] = evaluations
-    work.offer(problem, q, pos, ori)
-    return None

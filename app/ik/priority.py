@@ -49,7 +49,6 @@ from app.ik.dpso import (
     POLISH_MARGIN,
     _particles,
     _scheduled,
-    _Work,
 )
 from app.ik.dpso import DEFAULT_SETTINGS as DPSO_SETTINGS
 from app.ik.dpso_paper import VMAX_FRACTION
@@ -136,6 +135,23 @@ def _array(values: dict[int, float]) -> np.ndarray:
 
 
 DEFAULT_SETTINGS = PrioritySettings()
+
+
+class _Work:
+    """The pose round's best answer so far (dpso_kernels' info layout) and the work spent."""
+
+    def __init__(self, dof: int) -> None:
+        self.joints = np.empty(dof)
+        self.info = np.zeros(dk.INFO_SIZE)
+        self.info[dk.NOT_REACHED], self.info[dk.ERROR] = 1.0, np.inf
+        self.local = 0
+
+    def attempt(self, rounds: int) -> Attempt:
+        """The search's answer (branch "global") after `rounds` rounds."""
+        info = self.info
+        iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
+                      "polish": int(info[dk.POLISH_IT]), "local": self.local, "rounds": rounds}
+        return Attempt(self.joints, iterations, int(info[dk.EVALUATIONS]))
 
 
 class _Best:

@@ -1,0 +1,112 @@
+"""The whole dpso solve as one compiled, nogil call: the warm start's local solve, the rounds
+with their schedule, restarts and extra rounds, the deadline and the cancel flag, and the
+answer settled (`dh_kernels.finish`). Python builds the arguments once and reads the answer:
+measured before it, the Python between the kernels (one call per round, the local solve, the
+finish) was about half of a cold solve and most of a warm one, and it held the GIL, so threads
+solving in parallel waited on each other.
+
+The rounds run exactly as app/ik/dpso.py describes (and as they did from Python): the same
+seed draws the same numbers in the same order, so a fixed random_seed gives the same answer.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from app.dh_kernels import JIT, LOWER, UPPER, finish
+from app.ik import dpso_kernels as dk
+from app.ik.clock import monotonic
+from app.ik.lm import INSIDE, TOL_O, TOL_P, local_least_squares
+from app.ik.swarm_kernels import penalty, scratch
+
+# info: dpso_kernels' round info, then what the solve adds.
+LOCAL_IT, ROUNDS, LOCAL, POSITION_ERROR, ORIENTATION_ERROR = range(dk.INFO_SIZE, dk.INFO_SIZE + 5)
+INFO_SIZE = dk.INFO_SIZE + 5
+# settings: one array (each argument costs the dispatcher time, with the GIL held): these
+# scalars, then the sections at these offsets (DpsoSettings.packed builds it).
+EXTRA_ROUNDS, SCHEDULE_ROUNDS, SPREADS = range(3)
+PSO1_AT = 3  # PSO-1's coefficients (dpso_kernels' W..SIGMA)
+PSO2_AT = PSO1_AT + dk.SIGMA + 1
+PARAMS_AT = PSO2_AT + dk.SIGMA + 1  # the round's params
+LOCAL_AT = PARAMS_AT + dk.GIVE_UP_ABOVE + 1  # the local solve's (lm.local_least_squares')
+SCHEDULE_AT = LOCAL_AT + INSIDE + 1  # rounds x (PSO-1 steps, PSO-2 steps), then the spreads
+
+
+@njit(**JIT)
+def _clear(q, model, cell):
+    """True when q keeps the cell's stop distance (always, without a cell)."""
+    if cell[0].shape[0] == 0:
+        return True
+    ends, out = scratch(cell)
+    return penalty(q, model, cell, ends, out) == 0.0
+
+
+@njit(**JIT)
+def _local(q, model, goal, orient, tol, local_params, cell, info):
+    """The warm start's local solve from q (the seed), in place: True when its answer is
+    within tolerance and clear of the cell; else it is the best so far in `info`."""
+    it, evaluations, pos, ori = local_least_squares(q, model, goal, orient, tol, local_params)
+    info[LOCAL_IT], info[dk.EVALUATIONS] = it, evaluations
+    if pos <= tol[TOL_P] and ori <= tol[TOL_O] and _clear(q, model, cell):
+        info[LOCAL] = 1.0
+        return True
+    info[dk.NOT_REACHED], info[dk.ERROR] = 1.0, pos + ori if orient else pos
+    return False
+
+
+@njit(**JIT)
+def _settle(q, seed, model, goal, orient, info):
+    """The answer as the caller gets it: q if finite, else the seed, else the middle of every
+    range; clipped and turned nearest the seed (`finish`), its errors in info."""
+    finite = True
+    for j in range(q.shape[0]):
+        finite = finite and np.isfinite(q[j])
+    if not finite:
+        for j in range(q.shape[0]):
+            q[j] = seed[j] if seed.shape[0] > 0 else 0.5 * (model[LOWER, j] + model[UPPER, j])
+    info[POSITION_ERROR], info[ORIENTATION_ERROR] = finish(q, seed, model, goal, orient)
+
+
+@njit(**JIT)
+def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacles, limits, deadline,
+               cancel, q, info):
+    """Solve into q (info: INFO_SIZE zeros). seed: the warm start's joints, or empty for a cold
+    solve; n: the swarm's particles; settings: the packed DpsoSettings; caps, obstacles, limits: the cell
+    (swarm_kernels' NO_CELL for none). Round i runs the schedule's row min(i, last), around the
+    seed within the i-th spread of each joint's range while a warm start has spreads left, else
+    uniformly; the rounds stop at an exact answer, EXTRA_ROUNDS after the first one within
+    tolerance (none for a warm start: the first answer near the seed), at `deadline`
+    (CLOCK_MONOTONIC seconds, as time.perf_counter) or once cancel[0] is set, after at least
+    one round."""
+    cell = (caps, obstacles, limits)
+    warm = seed.shape[0] > 0
+    pso1 = settings[PSO1_AT:PSO2_AT]
+    pso2 = settings[PSO2_AT:PARAMS_AT]
+    params = settings[PARAMS_AT:LOCAL_AT]
+    rounds = int(settings[SCHEDULE_ROUNDS])
+    spreads = settings[SCHEDULE_AT + 2 * rounds:SCHEDULE_AT + 2 * rounds + int(settings[SPREADS])]
+    q[:] = np.nan
+    info[dk.NOT_REACHED], info[dk.ERROR] = 1.0, np.inf
+    if warm:
+        q[:] = seed
+        if _local(q, model, goal, orient, tol, settings[LOCAL_AT:SCHEDULE_AT], cell, info):
+            _settle(q, seed, model, goal, orient, info)
+            return
+    centers = seed.reshape(1, -1) if warm else np.zeros((1, 1))
+    extra = 0 if warm else int(settings[EXTRA_ROUNDS])
+    first_reached, index = -1, 0
+    while True:
+        spread = spreads[index] if warm and index < spreads.shape[0] else -1.0
+        row = SCHEDULE_AT + 2 * min(index, rounds - 1)
+        exact = dk.dpso_round(model, goal, orient, tol, state, centers, n, spread,
+                              int(settings[row]), int(settings[row + 1]), pso1, pso2, params, q,
+                              info, cell)
+        if first_reached < 0 and info[dk.NOT_REACHED] == 0.0:
+            first_reached = index
+        if exact or (first_reached >= 0 and index - first_reached >= extra) \
+                or monotonic() >= deadline or cancel[0] != 0:
+            break
+        index += 1
+    info[ROUNDS] = index + 1
+    _settle(q, seed, model, goal, orient, info)
