@@ -25,7 +25,7 @@ from app.ik.base import (
     SolveError,
     SolveOptions,
 )
-from app.ik.dpso import solve_dpso
+from app.ik.dpso import solve_dpso, solve_dpso_many
 from app.ik.dpso_paper import solve_dpso_paper
 from app.ik.jacobian import solve_jacobian
 from app.ik.priority import solve_position_priority
@@ -49,6 +49,7 @@ METHODS: dict[str, Method] = {
 POSITION_PRIORITY: dict[str, Method] = {"dpso": solve_position_priority}
 DEFAULT_OPTIONS = SolveOptions()
 NO_SEED = np.empty(0)
+CHUNK = 8  # targets per compiled call in solve_many (a worker takes one chunk at a time)
 
 __all__ = ["DEFAULT_METHOD", "METHODS", "POSITION_PRIORITY", "PRIORITIES", "Cancel", "IKResult",
            "Keepout", "SolveError", "SolveOptions", "solve", "solve_many", "warm_up"]
@@ -64,7 +65,14 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
     """
     warm_up()
     start = time.perf_counter()
-    options = options or DEFAULT_OPTIONS
+    problem, run = _prepare(robot, target, method, options or DEFAULT_OPTIONS)
+    return _run(problem, method, run, start)
+
+
+def _prepare(robot: Robot, target: Target, method: str, options: SolveOptions
+             ) -> tuple[Problem, Method]:
+    """The validated problem and the method that solves it, or a SolveError naming the
+    argument."""
     run = METHODS.get(method)
     if run is None:
         raise SolveError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
@@ -81,7 +89,7 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
             seed = robot.check_joints(options.seed_joints, "seed_joints")  # a private copy
         except RobotError as exc:
             raise SolveError(str(exc)) from exc
-    return _run(Problem(robot, target, options, seed), method, run, start)
+    return Problem(robot, target, options, seed), run
 
 
 def _within_bounds(position: np.ndarray) -> bool:
@@ -113,6 +121,11 @@ def _run(problem: Problem, method: str, run: Method, start: float) -> IKResult:
     search)."""
     options = problem.options
     attempt = run(problem, options.random_state(), start + options.time_budget)
+    return _result(problem, method, attempt, (time.perf_counter() - start) * 1000.0)
+
+
+def _result(problem: Problem, method: str, attempt: Attempt, solve_time_ms: float) -> IKResult:
+    options = problem.options
     joints = attempt.joints
     if attempt.settled is None:
         joints = _finite_joints(joints, problem)
@@ -123,8 +136,8 @@ def _run(problem: Problem, method: str, run: Method, start: float) -> IKResult:
     blocked = None if options.clearance is None else options.clearance.blocked(joints)
     position_reached = pos <= options.tolerance_position and blocked is None
     return IKResult(problem.robot, joints, position_reached and ori <= problem.tolerance_orientation,
-                    pos, ori, attempt.iterations, attempt.evaluations,
-                    (time.perf_counter() - start) * 1000.0, method, attempt.branch,
+                    pos, ori, attempt.iterations, attempt.evaluations, solve_time_ms, method,
+                    attempt.branch,
                     attempt.history, position_reached=position_reached,
                     priority=options.priority, detail=blocked)
 
@@ -145,8 +158,10 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
                workers: int | None = None, chain: bool = False) -> list[IKResult]:
     """Solve every target (method and options: one for all, or one per target), in order.
 
-    Independent targets are spread over `workers` threads (default: every core): the compiled
-    kernels release the GIL, so the threads really solve in parallel. With chain=True the
+    Independent targets are spread over `workers` threads (default: every core), CHUNK at a
+    time: a chunk's dpso solves are one compiled call that releases the GIL
+    (dpso.solve_dpso_many), so the threads really solve in parallel. Each result's
+    solve_time_ms is its own solve plus its share of its chunk's Python. With chain=True the
     targets are one trajectory, each warm-started from the previous answer (continuous joints),
     which is sequential by nature and runs on the calling thread.
     """
@@ -163,20 +178,49 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
             o = opts[i] if i == 0 else replace(opts[i], seed_joints=results[i - 1].joints)
             results[i] = solve(robot, targets[i], methods[i], o)
         return results  # type: ignore[return-value]
-    indices = itertools.count()  # shared: each worker takes the next target (balances the load)
+    warm_up()
+    prepared = [_prepare(robot, t, m, o) for t, m, o in zip(targets, methods, opts, strict=True)]
+    threads = max(1, min(workers or os.cpu_count() or 1, n))
+    size = max(1, min(CHUNK, -(-n // threads)))  # every thread gets work, however small the batch
+    chunks = itertools.count()  # shared: each worker takes the next chunk (balances the load)
 
     def work() -> None:
-        for i in iter(lambda: next(indices), None):
-            if i >= n:
+        for c in iter(lambda: next(chunks), None):
+            if c * size >= n:
                 return
-            results[i] = solve(robot, targets[i], methods[i], opts[i])
+            indices = range(c * size, min(n, (c + 1) * size))
+            for i, result in zip(indices, _solve_chunk([prepared[i] for i in indices],
+                                                       [methods[i] for i in indices]), strict=True):
+                results[i] = result
 
-    helpers = max(1, min(workers or os.cpu_count() or 1, n)) - 1
-    futures = [_pool(helpers).submit(work) for _ in range(helpers)]
+    futures = [_pool(threads - 1).submit(work) for _ in range(threads - 1)]
     work()
     for future in futures:
         future.result()  # re-raises a worker's exception here
     return results  # type: ignore[return-value]
+
+
+def _solve_chunk(prepared: list[tuple[Problem, Method]], methods: list[str]) -> list[IKResult]:
+    """The chunk's results in order: the dpso solves that share the first one's cell and
+    Cancel in one compiled call, the others one at a time."""
+    start = time.perf_counter()
+    out: list[IKResult | None] = [None] * len(prepared)
+    together = [i for i, (problem, run) in enumerate(prepared) if run is solve_dpso
+                and _same_call(problem.options, prepared[0][0].options)]
+    if together:
+        attempts = solve_dpso_many([prepared[i][0] for i in together])
+        share = (time.perf_counter() - start - sum(s for _, s in attempts)) / len(together)
+        for i, (attempt, seconds) in zip(together, attempts, strict=True):
+            out[i] = _result(prepared[i][0], methods[i], attempt, 1000.0 * (seconds + share))
+    for i, (problem, run) in enumerate(prepared):
+        if out[i] is None:
+            out[i] = _run(problem, methods[i], run, time.perf_counter())
+    return out  # type: ignore[return-value]
+
+
+def _same_call(a: SolveOptions, b: SolveOptions) -> bool:
+    """Solves one compiled call can share: the same cell and the same Cancel."""
+    return a.clearance is b.clearance and a.cancel is b.cancel
 
 
 @cache
@@ -189,8 +233,9 @@ def _pool(size: int) -> ThreadPoolExecutor:
 def warm_up() -> None:
     """Load (or, on a fresh checkout, compile) every kernel now, so that no solve's clock pays
     for it: one solve of each method on a two-joint arm, cold, warm and position only, with
-    exactly the argument types real solves use (numba compiles one version per type), and
-    the same in a cell (one sphere the arm touches at home) for the cell's own kernels."""
+    exactly the argument types real solves use (numba compiles one version per type), a
+    solve_many chunk, and the same in a cell (one sphere the arm touches at home) for the
+    cell's own kernels."""
     arm = Robot("warm-up", (Joint("p", "prismatic", 0.0, 0.0, 0.0, 0.5, 0.0, 1.0, flip=True),
                             Joint("r", "revolute", 0.0, 0.0, 1.0, 0.0, -3.0, 3.0)))
     q = np.array(arm.home)
@@ -203,6 +248,9 @@ def warm_up() -> None:
             for seed in (None, q.copy()):
                 for opts in (options, in_cell):
                     _run(Problem(arm, target, opts, seed), method, run, time.perf_counter())
+    for opts in (options, in_cell):
+        solve_dpso_many([Problem(arm, Target.of_pose(T), opts),
+                         Problem(arm, Target(T[:3, 3].copy()), opts, q.copy())])
     priority.warm_up(Problem(arm, Target.of_pose(T), options))
     arm.singularity(q)
     arm.jacobian(q)

@@ -158,20 +158,46 @@ def solve_dpso(problem: Problem, rng: np.ndarray, deadline: float,
                settings: DpsoSettings = DEFAULT_SETTINGS) -> Attempt:
     """The whole solve in one compiled call (app/ik/dpso_solve_kernel.py), its answer settled."""
     robot = problem.robot
-    out = np.empty(robot.dof + sk.INFO_SIZE)
-    q, info = out[:robot.dof], out[robot.dof:]
-    info[:] = 0.0
+    out = np.zeros(robot.dof + sk.INFO_SIZE)
     cancel = problem.options.cancel
     sk.dpso_solve(robot.model, problem.goal, problem.orient, problem.tolerances(POLISH_MARGIN), rng,
-                  NO_SEED if problem.seed is None else problem.seed,
-                  _particles(robot.dof), settings.packed, *problem.cell, deadline,
-                  NOT_CANCELLED if cancel is None else cancel.flag, q, info)
+                  NO_SEED if problem.seed is None else problem.seed, _particles(robot.dof),
+                  settings.packed, *problem.cell, deadline,
+                  NOT_CANCELLED if cancel is None else cancel.flag, out[:robot.dof],
+                  out[robot.dof:])
+    return _attempt(out[:robot.dof], out[robot.dof:].tolist())
+
+
+def solve_dpso_many(problems: list[Problem], settings: DpsoSettings = DEFAULT_SETTINGS
+                    ) -> list[tuple[Attempt, float]]:
+    """solve_dpso of each problem (one robot, one cell and one Cancel for all), each from its
+    own generator state and with its own time budget, in one compiled call; with each its
+    seconds. The same answers as one solve_dpso at a time."""
+    first = problems[0]
+    robot, cancel = first.robot, first.options.cancel
+    seeds = [p.seed for p in problems]
+    out = np.zeros((len(problems), robot.dof + sk.INFO_SIZE))
+    Q, infos = out[:, :robot.dof], out[:, robot.dof:]
+    sk.dpso_solve_many(
+        robot.model, np.array([p.goal for p in problems]),
+        np.array([p.orient for p in problems]),
+        np.array([p.tolerances(POLISH_MARGIN) for p in problems]),
+        np.array([p.options.random_state()[0] for p in problems], dtype=np.uint64),
+        np.array([robot.home if q is None else q for q in seeds], dtype=float),
+        np.array([q is not None for q in seeds]),
+        np.array([p.options.time_budget for p in problems]), _particles(robot.dof),
+        settings.packed, *first.cell, NOT_CANCELLED if cancel is None else cancel.flag, Q, infos)
+    return [(_attempt(q, info), info[sk.SECONDS]) for q, info in zip(Q, infos.tolist(), strict=True)]
+
+
+def _attempt(q: np.ndarray, info: list[float]) -> Attempt:
+    """The kernel's answer (q, and its info row as floats) as the dispatcher's Attempt."""
     iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
                   "polish": int(info[dk.POLISH_IT]), "local": int(info[sk.LOCAL_IT]),
                   "rounds": int(info[sk.ROUNDS])}
     return Attempt(q, iterations, int(info[dk.EVALUATIONS]),
                    branch="local" if info[sk.LOCAL] else "global",
-                   settled=(float(info[sk.POSITION_ERROR]), float(info[sk.ORIENTATION_ERROR])))
+                   settled=(info[sk.POSITION_ERROR], info[sk.ORIENTATION_ERROR]))
 
 
 def _scheduled(schedule: tuple[int, ...], index: int) -> int:

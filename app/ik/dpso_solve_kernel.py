@@ -21,8 +21,10 @@ from app.ik.lm import INSIDE, TOL_O, TOL_P, local_least_squares
 from app.ik.swarm_kernels import penalty, scratch
 
 # info: dpso_kernels' round info, then what the solve adds.
-LOCAL_IT, ROUNDS, LOCAL, POSITION_ERROR, ORIENTATION_ERROR = range(dk.INFO_SIZE, dk.INFO_SIZE + 5)
-INFO_SIZE = dk.INFO_SIZE + 5
+# SECONDS: the solve's own time, filled by dpso_solve_many.
+LOCAL_IT, ROUNDS, LOCAL, POSITION_ERROR, ORIENTATION_ERROR, SECONDS = range(dk.INFO_SIZE,
+                                                                            dk.INFO_SIZE + 6)
+INFO_SIZE = dk.INFO_SIZE + 6
 # settings: one array (each argument costs the dispatcher time, with the GIL held): these
 # scalars, then the sections at these offsets (DpsoSettings.packed builds it).
 EXTRA_ROUNDS, SCHEDULE_ROUNDS, SPREADS = range(3)
@@ -110,3 +112,19 @@ def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacl
         index += 1
     info[ROUNDS] = index + 1
     _settle(q, seed, model, goal, orient, info)
+
+
+@njit(**JIT)
+def dpso_solve_many(model, goals, orients, tols, states, seeds, seeded, budgets, n, settings, caps,
+                    obstacles, limits, cancel, Q, infos):
+    """dpso_solve of every row i into Q[i] and infos[i] (zeros): goals[i], orients[i], tols[i],
+    the generator state states[i], the seed seeds[i] if seeded[i], a deadline budgets[i] s
+    after its own start; infos[i, SECONDS] is its time. One call for a chunk of a batch: the
+    thread holds the GIL once per chunk, not once per target."""
+    none = np.empty(0)
+    for i in range(goals.shape[0]):
+        start = monotonic()
+        dpso_solve(model, goals[i], orients[i], tols[i], states[i:i + 1],
+                   seeds[i] if seeded[i] else none, n, settings, caps, obstacles, limits,
+                   start + budgets[i], cancel, Q[i], infos[i])
+        infos[i, SECONDS] = monotonic() - start
