@@ -38,14 +38,20 @@ FUZZ_SETTINGS = settings(max_examples=examples(80),
 def fuzz_server():
     """A live server whose solves spend at most FUZZ_BUDGET and whose batches stop after 2 s,
     so a few hundred generated requests finish in seconds; validation and answers are real."""
-    real_solve = ik.solve
+    real_solve, real_many = ik.solve, ik.solve_many
+
+    def quick(options):
+        return dataclasses.replace(options, time_budget=min(options.time_budget, FUZZ_BUDGET))
 
     def quick_solve(robot, target, method, options):
-        budget = min(options.time_budget, FUZZ_BUDGET)
-        return real_solve(robot, target, method, dataclasses.replace(options, time_budget=budget))
+        return real_solve(robot, target, method, quick(options))
+
+    def quick_many(robot, targets, methods, options, **kwargs):  # its chunks skip ik.solve
+        return real_many(robot, targets, methods, [quick(o) for o in options], **kwargs)
 
     with pytest.MonkeyPatch.context() as mp, live_server() as srv:
         mp.setattr(ik, "solve", quick_solve)
+        mp.setattr(ik, "solve_many", quick_many)
         mp.setattr(rest, "BATCH_TIME_CAP", 2.0)
         yield srv
 

@@ -7,7 +7,8 @@ from oracle import oracle_errors, oracle_fk, oracle_local_solve
 from scipy.spatial.transform import Rotation
 
 from app import ik
-from app.ik import SolveOptions
+from app.ik import SolveOptions, lm, nearest
+from app.ik.dpso import DEFAULT_SETTINGS
 from app.pose import Target
 
 N = 60
@@ -78,3 +79,53 @@ def test_jacobian_from_a_seed_is_local(robot, rng):
     assert result.branch == "local" and result.reached
     pos, ori = oracle_errors(robot, result.joints, target.position, target.rotation)
     assert pos <= PAPER[0] and ori <= PAPER[1]
+
+
+def test_a_far_local_answer_is_walked_back_toward_the_seed_inside_the_tolerance(robot):
+    """Next to the singular surface the local solve's answer can be much farther from the seed
+    than the tolerance needs: nearest.toward_seed moves it toward the seed, never out of the
+    tolerance (oracle FK) and never farther; on these seeds at least a quarter nearer at the
+    median (measured: about half)."""
+    rng = np.random.default_rng(21)
+    tol = np.array([1e-3, 2e-3, 1e-6, 2e-6])  # Problem.tolerances' layout: 1 mm / 2 mrad
+    ratios = []
+    for seed, target in _pairs(robot, rng, singular=True):
+        q = seed.copy()
+        _, _, pos, ori = lm.local_least_squares(q, robot.model, target.goal, True, tol,
+                                                DEFAULT_SETTINGS.local_params)
+        if pos > tol[0] or ori > tol[1] or np.max(np.abs(q - seed)) < DEFAULT_SETTINGS.near_slack:
+            continue  # no local answer, or one already near (solve_dpso walks only far ones)
+        walked = q.copy()
+        nearest.toward_seed(walked, seed, robot.model, target.goal, True, tol,
+                            DEFAULT_SETTINGS.near_inside)
+        pos, ori = oracle_errors(robot, walked, target.position, target.rotation)
+        assert pos <= tol[0] and ori <= tol[1]
+        assert np.all(walked >= robot.lower) and np.all(walked <= robot.upper)
+        ratios.append(np.linalg.norm(walked - seed) / np.linalg.norm(q - seed))
+    assert len(ratios) >= 10 and max(ratios) <= 1.0
+    assert np.median(ratios) <= 0.75
+
+
+def test_a_warm_start_answers_no_farther_than_its_local_solve(robot):
+    """ik.solve keeps the walked answer only when it is near_factor times nearer (largest joint
+    change), else the local solve's own exact one."""
+    rng = np.random.default_rng(22)
+    opts = {"tolerance_position": 1e-3, "tolerance_orientation": 2e-3, "random_seed": 1}
+    tol = np.array([1e-3, 2e-3, 1e-6, 2e-6])
+    nearer = 0
+    for seed, target in _pairs(robot, rng, singular=True):
+        q = seed.copy()
+        _, _, pos, ori = lm.local_least_squares(q, robot.model, target.goal, True, tol,
+                                                DEFAULT_SETTINGS.local_params)
+        result = ik.solve(robot, target, "dpso", SolveOptions(seed_joints=seed, **opts))
+        if result.branch != "local":
+            continue
+        pos, ori = oracle_errors(robot, result.joints, target.position, target.rotation)
+        assert pos <= 1e-3 and ori <= 2e-3
+        local_change = np.max(np.abs(q - seed))
+        change = np.max(np.abs(result.joints - seed))
+        assert change <= local_change + 1e-12
+        if change < local_change:
+            assert DEFAULT_SETTINGS.near_factor * change <= local_change + 1e-12
+            nearer += 1
+    assert nearer >= 5

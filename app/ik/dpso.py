@@ -45,6 +45,12 @@ full figures on 1000 targets in the same report):
    in 4 steps, each tracked by the same local solve) was tried and dropped: on 3200 warm
    starts 5 mm to 0.5 m away it reached 1 target the direct local solve missed and never a
    nearer answer; the failures are local minima (the solve stalls after ~30 steps).
+   A local answer more than `near_slack` from the seed is then walked back toward it inside
+   the tolerance (app/ik/nearest.py) and the walked one kept when `near_factor` times nearer:
+   on 80 seeds next to the singular surface at 1 mm / 2 mrad the median largest joint change
+   fell from 0.159 to 0.107 rad, and the answers more than twice as far as the nearest one
+   inside the tolerance (scipy SLSQP) from 37 to 22. The common answer, a few hundredths of a
+   radian from the seed, is not walked: it stays the exact one.
 6. Once an answer is within tolerance but not within the margin (a joint pinned at a limit a few
    mm off, Table 3's pose 1), up to `extra_rounds` more rounds look for an exact one.
 7. In a cell (SolveOptions.clearance, a Keepout): both swarms' fitness carries a compiled penalty

@@ -17,7 +17,8 @@ from numba import njit
 from app.dh_kernels import JIT, LOWER, UPPER, finish
 from app.ik import dpso_kernels as dk
 from app.ik.clock import monotonic
-from app.ik.lm import INSIDE, TOL_O, TOL_P, local_least_squares
+from app.ik.lm import INSIDE, NEAR_FACTOR, NEAR_SLACK, TOL_O, TOL_P, _change, local_least_squares
+from app.ik.nearest import toward_seed
 from app.ik.swarm_kernels import penalty, scratch
 
 # info: dpso_kernels' round info, then what the solve adds.
@@ -45,16 +46,27 @@ def _clear(q, model, cell):
 
 
 @njit(**JIT)
-def _local(q, model, goal, orient, tol, local_params, cell, info):
-    """The warm start's local solve from q (the seed), in place: True when its answer is
-    within tolerance and clear of the cell; else it is the best so far in `info`."""
+def _local(q, seed, model, goal, orient, tol, local_params, cell, info):
+    """The warm start's local solve from the seed into q: True when its answer is within
+    tolerance and clear of the cell; else it is the best so far in `info`. An answer farther
+    than NEAR_SLACK from the seed is then walked back toward it (`nearest.toward_seed`), and
+    the nearer one kept when it is clear and NEAR_FACTOR times nearer: the common answer, a
+    few hundredths of a radian away, stays the exact one."""
+    q[:] = seed
     it, evaluations, pos, ori = local_least_squares(q, model, goal, orient, tol, local_params)
     info[LOCAL_IT], info[dk.EVALUATIONS] = it, evaluations
-    if pos <= tol[TOL_P] and ori <= tol[TOL_O] and _clear(q, model, cell):
-        info[LOCAL] = 1.0
-        return True
-    info[dk.NOT_REACHED], info[dk.ERROR] = 1.0, pos + ori if orient else pos
-    return False
+    if not (pos <= tol[TOL_P] and ori <= tol[TOL_O] and _clear(q, model, cell)):
+        info[dk.NOT_REACHED], info[dk.ERROR] = 1.0, pos + ori if orient else pos
+        return False
+    info[LOCAL] = 1.0
+    change = _change(q, seed)
+    if change > local_params[NEAR_SLACK]:
+        near = q.copy()
+        info[dk.EVALUATIONS] += toward_seed(near, seed, model, goal, orient, tol,
+                                            local_params[INSIDE])
+        if local_params[NEAR_FACTOR] * _change(near, seed) <= change and _clear(near, model, cell):
+            q[:] = near
+    return True
 
 
 @njit(**JIT)
@@ -90,11 +102,10 @@ def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacl
     spreads = settings[SCHEDULE_AT + 2 * rounds:SCHEDULE_AT + 2 * rounds + int(settings[SPREADS])]
     q[:] = np.nan
     info[dk.NOT_REACHED], info[dk.ERROR] = 1.0, np.inf
-    if warm:
-        q[:] = seed
-        if _local(q, model, goal, orient, tol, settings[LOCAL_AT:SCHEDULE_AT], cell, info):
-            _settle(q, seed, model, goal, orient, info)
-            return
+    if warm and _local(q, seed, model, goal, orient, tol, settings[LOCAL_AT:SCHEDULE_AT], cell,
+                       info):
+        _settle(q, seed, model, goal, orient, info)
+        return
     centers = seed.reshape(1, -1) if warm else np.zeros((1, 1))
     extra = 0 if warm else int(settings[EXTRA_ROUNDS])
     first_reached, index = -1, 0
