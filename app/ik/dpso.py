@@ -45,12 +45,12 @@ full figures on 1000 targets in the same report):
    in 4 steps, each tracked by the same local solve) was tried and dropped: on 3200 warm
    starts 5 mm to 0.5 m away it reached 1 target the direct local solve missed and never a
    nearer answer; the failures are local minima (the solve stalls after ~30 steps).
-   A local answer more than `near_slack` from the seed is then walked back toward it inside
-   the tolerance (app/ik/nearest.py) and the walked one kept when `near_factor` times nearer:
-   on 80 seeds next to the singular surface at 1 mm / 2 mrad the median largest joint change
-   fell from 0.159 to 0.107 rad, and the answers more than twice as far as the nearest one
-   inside the tolerance (scipy SLSQP) from 37 to 22. The common answer, a few hundredths of a
-   radian from the seed, is not walked: it stays the exact one.
+   From a seed next to a singularity (`near_singular`) a local answer more than `near_slack`
+   away is then walked back toward it inside the tolerance (app/ik/nearest.py) and the walked
+   one kept when `near_factor` times nearer: on 80 seeds next to the singular surface at 1 mm
+   / 2 mrad the median largest joint change fell from 0.159 to 0.107 rad, and the answers
+   more than twice as far as the nearest one inside the tolerance (scipy SLSQP) from 37 to
+   22. Elsewhere the answer stays the local solve's exact one.
 6. Once an answer is within tolerance but not within the margin (a joint pinned at a limit a few
    mm off, Table 3's pose 1), up to `extra_rounds` more rounds look for an exact one.
 7. In a cell (SolveOptions.clearance, a Keepout): both swarms' fitness carries a compiled penalty
@@ -102,6 +102,9 @@ class DpsoSettings:
     near_factor: float = 1.2
     near_slack: float = 0.05
     near_inside: float = 0.9
+    # A far local answer from a seed whose Jacobian's smallest singular value is below this is
+    # walked back toward the seed (app/ik/nearest.py); random joints: 10 % are below 0.02.
+    near_singular: float = 0.02
     warm_spreads: tuple[float, ...] = (0.02, 0.1, 0.3)  # fraction of each joint range per round
     pso2_spread: float = 0.05
 
@@ -129,7 +132,7 @@ class DpsoSettings:
         rounds = max(len(self.pso1_schedule), len(self.pso2_schedule))
         schedule = [steps for i in range(rounds) for steps in (
             _scheduled(self.pso1_schedule, i), _scheduled(self.pso2_schedule, i))]
-        head = np.array([self.extra_rounds, rounds, len(self.warm_spreads)], dtype=float)
+        head = np.array([self.extra_rounds, rounds, len(self.warm_spreads), self.near_singular])
         return np.concatenate([head, COEFFICIENTS["pso1"], COEFFICIENTS["pso2"], self.params,
                                self.local_params, np.array(schedule, dtype=float),
                                np.array(self.warm_spreads, dtype=float)])

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from app.dh_kernels import JIT, LOWER, UPPER, finish
+from app.dh_kernels import JIT, LOWER, UPPER, finish, singularity
 from app.ik import dpso_kernels as dk
 from app.ik.clock import monotonic
 from app.ik.lm import INSIDE, NEAR_FACTOR, NEAR_SLACK, TOL_O, TOL_P, _change, local_least_squares
@@ -28,8 +28,8 @@ LOCAL_IT, ROUNDS, LOCAL, POSITION_ERROR, ORIENTATION_ERROR, SECONDS = range(dk.I
 INFO_SIZE = dk.INFO_SIZE + 6
 # settings: one array (each argument costs the dispatcher time, with the GIL held): these
 # scalars, then the sections at these offsets (DpsoSettings.packed builds it).
-EXTRA_ROUNDS, SCHEDULE_ROUNDS, SPREADS = range(3)
-PSO1_AT = 3  # PSO-1's coefficients (dpso_kernels' W..SIGMA)
+EXTRA_ROUNDS, SCHEDULE_ROUNDS, SPREADS, NEAR_SINGULAR = range(4)
+PSO1_AT = 4  # PSO-1's coefficients (dpso_kernels' W..SIGMA)
 PSO2_AT = PSO1_AT + dk.SIGMA + 1
 PARAMS_AT = PSO2_AT + dk.SIGMA + 1  # the round's params
 LOCAL_AT = PARAMS_AT + dk.GIVE_UP_ABOVE + 1  # the local solve's (lm.local_least_squares')
@@ -46,12 +46,13 @@ def _clear(q, model, cell):
 
 
 @njit(**JIT)
-def _local(q, seed, model, goal, orient, tol, local_params, cell, info):
+def _local(q, seed, model, goal, orient, tol, local_params, near_singular, cell, info):
     """The warm start's local solve from the seed into q: True when its answer is within
-    tolerance and clear of the cell; else it is the best so far in `info`. An answer farther
-    than NEAR_SLACK from the seed is then walked back toward it (`nearest.toward_seed`), and
-    the nearer one kept when it is clear and NEAR_FACTOR times nearer: the common answer, a
-    few hundredths of a radian away, stays the exact one."""
+    tolerance and clear of the cell; else it is the best so far in `info`. From a seed whose
+    Jacobian's smallest singular value is below near_singular, an answer farther than
+    NEAR_SLACK from it is then walked back toward it (`nearest.toward_seed`), and the walked
+    one kept when it is clear and NEAR_FACTOR times nearer. Elsewhere the local solve's path
+    is already about the shortest, and its exact answer is kept."""
     q[:] = seed
     it, evaluations, pos, ori = local_least_squares(q, model, goal, orient, tol, local_params)
     info[LOCAL_IT], info[dk.EVALUATIONS] = it, evaluations
@@ -60,7 +61,7 @@ def _local(q, seed, model, goal, orient, tol, local_params, cell, info):
         return False
     info[LOCAL] = 1.0
     change = _change(q, seed)
-    if change > local_params[NEAR_SLACK]:
+    if change > local_params[NEAR_SLACK] and singularity(seed, model)[1] < near_singular:
         near = q.copy()
         info[dk.EVALUATIONS] += toward_seed(near, seed, model, goal, orient, tol,
                                             local_params[INSIDE])
@@ -102,8 +103,8 @@ def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacl
     spreads = settings[SCHEDULE_AT + 2 * rounds:SCHEDULE_AT + 2 * rounds + int(settings[SPREADS])]
     q[:] = np.nan
     info[dk.NOT_REACHED], info[dk.ERROR] = 1.0, np.inf
-    if warm and _local(q, seed, model, goal, orient, tol, settings[LOCAL_AT:SCHEDULE_AT], cell,
-                       info):
+    if warm and _local(q, seed, model, goal, orient, tol, settings[LOCAL_AT:SCHEDULE_AT],
+                       settings[NEAR_SINGULAR], cell, info):
         _settle(q, seed, model, goal, orient, info)
         return
     centers = seed.reshape(1, -1) if warm else np.zeros((1, 1))
