@@ -166,15 +166,16 @@ def _particles(dof: int) -> int:
 def solve_dpso(problem: Problem, rng: np.ndarray, deadline: float,
                settings: DpsoSettings = DEFAULT_SETTINGS) -> Attempt:
     """The whole solve in one compiled call (app/ik/dpso_solve_kernel.py), its answer settled."""
-    robot = problem.robot
-    out = np.zeros(robot.dof + sk.INFO_SIZE)
+    robot, dof = problem.robot, problem.robot.dof
+    out = np.zeros(dof + sk.INFO_SIZE)
+    q, info = out[:dof], out[dof:]
     cancel = problem.options.cancel
+    caps, obstacles, limits = problem.cell
     sk.dpso_solve(robot.model, problem.goal, problem.orient, problem.tolerances(POLISH_MARGIN), rng,
-                  NO_SEED if problem.seed is None else problem.seed, _particles(robot.dof),
-                  settings.packed, *problem.cell, deadline,
-                  NOT_CANCELLED if cancel is None else cancel.flag, out[:robot.dof],
-                  out[robot.dof:])
-    return _attempt(out[:robot.dof], out[robot.dof:].tolist())
+                  NO_SEED if problem.seed is None else problem.seed, _particles(dof),
+                  settings.packed, caps, obstacles, limits, deadline,
+                  NOT_CANCELLED if cancel is None else cancel.flag, q, info)
+    return _attempt(q, info.tolist())
 
 
 def solve_dpso_many(problems: list[Problem], settings: DpsoSettings = DEFAULT_SETTINGS
