@@ -103,30 +103,34 @@ def _kernel_costs(robot: Robot, target: Target) -> tuple[float, float]:
 
 
 def batch_throughput(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
-    """ik.solve_many over every core against a plain loop of ik.solve (medians of 3 runs), with
-    the CPU time the process got per wall second: on a shared machine it says how many cores
-    were really free for the threads."""
+    """ik.solve_many on one thread and on every core, and a plain loop of ik.solve (medians of
+    3 runs, alternated), with the CPU time the process got per wall second (os.times): on a
+    shared machine it says how many cores were really free for the threads."""
     opts = [options(TIGHT, i) for i in range(len(targets))]
-    loop, many, cpu = [], [], []
+    cores = os.cpu_count() or 1
+    runs: dict[str, list[tuple[float, float]]] = {"loop": [], "one": [], "all": []}
     for _ in range(3):
-        t0 = time.perf_counter()
-        for target, o in zip(targets, opts, strict=True):
-            ik.solve(robot, target, "dpso", o)
-        loop.append(time.perf_counter() - t0)
-        c0, t0 = time.process_time(), time.perf_counter()
-        ik.solve_many(robot, targets, "dpso", opts)
-        many.append(time.perf_counter() - t0)
-        cpu.append((time.process_time() - c0) / many[-1])
-    n, cores = len(targets), os.cpu_count() or 1
-    f = {"loop_targets_per_s": n / float(np.median(loop)),
-         "solve_many_targets_per_s": n / float(np.median(many)), "threads": cores,
-         "solve_many_cpu_per_wall": float(np.median(cpu))}
-    f["speedup"] = f["solve_many_targets_per_s"] / f["loop_targets_per_s"]
-    text = (f"{n} targets at 1e-6: plain loop {f['loop_targets_per_s']:.0f} targets/s, "
-            f"`ik.solve_many` on {cores} threads {f['solve_many_targets_per_s']:.0f} targets/s "
-            f"({f['speedup']:.2f}x), using {f['solve_many_cpu_per_wall']:.2f} cores' worth of CPU "
-            f"per wall second ({cores} would mean every core was free for it; the machine is "
-            "shared)")
+        for name, solve in (("loop", lambda: [ik.solve(robot, t, "dpso", o)
+                                              for t, o in zip(targets, opts, strict=True)]),
+                            ("one", lambda: ik.solve_many(robot, targets, "dpso", opts, workers=1)),
+                            ("all", lambda: ik.solve_many(robot, targets, "dpso", opts,
+                                                          workers=cores))):
+            c0, t0 = os.times(), time.perf_counter()
+            solve()
+            wall, c1 = time.perf_counter() - t0, os.times()
+            runs[name].append((wall, (c1.user - c0.user + c1.system - c0.system) / wall))
+    n = len(targets)
+    f = {f"{name}_targets_per_s": n / float(np.median([w for w, _ in v])) for name, v in runs.items()}
+    f.update({f"{name}_cpu_per_wall": float(np.median([c for _, c in v]))
+              for name, v in runs.items()})
+    f["threads"] = cores
+    f["speedup_over_one_thread"] = f["all_targets_per_s"] / f["one_targets_per_s"]
+    text = (f"{n} targets at 1e-6: plain loop of `ik.solve` {f['loop_targets_per_s']:.0f} "
+            f"targets/s, `ik.solve_many` on one thread {f['one_targets_per_s']:.0f}, on {cores} "
+            f"threads {f['all_targets_per_s']:.0f} ({f['speedup_over_one_thread']:.2f}x one "
+            f"thread), using {f['all_cpu_per_wall']:.2f} cores' worth of CPU per wall second "
+            f"against {f['one_cpu_per_wall']:.2f} on one thread ({cores} would mean every core was "
+            "free for it; the machine is shared)")
     return text, f
 
 
