@@ -15,7 +15,6 @@ import numpy as np
 
 from app import dh_kernels
 from app.cell import Cell, CellClearance, Sphere
-from app.ik import priority
 from app.ik.base import (
     Attempt,
     Cancel,
@@ -251,6 +250,5 @@ def warm_up() -> None:
     for opts in (options, in_cell):
         solve_dpso_many([Problem(arm, Target.of_pose(T), opts),
                          Problem(arm, Target(T[:3, 3].copy()), opts, q.copy())])
-    priority.warm_up(Problem(arm, Target.of_pose(T), options))
     arm.singularity(q)
     arm.jacobian(q)

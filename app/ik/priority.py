@@ -26,33 +26,32 @@ is the one with the position within tolerance and the smallest geodesic orientat
 - In a cell (SolveOptions.clearance): the swarms and the pose round carry its penalty as dpso's
   do, and an answer inside its stop distance has missed the position (`offer`'s `blocked`): a
   local one sends the search wider.
+- The whole solve is one compiled call that releases the GIL (app/ik/priority_solve_kernel.py),
+  as dpso's is: the same answers as the rounds stepped from Python (219 of 220 cold, out of
+  reach and warm targets bit for bit, the other cut by its time budget).
 """
 
 from __future__ import annotations
 
-import itertools
 import math
-import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
-from app import dh_kernels
-from app.ik import dpso_kernels as dk
 from app.ik import lm
 from app.ik import priority_kernels as pk
+from app.ik import priority_solve_kernel as sk
 from app.ik.base import Attempt, Problem
 from app.ik.dpso import (
     COEFFICIENTS,
-    NO_CENTERS,
+    NOT_CANCELLED,
     POLISH_MARGIN,
     _particles,
     _scheduled,
 )
 from app.ik.dpso import DEFAULT_SETTINGS as DPSO_SETTINGS
 from app.ik.dpso_paper import VMAX_FRACTION
-from app.pose import Target
 
 NO_SEED = np.empty(0)
 
@@ -116,6 +115,26 @@ class PrioritySettings:
         """constrained_solve' settings for the warm start's local solve."""
         return self._settings(self.local_iterations, self.local_max_step, self.near_factor)
 
+    @cached_property
+    def packed(self) -> np.ndarray:
+        """Everything the solve kernel reads, as its one settings array
+        (priority_solve_kernel's layout, built once)."""
+        pose = DPSO_SETTINGS
+        pose_rounds = max(len(pose.pso1_schedule), len(pose.pso2_schedule))
+        rounds = max(len(self.pso1_schedule), len(self.pso2_schedule))
+        head = [self.local_pose_iterations, self.pose_first, self.extra_rounds, self.near_miss,
+                self.near_miss_rounds, self.max_rounds, self.min_rounds, self.agreement,
+                pose_rounds, rounds, len(self.warm_spreads)]
+        schedules = [steps for schedule, n in (((pose.pso1_schedule, pose.pso2_schedule),
+                                                pose_rounds),
+                                               ((self.pso1_schedule, self.pso2_schedule), rounds))
+                     for i in range(n) for steps in (_scheduled(schedule[0], i),
+                                                     _scheduled(schedule[1], i))]
+        return np.concatenate([np.array(head, dtype=float), COEFFICIENTS["pso1"],
+                               COEFFICIENTS["pso2"], self.params, self.search, self.local,
+                               self.local_pose, pose.params, np.array(schedules, dtype=float),
+                               np.array(self.warm_spreads, dtype=float)])
+
     def _settings(self, iterations: int, max_step: float, near_factor: float) -> np.ndarray:
         return _array({pk.MAX_ITERATIONS: iterations, pk.MAX_STEP: max_step, pk.BAND: self.band,
                        pk.DAMPING: self.damping, pk.STALL: self.stall,
@@ -137,150 +156,22 @@ def _array(values: dict[int, float]) -> np.ndarray:
 DEFAULT_SETTINGS = PrioritySettings()
 
 
-class _Work:
-    """The pose round's best answer so far (dpso_kernels' info layout) and the work spent."""
-
-    def __init__(self, dof: int) -> None:
-        self.joints = np.empty(dof)
-        self.info = np.zeros(dk.INFO_SIZE)
-        self.info[dk.NOT_REACHED], self.info[dk.ERROR] = 1.0, np.inf
-        self.local = 0
-
-    def attempt(self, rounds: int) -> Attempt:
-        """The search's answer (branch "global") after `rounds` rounds."""
-        info = self.info
-        iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
-                      "polish": int(info[dk.POLISH_IT]), "local": self.local, "rounds": rounds}
-        return Attempt(self.joints, iterations, int(info[dk.EVALUATIONS]))
-
-
-class _Best:
-    """The best answer so far in priority_round's info layout, and the work spent."""
-
-    def __init__(self, dof: int) -> None:
-        self.joints = np.empty(dof)
-        self.info = np.zeros(pk.INFO_SIZE)
-        self.info[pk.MISSED] = 1.0
-        self.info[pk.ERROR] = self.info[pk.CHANGE] = np.inf
-        self.local = 0
-
-    @property
-    def position_reached(self) -> bool:
-        return not self.info[pk.MISSED]
-
-    def attempt(self, rounds: int) -> Attempt:
-        info = self.info
-        iterations = {"pso1": int(info[pk.PSO1_IT]), "pso2": int(info[pk.PSO2_IT]),
-                      "polish": int(info[pk.STEPS]), "local": self.local, "rounds": rounds}
-        return Attempt(self.joints, iterations, int(info[pk.EVALUATIONS]))
-
-
 def solve_position_priority(problem: Problem, rng: np.ndarray, deadline: float,
                             settings: PrioritySettings = DEFAULT_SETTINGS) -> Attempt:
     """Position priority for a target with an orientation (a position-only target is the
-    position solve itself: `ik.solve` sends it to the method)."""
-    robot, seed = problem.robot, problem.seed
-    model, goal, tol = robot.model, problem.goal, problem.tolerances(POLISH_MARGIN)
-    best = _Best(robot.dof)
-    if seed is not None:
-        q = seed.copy()
-        evaluations = it = 0
-        if settings.local_pose_iterations > 0:
-            # The pose's own local solve first, briefly: where the pose is reached next to the
-            # seed (most warm starts, in 2-3 steps) the answer is exactly priority "pose"'s.
-            it, evaluations, pos, ori = lm.local_least_squares(q, model, goal, True, tol,
-                                                               settings.local_pose)
-            if problem.within(pos, ori) and problem.clear(q):
-                return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
-                               evaluations, branch="local")
-            q[:] = seed
-        it_c, ev_c, pos, ori = pk.constrained_solve(q, model, goal, tol, settings.local,
-                                                            math.inf)
-        it, evaluations = it + it_c, evaluations + ev_c
-        clear = problem.clear(q)
-        if pos <= problem.options.tolerance_position and clear:
-            return Attempt(q, {"pso1": 0, "pso2": 0, "polish": 0, "local": it, "rounds": 0},
-                           evaluations, branch="local")
-        best.local = it
-        best.info[pk.EVALUATIONS] = evaluations
-        pk.offer(q, pos, ori, tol, seed, settings.agree, best.joints, best.info, not clear)
-    centers = NO_CENTERS if seed is None else seed.reshape(1, -1)
-    spreads = settings.warm_spreads if seed is not None else ()
-    args = (model, goal, tol, rng, centers, _particles(robot.dof))
-    pose_work, reached_at = None, None
-    for index in itertools.count():
-        if seed is None and settings.pose_first:
-            pose, pose_work = _pose_round(problem, rng, index, pose_work)
-            if pose is not None:
-                pose.iterations["polish"] += int(best.info[pk.STEPS])
-                pose.evaluations += int(best.info[pk.EVALUATIONS])
-                return pose
-            if not pose_work.info[dk.NOT_REACHED]:  # within tolerance, not exact
-                pos, ori = dh_kernels.errors(pose_work.joints, model, goal, True)
-                pk.offer(pose_work.joints.copy(), pos, ori, tol, NO_SEED, settings.agree,
-                         best.joints, best.info, False)  # reached by the pose round: clear
-        exact = pk.priority_round(*args, spreads[index] if index < len(spreads) else -1.0,
-                                  _scheduled(settings.pso1_schedule, index),
-                                  _scheduled(settings.pso2_schedule, index),
-                                  COEFFICIENTS["pso1"], COEFFICIENTS["pso2"], settings.params,
-                                  settings.search, NO_SEED if seed is None else seed,
-                                  best.joints, best.info, problem.cell)
-        rounds = index + 1
-        if exact or problem.out_of_time(deadline):
-            break
-        if not best.position_reached:
-            continue
-        if seed is not None:
-            break
-        ori = best.info[pk.ERROR]
-        if ori <= problem.options.tolerance_orientation:
-            # Within tolerance but not exact (a joint at a limit, or the pose just inside the
-            # reachable set's edge): a few more rounds look for an exact answer, as dpso's do.
-            if reached_at is None:
-                reached_at = rounds
-            if rounds - reached_at >= settings.extra_rounds:
-                break
-        elif ori <= settings.near_miss * problem.options.tolerance_orientation:
-            # A near miss: a full-pose answer may still exist on another branch.
-            if rounds >= settings.near_miss_rounds:
-                break
-        elif rounds >= settings.max_rounds or (
-                rounds >= settings.min_rounds and best.info[pk.AGREED] >= settings.agreement):
-            break
-    return best.attempt(rounds)
-
-
-def _pose_round(problem: Problem, rng: np.ndarray, index: int, work: _Work | None
-                ) -> tuple[Attempt | None, _Work]:
-    """Round `index` of the pose solve (dpso's, its swarm schedule): most reachable poses are
-    answered here exactly as priority "pose" answers them; None when it found no exact answer.
-    `work` (dpso's best answer so far) carries its best joints and info from round to round."""
-    robot = problem.robot
-    work = _Work(robot.dof) if work is None else work
-    settings = DPSO_SETTINGS
-    exact = dk.dpso_round(robot.model, problem.goal, True, problem.tolerances(POLISH_MARGIN),
-                          rng, NO_CENTERS, _particles(robot.dof), -1.0,
-                          _scheduled(settings.pso1_schedule, index),
-                          _scheduled(settings.pso2_schedule, index), COEFFICIENTS["pso1"],
-                          COEFFICIENTS["pso2"], settings.params, work.joints, work.info,
-                          problem.cell)
-    return (work.attempt(index + 1) if exact else None), work
-
-
-def warm_up(problem: Problem) -> None:
-    """Load every kernel this module calls with the argument types real solves use (numba loads
-    or compiles one version per type on first call): `ik.warm_up` calls it with a small arm.
-    Each path runs once: the priority rounds cold (without the pose round, which may answer
-    first), the local solve, the offer of a pose round's answer, and the widened search."""
-    robot = problem.robot
-    q = np.array(robot.home, dtype=float)
-    cold = replace(DEFAULT_SETTINGS, pose_first=False, max_rounds=1)
-    solve_position_priority(problem, problem.options.random_state(), time.perf_counter(), cold)
-    seeded = replace(problem, seed=q.copy())
-    solve_position_priority(seeded, problem.options.random_state(), time.perf_counter(), cold)
-    far = replace(seeded, target=Target(problem.target.position + 1e3, problem.target.rotation))
-    solve_position_priority(far, problem.options.random_state(), time.perf_counter(), cold)
-    info = np.zeros(pk.INFO_SIZE)
-    pos, ori = dh_kernels.errors(q, robot.model, problem.goal, True)
-    pk.offer(q.copy(), pos, ori, problem.tolerances(POLISH_MARGIN), NO_SEED,
-             DEFAULT_SETTINGS.agree, q.copy(), info, False)
+    position solve itself: `ik.solve` sends it to the method), in one compiled call
+    (app/ik/priority_solve_kernel.py)."""
+    robot, dof = problem.robot, problem.robot.dof
+    q, report = np.empty(dof), np.zeros(sk.REPORT_SIZE)
+    cancel = problem.options.cancel
+    caps, obstacles, limits = problem.cell
+    sk.priority_solve(robot.model, problem.goal, problem.tolerances(POLISH_MARGIN), rng,
+                      NO_SEED if problem.seed is None else problem.seed, _particles(dof),
+                      settings.packed, caps, obstacles, limits, deadline,
+                      NOT_CANCELLED if cancel is None else cancel.flag, q, report)
+    r = report.tolist()
+    iterations = {"pso1": int(r[sk.PSO1_IT]), "pso2": int(r[sk.PSO2_IT]),
+                  "polish": int(r[sk.POLISH_IT]), "local": int(r[sk.LOCAL_IT]),
+                  "rounds": int(r[sk.ROUNDS])}
+    return Attempt(q, iterations, int(r[sk.EVALUATIONS]),
+                   branch="local" if r[sk.LOCAL] else "global")
