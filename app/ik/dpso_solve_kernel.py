@@ -71,16 +71,16 @@ def _local(q, seed, model, goal, orient, tol, local_params, near_singular, cell,
 
 
 @njit(**JIT)
-def _settle(q, seed, model, goal, orient, info):
-    """The answer as the caller gets it: q if finite, else the seed, else the middle of every
-    range; clipped and turned nearest the seed (`finish`), its errors in info."""
+def settle(q, seed, model, goal, orient):
+    """The answer as the caller gets it, in place: q if finite, else the seed, else the middle
+    of every range; clipped and turned nearest the seed (`finish`). Returns its errors."""
     finite = True
     for j in range(q.shape[0]):
         finite = finite and np.isfinite(q[j])
     if not finite:
         for j in range(q.shape[0]):
             q[j] = seed[j] if seed.shape[0] > 0 else 0.5 * (model[LOWER, j] + model[UPPER, j])
-    info[POSITION_ERROR], info[ORIENTATION_ERROR] = finish(q, seed, model, goal, orient)
+    return finish(q, seed, model, goal, orient)
 
 
 @njit(**JIT)
@@ -105,7 +105,7 @@ def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacl
     info[dk.NOT_REACHED], info[dk.ERROR] = 1.0, np.inf
     if warm and _local(q, seed, model, goal, orient, tol, settings[LOCAL_AT:SCHEDULE_AT],
                        settings[NEAR_SINGULAR], cell, info):
-        _settle(q, seed, model, goal, orient, info)
+        info[POSITION_ERROR], info[ORIENTATION_ERROR] = settle(q, seed, model, goal, orient)
         return
     centers = seed.reshape(1, -1) if warm else np.zeros((1, 1))
     extra = 0 if warm else int(settings[EXTRA_ROUNDS])
@@ -123,7 +123,7 @@ def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacl
             break
         index += 1
     info[ROUNDS] = index + 1
-    _settle(q, seed, model, goal, orient, info)
+    info[POSITION_ERROR], info[ORIENTATION_ERROR] = settle(q, seed, model, goal, orient)
 
 
 @njit(**JIT)

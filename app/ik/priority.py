@@ -174,4 +174,5 @@ def solve_position_priority(problem: Problem, rng: np.ndarray, deadline: float,
                   "polish": int(r[sk.POLISH_IT]), "local": int(r[sk.LOCAL_IT]),
                   "rounds": int(r[sk.ROUNDS])}
     return Attempt(q, iterations, int(r[sk.EVALUATIONS]),
-                   branch="local" if r[sk.LOCAL] else "global")
+                   branch="local" if r[sk.LOCAL] else "global",
+                   settled=(r[sk.POSITION_ERROR], r[sk.ORIENTATION_ERROR]))

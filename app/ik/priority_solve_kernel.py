@@ -1,7 +1,7 @@
 """The whole position-priority solve as one compiled, nogil call (app/ik/priority.py says what
 it does and why): the warm start's local solves, the pose rounds and the priority rounds with
 their stopping rules, the deadline and the cancel flag. Python builds the arguments once and
-reads the answer; the rounds run exactly as they did from Python, so a fixed random_seed gives
+reads the settled answer; the rounds run exactly as they did from Python, so a fixed random_seed gives
 the same answer.
 """
 
@@ -14,12 +14,13 @@ from app.dh_kernels import JIT, errors
 from app.ik import dpso_kernels as dk
 from app.ik import priority_kernels as pk
 from app.ik.clock import monotonic
-from app.ik.dpso_solve_kernel import _clear
+from app.ik.dpso_solve_kernel import _clear, settle
 from app.ik.lm import INSIDE, TOL_O, TOL_P, local_least_squares
 
 # report: what the solve hands back (the joints are in q).
-PSO1_IT, PSO2_IT, POLISH_IT, LOCAL_IT, ROUNDS, EVALUATIONS, LOCAL = range(7)
-REPORT_SIZE = 7
+PSO1_IT, PSO2_IT, POLISH_IT, LOCAL_IT, ROUNDS, EVALUATIONS, LOCAL, POSITION_ERROR, \
+    ORIENTATION_ERROR = range(9)
+REPORT_SIZE = 9
 # settings: one array (PrioritySettings.packed builds it): these scalars, then the sections.
 LOCAL_POSE_ITERATIONS, POSE_FIRST, EXTRA_ROUNDS, NEAR_MISS, NEAR_MISS_ROUNDS, MAX_ROUNDS, \
     MIN_ROUNDS, AGREEMENT, POSE_ROUNDS, ROUNDS_IN_SCHEDULE, SPREADS = range(11)
@@ -35,17 +36,20 @@ SCHEDULE_AT = POSE_PARAMS_AT + dk.GIVE_UP_ABOVE + 1  # the pose rounds' schedule
 
 
 @njit(**JIT)
-def _report(report, pso1, pso2, polish, local, rounds, evaluations, is_local):
+def _report(report, pso1, pso2, polish, local, rounds, evaluations, is_local, q, seed, model,
+            goal):
+    """The work spent, and q settled (`settle`) with its errors."""
     report[PSO1_IT], report[PSO2_IT], report[POLISH_IT] = pso1, pso2, polish
     report[LOCAL_IT], report[ROUNDS], report[EVALUATIONS] = local, rounds, evaluations
     report[LOCAL] = 1.0 if is_local else 0.0
+    report[POSITION_ERROR], report[ORIENTATION_ERROR] = settle(q, seed, model, goal, True)
 
 
 @njit(**JIT)
 def priority_solve(model, goal, tol, state, seed, n, settings, caps, obstacles, limits, deadline,
                    cancel, q, report):
-    """Position priority for a target with an orientation, into q (NaN when no answer was
-    kept: the dispatcher falls back) and report (REPORT_SIZE). seed: the warm start's joints,
+    """Position priority for a target with an orientation, into q (settled: `settle`) and
+    report (REPORT_SIZE). seed: the warm start's joints,
     or empty; the deadline in CLOCK_MONOTONIC seconds (time.perf_counter's), or cancel[0]."""
     cell = (caps, obstacles, limits)
     warm = seed.shape[0] > 0
@@ -64,7 +68,7 @@ def priority_solve(model, goal, tol, state, seed, n, settings, caps, obstacles, 
             it, evaluations, pos, ori = local_least_squares(
                 q, model, goal, True, tol, settings[LOCAL_POSE_AT:POSE_PARAMS_AT])
             if pos <= tol[TOL_P] and ori <= tol[TOL_O] and _clear(q, model, cell):
-                _report(report, 0, 0, 0, it, 0, evaluations, True)
+                _report(report, 0, 0, 0, it, 0, evaluations, True, q, seed, model, goal)
                 return
             q[:] = seed
         it_c, ev_c, pos, ori = pk.constrained_solve(q, model, goal, tol,
@@ -72,7 +76,7 @@ def priority_solve(model, goal, tol, state, seed, n, settings, caps, obstacles, 
         it, evaluations = it + it_c, evaluations + ev_c
         clear = _clear(q, model, cell)
         if pos <= tol[TOL_P] and clear:
-            _report(report, 0, 0, 0, it, 0, evaluations, True)
+            _report(report, 0, 0, 0, it, 0, evaluations, True, q, seed, model, goal)
             return
         local = it
         info[pk.EVALUATIONS] = evaluations
@@ -94,7 +98,8 @@ def priority_solve(model, goal, tol, state, seed, n, settings, caps, obstacles, 
                 q[:] = pose_q  # most reachable poses: answered as priority "pose" answers them
                 _report(report, pose_info[dk.PSO1_IT], pose_info[dk.PSO2_IT],
                         pose_info[dk.POLISH_IT] + info[pk.STEPS], 0, index + 1,
-                        pose_info[dk.EVALUATIONS] + info[pk.EVALUATIONS], False)
+                        pose_info[dk.EVALUATIONS] + info[pk.EVALUATIONS], False, q, seed, model,
+                        goal)
                 return
             if pose_info[dk.NOT_REACHED] == 0.0:  # within tolerance, not exact
                 pos, ori = errors(pose_q, model, goal, True)
@@ -129,4 +134,4 @@ def priority_solve(model, goal, tol, state, seed, n, settings, caps, obstacles, 
         index += 1
     q[:] = best_q
     _report(report, info[pk.PSO1_IT], info[pk.PSO2_IT], info[pk.STEPS], local, index + 1,
-            info[pk.EVALUATIONS], False)
+            info[pk.EVALUATIONS], False, q, seed, model, goal)
