@@ -278,6 +278,7 @@ def test_a_batch_stops_at_its_time_cap(server, robot, monkeypatch):
         q = np.array(result["joints"])
         assert np.all(np.isfinite(q)) and np.all(q >= robot.lower) and np.all(q <= robot.upper)
     assert idle(server)
+    monkeypatch.undo()  # the next batch under the usual cap (1 s of a loaded machine is little)
     done = post(server, "/solve/batch", {"targets": [GOOD] * 3}).json()
     assert done["complete"] is True and done["detail"] is None and done["reached"] == 3
 
