@@ -493,6 +493,7 @@ def test_dashboard_shows_the_state_stream(server, robot, context_2d, browser):
 
 # ----- the 3D view -----------------------------------------------------------------------------
 @pytest.mark.slow  # software WebGL's camera glide, judged once settled: the slow tier, serially
+@pytest.mark.flaky(reruns=2, reruns_delay=2)  # a starved frame is retried, not a failure
 def test_camera_is_framed_on_the_arm(local_server, context):
     """On the station in this process: the test reads viser's clients and their cameras."""
     server = local_server

@@ -57,7 +57,7 @@ def test_the_wheel_holds_every_module_and_page(wheel):
 
 @pytest.mark.slow
 @pytest.mark.e2e
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(900)
 def test_installed_in_a_fresh_venv_it_serves_from_anywhere(wheel, tmp_path):
     venv = tmp_path / "venv"
     run(sys.executable, "-m", "venv", str(venv))
@@ -71,7 +71,8 @@ def test_installed_in_a_fresh_venv_it_serves_from_anywhere(wheel, tmp_path):
                             cwd=where, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 180  # a fresh venv compiles the numba kernels first
+        # a fresh venv compiles the numba kernels first: 3.5 min on one quiet core here
+        deadline = time.monotonic() + 480
         while True:
             assert proc.poll() is None, proc.stdout.read()
             try:
