@@ -26,12 +26,16 @@ serve: setup
 # beside the other worker's real-time tests starved both (stale links, missed waits).
 test: setup
 	$(VENV)/bin/ruff check .
+	@# numba's kernels compiled once, before the workers (on a fresh checkout 3.5 min of one
+	@# core, which must not count against the first test's timeout on each worker)
+	$(PY) -c "from app.ik import warm_up; warm_up()"
 	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15 -m "not slow and not browser"
 	$(PY) -m pytest -q --durations=5 -m "browser and not slow"
 
 # The slow tier (the `slow` marker): the wheel installed in a fresh venv, the benchmarks run end
 # to end. Minutes each, so not in `make test`; CI runs both.
 test-slow: setup
+	$(PY) -c "from app.ik import warm_up; warm_up()"
 	$(PY) -m pytest -q --durations=10 -m slow
 
 bench: setup
