@@ -94,7 +94,7 @@ def drive(page, server, axes, until, what):
 
     page.evaluate(f"window.__fakePad.set({list(axes)}, [4])")
     try:
-        wait_until(pressed_until, 60, what)
+        wait_until(pressed_until, 150, what)  # 18 s at 60 Hz; a starved browser samples less
     except AssertionError as exc:
         seen = page.evaluate("window.__teleop.state && window.__teleop.state.status")
         raise AssertionError(f"{exc}: the tool moved {offset()}, the server says "
