@@ -318,9 +318,7 @@ class TeleopSession:
         outcome = self._stoppable(outcome, self.goal, self.target, None, None, dt)
         self._memory = StatusMemory()
         if outcome.refused and not self.output.state.resting:  # no clear stop after the step
-            if not self.output.stopping:
-                self._rest_goal()
-            self._stop_step(dt)
+            self._brake_held(dt)
             self._status = outcome.status
             return
         self.goal, self.target = outcome.goal, outcome.target
@@ -361,9 +359,7 @@ class TeleopSession:
             if not (self.output.stopping and self._status.name == "collision"):
                 self._memory = self._memory.after(outcome.status, dt)
                 self._status = self._memory.shown()
-            if not self.output.stopping:
-                self._rest_goal()
-            self._stop_step(dt)
+            self._brake_held(dt)
             return
         if rate and velocity is None:  # a target that stood still: the arm comes to rest at the goal
             self._shaper.reset()
@@ -422,6 +418,13 @@ class TeleopSession:
                 self.arm.follow(command, dt)
         self._check_following()
         return bool(np.any(np.abs(command.velocity) >= SPEED_LIMITED * self.robot.max_velocity))
+
+    def _brake_held(self, dt: float) -> None:
+        """A refused step while the arm moves: the controlled stop begun (its rest the goal)
+        or followed on."""
+        if not self.output.stopping:
+            self._rest_goal()
+        self._stop_step(dt)
 
     def _stop_step(self, dt: float) -> None:
         """One step of the stop under way (never refused: braking is always allowed): an e-stop

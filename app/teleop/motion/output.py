@@ -170,6 +170,8 @@ class OutputStage:
         self._emergency = False
         # where a controlled stop now would end (None: not computed yet for this state)
         self._rest: np.ndarray | None = self._state.position
+        # the controlled stop from a state, as last computed (a step's check computes it too)
+        self._planned: tuple[JointState, Trajectory] | None = None
 
     # ----- what the session reads ------------------------------------------------------------
     @property
@@ -190,13 +192,16 @@ class OutputStage:
         """The joints where a controlled stop started now would bring the arm to rest (computed
         when first asked after a step that did not need the stop)."""
         if self._rest is None:
-            self._rest = _end(self._stop_from(self._state, emergency=False))
+            self._rest = _end(self.stop_trajectory())
         return self._rest.copy()
 
     def stop_trajectory(self) -> Trajectory:
         """The controlled stop a stop begun now would follow (phase-synchronised where Ruckig
-        can, so along the straight joint line; else time-synchronised, a curve)."""
-        return self._stop_from(self._state, emergency=False)
+        can, so along the straight joint line; else time-synchronised, a curve): computed once
+        per commanded state."""
+        if self._planned is None or self._planned[0] is not self._state:
+            self._planned = (self._state, self._stop_from(self._state, emergency=False))
+        return self._planned[1]
 
     def trajectory_to(self, goal: np.ndarray) -> Trajectory | None:
         """The time-optimal trajectory from the commanded state to `goal`, at rest there (None:
@@ -240,7 +245,7 @@ class OutputStage:
             if self._inside(stop, candidate):
                 self._stop = None
                 self._state = candidate
-                self._rest = _end(stop)
+                self._rest, self._planned = _end(stop), (candidate, stop)
                 return candidate
         return self._brake(dt)
 
