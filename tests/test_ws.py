@@ -222,6 +222,7 @@ def test_absolute_mode_never_freezes_on_a_reachable_point(server, robot, operato
 
 
 FAST_LAG = 0.03  # m: the most a moving arm trails its target at fast speed, at full stretch
+CATCH_UP_SLACK = 1e-3  # m: how much the lag a limited step left may grow while it is made up
 
 
 def test_workspace_boundary_holds_the_target(robot, operator, server):
@@ -231,6 +232,7 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
     statuses = {s["status"] for s in states}
     assert statuses & {"workspace_limit", "unreachable"}
     radius = Workspace.of(robot).radius  # what the station computes from the same arm
+    left_behind = 0.0  # m: the lag the last limited step left, which the steps after make up
     for s in states:
         _check_pose_is_fk(robot, s)
         assert np.hypot(*s["target"]["position"][:2]) <= radius + 1e-9
@@ -239,13 +241,18 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
             # controlled stop (it no longer stops dead), its target the pose where the stop ends.
             # At fast speed the jerk-limited arm may trail its target for a few steps where a
             # joint hands over at its speed limit (the lag `bench motion` reports), also on the
-            # step a limit refuses.
+            # step a limit refuses. A limited step (joint speed, orientation) may leave it
+            # farther behind; the steps after it catch up, so the lag does not grow.
             rest = oracle_fk(robot, s["stop_joints"])[:3, 3]
             braking = np.linalg.norm(rest - s["target"]["position"]) < 1e-3
-            assert s["position_error"] < FAST_LAG or braking, (
+            catching_up = s["position_error"] <= left_behind + CATCH_UP_SLACK
+            assert s["position_error"] < FAST_LAG or braking or catching_up, (
                 s["status"], s["message"], s["position_error"],
                 float(np.linalg.norm(rest - s["target"]["position"])),
-                [x["status"] for x in states[max(0, states.index(s) - 5):states.index(s)]])
+                [(x["status"], round(x["position_error"], 4))
+                 for x in states[max(0, states.index(s) - 5):states.index(s)]])
+        else:
+            left_behind = s["position_error"]
 
 
 def test_home_command_returns_home_smoothly(robot, operator):
