@@ -102,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks: paper tables, TRAC-IK protocol, teleop")
     bench.add_argument("suite", nargs="?", default="ik",
                        choices=("ik", "teleop", "load", "faults", "soak", "observers", "motion",
-                                "cell", "scale", "recording"))
+                                "cell", "scale", "recording", "rest"))
     bench.add_argument("--quick", action="store_true", help="small run, under a minute")
     bench.add_argument("--out", default="bench-out", help="directory for the report and plots")
     bench.add_argument("--targets", type=int, help="random targets for the TRAC-IK protocol")
@@ -310,6 +310,10 @@ def main(argv: list[str] | None = None) -> int:
             from app.bench.recording import run_recording_bench
 
             return run_recording_bench(args, load_robot(args.robot))
+        if args.command == "bench" and args.suite == "rest":
+            from app.bench.rest import run_rest_bench
+
+            return run_rest_bench(args, load_robot(args.robot))
         if args.command == "bench" and args.suite == "observers":
             from app.bench.observers import run_observer_bench
 

@@ -21,7 +21,12 @@ class PoseError(DpsoError, ValueError):
 
 
 def finite_vector(value: object, length: int, field: str) -> np.ndarray:
-    """Return `value` as a float vector of `length`, or raise naming `field`."""
+    """Return `value` as a float vector of `length`, or raise naming `field`. (A list of
+    finite floats, what the wire gives, is checked in plain floats: numpy's per-call cost on
+    three numbers is most of a request's validation.)"""
+    if type(value) is list and len(value) == length and \
+            all(type(v) is float and math.isfinite(v) for v in value):
+        return np.array(value)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -51,26 +56,28 @@ def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
     Next to the lock, roll's usual formula divides by cos(pitch); there roll is solved from the
     second row given yaw and pitch instead (a 2x2 system with determinant -sin(pitch)), so the
     angles rebuild R to rounding everywhere."""
-    cp = math.hypot(R[0, 0], R[0, 1])
-    sp = float(R[0, 2])
+    R = np.asarray(R).tolist()
+    cp = math.hypot(R[0][0], R[0][1])
+    sp = float(R[0][2])
     pitch = math.atan2(sp, cp)  # not asin: accurate next to +-pi/2 too
     # At the lock itself only roll +- yaw is defined: the first row is (0, 0, +-1), so yaw is
     # atan2(0, 0) = 0 and the second row's system puts all of it into roll.
-    yaw = math.atan2(-R[0, 1], R[0, 0]) if cp > 0.0 else 0.0
+    yaw = math.atan2(-R[0][1], R[0][0]) if cp > 0.0 else 0.0
     if cp > 0.5:
-        return np.array([math.atan2(-R[1, 2], R[2, 2]), pitch, yaw])
+        return np.array([math.atan2(-R[1][2], R[2][2]), pitch, yaw])
     cy, sy = math.cos(yaw), math.sin(yaw)
-    roll = math.atan2((cy * R[1, 0] - sy * R[1, 1]) / math.sin(pitch),
-                      sy * R[1, 0] + cy * R[1, 1])
+    roll = math.atan2((cy * R[1][0] - sy * R[1][1]) / math.sin(pitch),
+                      sy * R[1][0] + cy * R[1][1])
     return np.array([roll, pitch, yaw])
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) to a rotation matrix; the input is normalised first."""
-    norm = float(np.linalg.norm(q))
+    w, x, y, z = (float(v) for v in q)
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
     if norm < 1e-12:
         raise PoseError("quaternion must not be zero")
-    w, x, y, z = np.asarray(q, dtype=float) / norm
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
@@ -79,23 +86,25 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix to a unit quaternion (w, x, y, z) with w >= 0 (Shepperd's method)."""
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    """Rotation matrix to a unit quaternion (w, x, y, z) with w >= 0 (Shepperd's method), in
+    plain floats (every answer and every state carries one)."""
+    R = np.asarray(R).tolist()
+    tr = R[0][0] + R[1][1] + R[2][2]
     if tr > 0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+        q = [0.25 * s, (R[2][1] - R[1][2]) / s, (R[0][2] - R[2][0]) / s, (R[1][0] - R[0][1]) / s]
+    elif R[0][0] > R[1][1] and R[0][0] > R[2][2]:
+        s = 2.0 * math.sqrt(1.0 + R[0][0] - R[1][1] - R[2][2])
+        q = [(R[2][1] - R[1][2]) / s, 0.25 * s, (R[0][1] + R[1][0]) / s, (R[0][2] + R[2][0]) / s]
+    elif R[1][1] > R[2][2]:
+        s = 2.0 * math.sqrt(1.0 + R[1][1] - R[0][0] - R[2][2])
+        q = [(R[0][2] - R[2][0]) / s, (R[0][1] + R[1][0]) / s, 0.25 * s, (R[1][2] + R[2][1]) / s]
     else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    quat = np.array(q)
-    quat /= np.linalg.norm(quat)
-    return -quat if quat[0] < 0 else quat
+        s = 2.0 * math.sqrt(1.0 + R[2][2] - R[0][0] - R[1][1])
+        q = [(R[1][0] - R[0][1]) / s, (R[0][2] + R[2][0]) / s, (R[1][2] + R[2][1]) / s, 0.25 * s]
+    norm = math.sqrt(sum(v * v for v in q))
+    sign = -1.0 if q[0] < 0 else 1.0
+    return np.array([sign * v / norm for v in q])
 
 
 def z_onto(direction: np.ndarray) -> np.ndarray:

@@ -55,3 +55,16 @@ def test_scale_bench_routes_through_nginx_and_survives_a_killed_replica(tmp_path
         assert f[run]["codes"].get("200", 0) > 0 and set(f[run]["codes"]) <= {"200", "503"}
     assert f["failover"]["replica_killed"]
     assert f["through_nginx_role"] == "station"
+
+
+def test_rest_bench_splits_a_solve_and_loads_a_replica(tmp_path):
+    out = _bench("rest", tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    f = json.loads((tmp_path / "rest.json").read_text())
+    assert all(us > 0 for us in f["split"].values())
+    seq = f["sequential"]  # the two counted passes over the 100 quick targets, all answered
+    assert seq["requests"] == 200 and seq["round_trip_median_ms"] > seq["solve_median_ms"] > 0
+    many = f["clients"]
+    assert many["codes"].get("200", 0) > 0 and set(many["codes"]) <= {"200", "503"}
+    assert many["server_cpu_s"] > 0
+    assert "requests/s per server core" in (tmp_path / "rest.md").read_text()
