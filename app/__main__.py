@@ -113,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="scale: api-only replicas behind nginx (default 2)")
     bench.add_argument("--paths", type=int,
                        help="cell: random stick paths per mode (default 10000, --quick 16)")
+    bench.add_argument("--replay", metavar="SEED:PATHS:MODE:INDEX",
+                       help="cell: run one stick path again, step by step (a violation's key)")
     bench.add_argument("--jobs", type=int, default=1,
                        help="cell: processes sharing the stick paths (default 1)")
     bench.add_argument("--runs", type=int, default=5,

@@ -21,3 +21,35 @@ def test_the_cell_bench_reports_cost_and_agreement_with_coal(tmp_path, capsys):
                                          "closest (named pair, points)",
                                          "sweep (50 ms step at top speed)"}
     assert "Against coal on 300" in capsys.readouterr().out
+
+
+def test_a_replay_runs_the_benchs_own_path_again(tmp_path, capsys):
+    """Two paths per mode through the bench's loop, then each again by its replay key: the
+    closest pair the bench measured on each mode is the least of the replays' (so the replay
+    draws the same paths from the seed and steps them on the same clock)."""
+    from app.bench.cell_teleop import _teleop_part
+    from app.cell import CellClearance, load_cell
+    from app.robot import paper_robot
+
+    robot = paper_robot()
+    clearance = CellClearance(robot, load_cell("vessel"))
+    part = _teleop_part(robot, clearance, 2, 7)
+    for mode in ("rate", "absolute"):
+        least = []
+        for index in range(2):
+            out = tmp_path / f"{mode}{index}"
+            assert main(["bench", "cell", "--replay", f"7:2:{mode}:{index}", "--out",
+                         str(out)]) == 0
+            trace = json.loads((out / "cell-replay.json").read_text())
+            assert len(trace) == 30
+            least.append(min(s["distance"] for s in trace))
+        assert min(least) == part[mode]["least"]
+    capsys.readouterr()
+
+
+def test_a_bad_replay_key_is_refused_naming_the_form(tmp_path, capsys):
+    for key, says in (("7:2:rate", "SEED:PATHS:MODE:INDEX"), ("7:x:rate:0", "SEED:PATHS:MODE:INDEX"),
+                      ("7:2:sideways:0", "the mode is one of"), ("7:2:rate:2", "[0, 2)")):
+        assert main(["bench", "cell", "--replay", key, "--out", str(tmp_path)]) == 2
+        err = capsys.readouterr().err
+        assert says in err and key in err, err

@@ -166,12 +166,19 @@ def _agreement(clearance: CellClearance, Q: np.ndarray) -> dict:
 
 
 def run_cell_bench(args: argparse.Namespace, robot: Robot) -> int:
-    from app.bench.cell_teleop import teleop_figures, teleop_report  # it imports this module
+    from app.bench.cell_teleop import replay, teleop_figures, teleop_report  # it imports this
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cell = load_cell("vessel")
     clearance = CellClearance(robot, cell)
+    if args.replay:
+        trace = replay(robot, clearance, args.replay)
+        for s in trace:
+            print(f"{s['step']:3d} {s['status']:22s} {s['distance']:8.4f} m  "
+                  f"{' - '.join(s['pair'])}")
+        (out / "cell-replay.json").write_text(json.dumps(trace, indent=2))
+        return 0
     rng = np.random.default_rng(2026)
     n = 5_000 if args.quick else 50_000
     Q = robot.random_joints(rng, n)

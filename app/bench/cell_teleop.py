@@ -18,16 +18,19 @@ from __future__ import annotations
 
 import multiprocessing
 import time
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
 from app.bench.cell import reference_pairs
 from app.bench.common import table
 from app.cell import Cell, CellClearance
+from app.errors import DpsoError
 from app.pose import Target, geodesic_angle
 from app.robot import Robot
-from app.teleop.mapping import SPEEDS, Command
+from app.teleop.mapping import SPEEDS, Command, Sample
 from app.teleop.motion.forecast import Forecast
 from app.teleop.motion.hysteresis import StatusMemory
 from app.teleop.motion.limits import ClearanceLimit, StepContext
@@ -41,13 +44,14 @@ from app.teleop.safety import EstopLatch
 from app.teleop.session import TeleopSession
 from app.teleop.warm_up import random_samples, released
 
+MODES = ("rate", "absolute")
 STEP_SECONDS = 0.05
 PATH_STEPS = 30  # 1.5 s of stick per path
 # m: a path starts where the closest pair is this far apart, near enough to meet obstacles
 START_CLEARANCE = (0.03, 0.3)
 KEPT = 0.95  # of the motion without the cell, for a step away from or along an obstacle
 VIOLATION = 1e-3  # m under stop_distance that counts as a violation
-KEPT_VIOLATIONS = 20  # per mode and process: where they happened (seed, path, step), to replay
+KEPT_VIOLATIONS = 20  # per mode and process: where they happened (`replay`'s key, the step)
 # s of IK per step, for the session and its twin without the cell alike: on a shared machine the
 # station's 4 ms is often cut short by other processes, and the comparison must not be the load's
 SOLVE_BUDGET = 0.02
@@ -136,68 +140,126 @@ def _teleop_part_of(args: tuple[Robot, Cell, int, int]) -> dict:
     return _teleop_part(robot, CellClearance(robot, cell), paths, seed)
 
 
+@dataclass(frozen=True)
+class StickPath:
+    """One random stick path: where it starts, at what speed, and its samples."""
+
+    mode: str
+    index: int
+    start: np.ndarray
+    speed: str
+    samples: list[Sample]
+
+    def replay_key(self, seed: int, paths: int) -> str:
+        """What `bench cell --replay` takes to run this path again."""
+        return f"{seed}:{paths}:{self.mode}:{self.index}"
+
+
+def _paths(robot: Robot, clearance: CellClearance, config: TeleopConfig,
+           rng: np.random.Generator, paths: int) -> Iterator[StickPath]:
+    """`paths` random stick paths per mode, rate then absolute, all drawn from `rng` in this
+    order (so one path is drawn again from the same seed and count)."""
+    for mode in MODES:
+        for index, q in enumerate(_starts(robot, clearance, rng, paths)):
+            speed = SPEEDS[int(rng.integers(len(SPEEDS)))]
+            yield StickPath(mode, index, q, speed, random_samples(config, rng, PATH_STEPS))
+
+
+def _session(robot: Robot, config: TeleopConfig, clearance: CellClearance, path: StickPath
+             ) -> TeleopSession:
+    """A session in the cell at the path's start, mode and speed, the bench in control."""
+    session = TeleopSession(robot, config, SavedState(None, tuple(path.start), path.mode,
+                                                      path.speed),
+                            estop=EstopLatch(), clearance=clearance)
+    session.claim("bench", 0.0)
+    session.samples("bench", [released(0)], 0.0)
+    return session
+
+
 def _teleop_part(robot: Robot, clearance: CellClearance, paths: int, seed: int) -> dict:
     """The raw counts and samples of `paths` random stick paths per mode."""
     config = TeleopConfig(solve_budget=SOLVE_BUDGET)
-    rng = np.random.default_rng(seed)
     stop, slow = config.stop_distance, config.slow_distance
     out: dict = {"stop_distance": stop, "slow_distance": slow, "closest_us": [], "limit_us": []}
+    for mode in MODES:
+        out[mode] = {"steps": 0, "violations": 0, "where": [], "least": np.inf, "collision": 0,
+                     "near": 0, "ratios": []}
     stage = Forecast(robot)
-    for mode in ("rate", "absolute"):
-        violations, steps, near, collision = 0, 0, 0, 0
-        ratios: list[float] = []
-        least = np.inf
-        where: list[dict] = []  # the first violations, enough to replay their paths
-        for index, q in enumerate(_starts(robot, clearance, rng, paths)):
-            speed = SPEEDS[int(rng.integers(len(SPEEDS)))]
-            session = TeleopSession(robot, config, SavedState(None, tuple(q), mode, speed),
-                                    estop=EstopLatch(), clearance=clearance)
-            limit = next(x for x in session._rate.pose_limits if isinstance(x, ClearanceLimit))
-            limit.apply = timed_limit = Timed(limit.apply)  # type: ignore[method-assign]
-            session._shaper.step = shaped = Shaped(session._shaper.step)  # type: ignore[method-assign]
-            free = RatePolicy(session.workspace, *(
-                tuple(x for x in limits if not isinstance(x, ClearanceLimit))
-                for limits in (session._rate.pose_limits, session._rate.position_limits)))
-            session.claim("bench", 0.0)
-            session.samples("bench", [released(0)], 0.0)
-            now = 0.0
-            for steps_in_path, sample in enumerate(random_samples(config, rng, PATH_STEPS)):
-                shaped.last = None
-                joints, target, goal = session.joints, session.target, session.goal.copy()
-                memory, commanded = session._memory, session.output.state
-                d0 = {(p.link, p.other): p.distance for p in clearance.within(joints, slow)}
-                now += STEP_SECONDS
-                session.samples("bench", [sample], now)
-                state = session.state()
-                start = time.perf_counter_ns()
-                clearance.closest(state.joints)  # what the state paid for its clearance
-                out["closest_us"].append((time.perf_counter_ns() - start) / 1e3)
-                steps += 1
-                distance = reference_pairs(clearance, state.joints, CHECKED_WITHIN)[0][0]
-                least = min(least, distance)
-                if distance < stop - VIOLATION:
-                    violations += 1
-                    if len(where) < KEPT_VIOLATIONS:
-                        where.append({"seed": seed, "path": index, "step": steps_in_path,
-                                      "speed": speed, "distance": float(distance),
-                                      "status": state.status, "joints": state.joints.tolist()})
-                collision += state.status == "collision"
-                if mode != "rate" or not d0 or shaped.last is None:
-                    continue
-                near += 1
-                free_step = _free_step(session, free, shaped.last, joints, target, goal, memory,
-                                       stage.start_at(commanded))
-                after = {(p.link, p.other): p.distance
-                         for p in clearance.within(free_step.goal, 1.0)}
-                free_length = _length(target, free_step.target)
-                if free_length > 1e-9 and all(after.get(k, np.inf) >= d - 1e-4
-                                              for k, d in d0.items()):
-                    ratios.append(_length(target, state.target) / free_length)
-            out["limit_us"] += timed_limit.us
-        out[mode] = {"steps": steps, "violations": int(violations), "where": where,
-                     "least": float(least),
-                     "collision": collision, "near": near, "ratios": ratios}
+    for path in _paths(robot, clearance, config, np.random.default_rng(seed), paths):
+        figures = out[path.mode]
+        session = _session(robot, config, clearance, path)
+        limit = next(x for x in session._rate.pose_limits if isinstance(x, ClearanceLimit))
+        limit.apply = timed_limit = Timed(limit.apply)  # type: ignore[method-assign]
+        session._shaper.step = shaped = Shaped(session._shaper.step)  # type: ignore[method-assign]
+        free = RatePolicy(session.workspace, *(
+            tuple(x for x in limits if not isinstance(x, ClearanceLimit))
+            for limits in (session._rate.pose_limits, session._rate.position_limits)))
+        now = 0.0
+        for steps_in_path, sample in enumerate(path.samples):
+            shaped.last = None
+            joints, target, goal = session.joints, session.target, session.goal.copy()
+            memory, commanded = session._memory, session.output.state
+            d0 = {(p.link, p.other): p.distance for p in clearance.within(joints, slow)}
+            now += STEP_SECONDS
+            session.samples("bench", [sample], now)
+            state = session.state()
+            start = time.perf_counter_ns()
+            clearance.closest(state.joints)  # what the state paid for its clearance
+            out["closest_us"].append((time.perf_counter_ns() - start) / 1e3)
+            figures["steps"] += 1
+            distance = reference_pairs(clearance, state.joints, CHECKED_WITHIN)[0][0]
+            figures["least"] = min(figures["least"], float(distance))
+            if distance < stop - VIOLATION:
+                figures["violations"] += 1
+                if len(figures["where"]) < KEPT_VIOLATIONS:
+                    figures["where"].append({
+                        "replay": path.replay_key(seed, paths), "step": steps_in_path,
+                        "speed": path.speed, "distance": float(distance),
+                        "status": state.status, "joints": state.joints.tolist()})
+            figures["collision"] += state.status == "collision"
+            if path.mode != "rate" or not d0 or shaped.last is None:
+                continue
+            figures["near"] += 1
+            free_step = _free_step(session, free, shaped.last, joints, target, goal, memory,
+                                   stage.start_at(commanded))
+            after = {(p.link, p.other): p.distance
+                     for p in clearance.within(free_step.goal, 1.0)}
+            free_length = _length(target, free_step.target)
+            if free_length > 1e-9 and all(after.get(k, np.inf) >= d - 1e-4
+                                          for k, d in d0.items()):
+                figures["ratios"].append(_length(target, state.target) / free_length)
+        out["limit_us"] += timed_limit.us
     return out
+
+
+def replay(robot: Robot, clearance: CellClearance, key: str) -> list[dict]:
+    """One path of the bench again, from its replay key (SEED:PATHS:MODE:INDEX, as a violation
+    names it): each step's status, closest pair by coal, joints and commanded velocities."""
+    try:
+        seed_text, paths_text, mode, index_text = key.split(":")
+        seed, paths, index = int(seed_text), int(paths_text), int(index_text)
+    except ValueError:
+        raise DpsoError(f"--replay takes SEED:PATHS:MODE:INDEX (as a violation names it), "
+                        f"got {key!r}") from None
+    if mode not in MODES or not 0 <= index < paths:
+        raise DpsoError(f"--replay: the mode is one of {list(MODES)} and the index is in "
+                        f"[0, {paths}), got {key!r}")
+    config = TeleopConfig(solve_budget=SOLVE_BUDGET)
+    path = next(p for p in _paths(robot, clearance, config, np.random.default_rng(seed), paths)
+                if (p.mode, p.index) == (mode, index))
+    session = _session(robot, config, clearance, path)
+    trace, now = [], 0.0
+    for step, sample in enumerate(path.samples):
+        now += STEP_SECONDS  # as the bench's own clock adds up
+        session.samples("bench", [sample], now)
+        state = session.state()
+        pairs = reference_pairs(clearance, state.joints, CHECKED_WITHIN)
+        trace.append({"step": step, "status": state.status, "message": state.message,
+                      "distance": float(pairs[0][0]), "pair": list(pairs[0][1:]),
+                      "joints": state.joints.tolist(),
+                      "velocities": session.output.state.velocity.tolist(),
+                      "axes": list(sample.axes)})
+    return trace
 
 
 def _merged(parts: list[dict], paths: int) -> dict:
@@ -246,6 +308,6 @@ def teleop_report(f: dict) -> str:
         table(["mode", "steps", "violations", "least m (coal)", "collision status",
                "away/along steps", "kept >= 95 %", "least ratio"], rows), "",
         table(["cost", "median us", "p99 us"], cost), "",
-        *(f"- {mode} violation: seed {w['seed']}, path {w['path']}, step {w['step']} "
+        *(f"- {mode} violation: step {w['step']} of `--replay {w['replay']}` "
           f"({w['speed']}, {w['status']}): {w['distance']:.4f} m"
           for mode in ("rate", "absolute") for w in f[mode]["violations_first"][:10])])
