@@ -69,14 +69,18 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def sequential(url: str, bodies: list[dict]) -> dict:
-    """One client, one keep-alive connection: round trip and the solve time the server reports."""
+def sequential(url: str, bodies: list[dict], pid: int) -> dict:
+    """One client, one keep-alive connection: round trip, the solve time the server reports, and
+    the server's CPU per request (process `pid`)."""
     parts = urlsplit(url)
     conn = http.client.HTTPConnection(parts.hostname, parts.port, timeout=30)
     encoded = [json.dumps(b) for b in bodies]
     trips, solves = [], []
+    cpu = 0.0
     try:
         for round_ in range(SEQUENTIAL_ROUNDS):
+            if round_ == 1:
+                cpu = _cpu_seconds(pid)
             for body in encoded:
                 start = time.perf_counter()
                 conn.request("POST", "/solve", body, {"Content-Type": "application/json"})
@@ -87,9 +91,11 @@ def sequential(url: str, bodies: list[dict]) -> dict:
                 if round_:
                     trips.append(time.perf_counter() - start)
                     solves.append(answer["solve_time_ms"])
+        cpu = _cpu_seconds(pid) - cpu
     finally:
         conn.close()
-    return {"requests": len(trips), "round_trip_median_ms": 1e3 * float(np.median(trips)),
+    return {"requests": len(trips), "server_cpu_ms_per_request": 1e3 * cpu / len(trips),
+            "round_trip_median_ms": 1e3 * float(np.median(trips)),
             "round_trip_p99_ms": 1e3 * float(np.percentile(trips, 99)),
             "solve_median_ms": float(np.median(solves))}
 
@@ -98,7 +104,7 @@ def rest_figures(robot: Robot, robot_file: str | None, quick: bool) -> dict:
     bodies = solve_bodies(robot, 100 if quick else 300)
     figures: dict = {"cores": os.cpu_count(), "split": split(robot, bodies)}
     with station_process(robot_file, ("--api-only",)) as replica:
-        figures["sequential"] = sequential(replica.url, bodies)
+        figures["sequential"] = sequential(replica.url, bodies, replica.process.pid)
         cpu = _cpu_seconds(replica.process.pid)
         load = asyncio.run(load_level(replica.url, bodies, CLIENTS, 3 if quick else 10))
         cpu = _cpu_seconds(replica.process.pid) - cpu
@@ -121,7 +127,8 @@ def report(f: dict) -> str:
         "## Through uvicorn (an --api-only replica in its own process)", "",
         f"- sequential, one keep-alive client: round trip median {seq['round_trip_median_ms']:.3f}"
         f" ms, p99 {seq['round_trip_p99_ms']:.3f} ms; the solve inside it "
-        f"{seq['solve_median_ms']:.3f} ms ({seq['requests']} requests)",
+        f"{seq['solve_median_ms']:.3f} ms; the replica's CPU "
+        f"{seq['server_cpu_ms_per_request']:.3f} ms a request ({seq['requests']} requests)",
         f"- {many['clients']} clients: {many['throughput']:.0f} requests/s, latency median "
         f"{many['median_ms']:.2f} ms, p99 {many['p99_ms']:.2f} ms, codes {many['codes']}; the "
         f"replica used {many['server_cpu_s']:.2f} CPU s: "
