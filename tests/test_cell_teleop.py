@@ -166,6 +166,19 @@ def test_the_teleop_bench_counts_no_violation_on_random_stick_paths(robot):
     assert set(figures["cost_us"]) == {"avoidance limit per rate step", "closest pair per state"}
 
 
+@pytest.mark.parametrize("key", ["2026:5000:rate:3792", "2027:5000:rate:1376"])
+def test_working_along_the_stop_distance_never_creeps_past_it(robot, key):
+    """The two paths of the 10,000-path run that ended 1.2 and 1.7 mm inside the stop distance:
+    each step there was allowed 0.1 mm nearer than the state before it (the tolerance a
+    corrected step may miss by), so the arm crept in 0.1-0.3 mm a step while it held
+    `collision`. Replayed, no state comes within stop_distance - 1 mm (coal on every state)."""
+    from app.bench.cell_teleop import replay
+
+    trace = replay(robot, CellClearance(robot, load_cell("vessel")), key)
+    assert "collision" in {s["status"] for s in trace}  # it did work at the stop distance
+    assert min(s["distance"] for s in trace) >= STOP - 1e-3
+
+
 @pytest.mark.parametrize("dt", [1 / 120, 1 / 60, 0.05])
 def test_the_band_brakes_each_pair_to_the_stop_distance_and_never_past_it(dt):
     band = Band(SLOW, STOP)

@@ -30,12 +30,16 @@ swept), so from every commanded state there is a clear stop: a step that would b
 shortened along its approach (the longest such step, so the goal stays ahead of the braking arm)
 or, failing that, refused, and the session brakes along the stop checked one step earlier. The
 band itself counts from each pair's distance at the arm or, closer, at its rest pose: where a
-braking arm will get anyway. Absolute mode and homing (`ClearPath`) sweep the stage's own
-trajectory to the goal, sampled. And in every mode the session asks `StopCheck` once more of
-the step it commands (a step the avoidance did not judge: a target standing still, absolute
-mode, homing): a stop leaves the trajectory to the goal, so each step is taken only when the
-stop from the state after it is clear (else the arm brakes along the stop checked a step
-earlier). An e-stop (each joint braking on its own, harder) is not judged against the cell.
+braking arm will get anyway. What a step may miss by (TOLERANCE) and the stop's sweep slack are
+allowed relative to the state before it, so near the stop distance they would add up step after
+step (a 10,000-path run crept 1.7 mm in): no after-state, stop or rest may come nearer than
+stop_distance less HARD_FLOOR, whatever the states before it. Absolute mode and homing
+(`ClearPath`) sweep the stage's own trajectory to the goal, sampled. And in every mode the
+session asks `StopCheck` once more of the step it commands (a step the avoidance did not judge:
+a target standing still, absolute mode, homing): a stop leaves the trajectory to the goal, so
+each step is taken only when the stop from the state after it is clear (else the arm brakes
+along the stop checked a step earlier). An e-stop (each joint braking on its own, harder) is
+not judged against the cell.
 """
 
 from __future__ import annotations
@@ -62,6 +66,10 @@ SLACK = 5e-4
 # this (the sweep's own tolerance)
 STOP_SWEEP_SLACK = 5e-4
 TOLERANCE = 1e-4  # m a corrected step may miss its allowed distance by
+# m under stop_distance that no state of the arm may come (its after-states, its stops' states
+# and rests): the TOLERANCE a step may miss by, and the sweep's own slack, must not add up step
+# after step while the arm works just inside stop_distance less SLACK
+HARD_FLOOR = 9e-4
 ORIENTATION_WEIGHT = 0.01  # the projection's weight on rotation against translation (m^2/rad^2)
 TRIES = 4  # solves a step may spend on being corrected
 DAMPING = 1e-3  # of the tool Jacobian's inverse near a singularity
@@ -95,6 +103,17 @@ class Band:
         return after >= self.floor(before, dt) - TOLERANCE and (
             after >= self.stop - SLACK or after >= before)
 
+
+
+def stop_floor(band: Band, now: float) -> float:
+    """The least distance (m) a pair `now` m apart may come to along the arm's motion and its
+    stop: stop_distance less SLACK; nearer than that already, TOLERANCE less than now but never
+    under the hard floor (stop_distance less HARD_FLOOR); under the hard floor already (a
+    start there), no nearer at all."""
+    hard = band.stop - HARD_FLOOR
+    if now < hard:
+        return now
+    return min(band.stop - SLACK, max(now - TOLERANCE, hard))
 
 
 def swept_margin(stop: float, nearest: float) -> float:
@@ -214,7 +233,7 @@ class StopCheck:
         before = {_key(p): p.distance for p in self.clearance.within(
             rest, self.band.slow + MAX_APPROACH * dt)}
         nearest = min(self.clearance.distance(rest), self.clearance.distance(position))
-        return before, min(self.band.stop - SLACK, nearest - TOLERANCE)
+        return before, stop_floor(self.band, nearest)
 
     def fault(self, position: np.ndarray, stop: list[np.ndarray],
               before: dict[tuple[str, str], float], least: float) -> Closest | None:
@@ -227,14 +246,16 @@ class StopCheck:
         obstacle just beyond its margin only in many small steps)."""
         rest = stop[-1]
         for pair in self.clearance.within(rest, self.band.slow):
-            if pair.distance < min(self.band.stop - SLACK,
-                                   before.get(_key(pair), self.band.slow) - TOLERANCE):
+            if pair.distance < stop_floor(self.band, before.get(_key(pair), self.band.slow)):
                 return pair
         sweep = self.clearance.sweep(position, stop[0], 0.5 * least)
         if sweep.clear_fraction < 1.0:
             return sweep.limit
+        hard = self.band.stop - HARD_FLOOR
+        margin = max(least - STOP_SWEEP_SLACK, hard) if least >= hard else \
+            least - STOP_SWEEP_SLACK
         for a, b in pairwise(stop):
-            sweep = self.clearance.sweep(a, b, least - STOP_SWEEP_SLACK)
+            sweep = self.clearance.sweep(a, b, margin)
             if sweep.clear_fraction < 1.0:
                 return sweep.limit
         return None
