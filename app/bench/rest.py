@@ -47,16 +47,21 @@ def split(robot: Robot, bodies: list[dict]) -> dict:
     """Median microseconds of each part of a /solve, in process."""
     raw = [json.dumps(b).encode() for b in bodies]
     requests = [SolveRequest.model_validate_json(r) for r in raw]
+    results: list[ik.IKResult] = []
+
+    def solve(req: SolveRequest) -> None:
+        results.append(ik.solve(robot, req.target(), req.method, options_of(req)))
+
     for req in requests[:20]:  # the kernels compiled and warm
-        ik.solve(robot, req.target(), req.method, options_of(req))
-    results = [ik.solve(robot, req.target(), req.method, options_of(req)) for req in requests]
+        solve(req)
+    del results[:]
+    solve_us = _median_us(solve, requests)
     answers = [r.as_dict() for r in results]
     response = TypeAdapter(SolveResponse)
     return {
         "parse_request_us": _median_us(SolveRequest.model_validate_json, raw),
         "target_and_options_us": _median_us(lambda r: (r.target(), options_of(r)), requests),
-        "solve_us": _median_us(lambda r: ik.solve(robot, r.target(), r.method, options_of(r)),
-                               requests),
+        "solve_us": solve_us,
         "answer_us": _median_us(lambda r: r.as_dict(), results),
         "serialise_response_us": _median_us(
             lambda a: response.dump_json(response.validate_python(a)), answers),

@@ -90,6 +90,11 @@ class Band:
     slow: float
     stop: float
 
+    @property
+    def hard(self) -> float:
+        """m: the hard floor, stop less HARD_FLOOR, that no after-state, stop or rest crosses."""
+        return self.stop - HARD_FLOOR
+
     def floor(self, before: float, dt: float) -> float:
         """The least distance a pair `before` m apart may have after a step of `dt` s."""
         if before <= self.stop:
@@ -110,10 +115,9 @@ def stop_floor(band: Band, now: float) -> float:
     stop: stop_distance less SLACK; nearer than that already, TOLERANCE less than now but never
     under the hard floor (stop_distance less HARD_FLOOR); under the hard floor already (a
     start there), no nearer at all."""
-    hard = band.stop - HARD_FLOOR
-    if now < hard:
+    if now < band.hard:
         return now
-    return min(band.stop - SLACK, max(now - TOLERANCE, hard))
+    return min(band.stop - SLACK, max(now - TOLERANCE, band.hard))
 
 
 def swept_margin(stop: float, nearest: float) -> float:
@@ -251,7 +255,7 @@ class StopCheck:
         sweep = self.clearance.sweep(position, stop[0], 0.5 * least)
         if sweep.clear_fraction < 1.0:
             return sweep.limit
-        hard = self.band.stop - HARD_FLOOR
+        hard = self.band.hard
         margin = max(least - STOP_SWEEP_SLACK, hard) if least >= hard else \
             least - STOP_SWEEP_SLACK
         for a, b in pairwise(stop):
