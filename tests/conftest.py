@@ -90,9 +90,19 @@ def local_server():
         yield live
 
 
+# The longest modules (real-time drives, station restarts; `--durations` in `make test`), run
+# first: `--dist loadfile` hands modules out in collection order, and the alphabet put the two
+# longest last, so one worker was still driving the arm while the other had nothing left.
+LONGEST_FIRST = ("test_ws.py", "test_ws_safety.py", "test_durable.py", "test_rest_fuzz.py",
+                 "test_rest_hostile.py", "test_safety.py", "test_cell_teleop.py",
+                 "test_teleop_priority.py")
+
+
 def pytest_collection_modifyitems(items):
     """A test that uses a live station is end to end too (`-m "not e2e"`: the in-process tests
-    alone)."""
+    alone); the LONGEST_FIRST modules are collected first, in that order (stable otherwise)."""
     for item in items:
         if {"server", "local_server"} & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.e2e)
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))

@@ -187,13 +187,16 @@ def test_joint_steps_are_limited_in_absolute_mode(server, robot, operator):
 
 
 def test_absolute_mode_never_freezes_on_a_reachable_point(server, robot, operator):
-    """Across the stick's square (3 x 3, orientations that are often out of reach there): the
-    arm arrives at every point (oracle FK), and says when the orientation is limited."""
+    """Over the wire, at four points of the stick's square (three with an orientation out of
+    reach there, one within it): the arm arrives at each (oracle FK), and says when the
+    orientation is limited. The whole square (5 x 5 points, the policy itself) is driven in
+    process on a simulated clock: test_teleop_priority's
+    test_absolute_mode_reaches_every_point_of_the_square. Here each point is seconds of real
+    time (the last five of the old 3 x 3 took 20 s and found nothing those do not)."""
     operator.command("mode", value="absolute")
     operator.recv_until(lambda m: m["type"] == "state" and m["mode"] == "absolute")
     operator.sample()  # a mode change needs a fresh deadman press
-    sticks = [(-0.8, -0.8), (0, -0.8), (0.8, -0.8), (0.8, 0), (0, 0), (-0.8, 0), (-0.8, 0.8),
-              (0, 0.8), (0.8, 0.8)]
+    sticks = [(-0.8, -0.8), (0, -0.8), (0.8, -0.8), (0.8, 0)]
     rng = np.random.default_rng(3)
     statuses = set()
     for x, y in sticks:
