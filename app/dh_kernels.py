@@ -19,8 +19,12 @@ import math
 import numpy as np
 from numba import njit
 
-# Numba caches the machine code next to this file, so only the very first run pays to compile.
+from app import kernel_cache
+
+# Numba caches the machine code next to this file, so only the very first run pays to compile;
+# kernel_cache drops that cache when any kernel module's source changed (numba would not).
 JIT = {"cache": True, "nogil": True, "fastmath": False}
+kernel_cache.check()
 
 IS_PRISMATIC, THETA, D, A, COS_ALPHA, SIN_ALPHA, SIGN, LOWER, UPPER = range(9)
 MODEL_ROWS = 9
