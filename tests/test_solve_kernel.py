@@ -71,3 +71,29 @@ def test_chunks_answer_as_one_solve_at_a_time(robot, rng):
             assert result.position_error == one.position_error
         assert result.solve_time_ms > 0.0
     assert many[-1].reached is False
+
+
+def test_a_round_that_only_ranks_orders_its_particles_by_their_fitness(robot, rng):
+    """The first rounds run no swarm iteration (DpsoSettings' schedules): their candidates are
+    the drawn particles best first, by eq. 15's fitness (PSO-1: position) and PSO-2's, each
+    computed here by the oracle FK."""
+    from app.ik import dpso, dpso_kernels, dpso_solve_kernel
+    from app.ik.swarm_kernels import NO_CELL
+
+    packed = dpso.DEFAULT_SETTINGS.packed
+    params = packed[dpso_solve_kernel.PARAMS_AT:dpso_solve_kernel.LOCAL_AT]
+    goal_q = robot.random_joints(rng, 1)[0]
+    target = Target.of_pose(oracle_fk(robot, goal_q))
+    X = robot.random_joints(rng, 48)
+    for name, at in (("pso1", dpso_solve_kernel.PSO1_AT), ("pso2", dpso_solve_kernel.PSO2_AT)):
+        coefficients = packed[at:at + dpso_kernels.SIGMA + 1]
+        rho, sigma = coefficients[dpso_kernels.RHO], coefficients[dpso_kernels.SIGMA]
+        ranked, iterations, evaluations = dpso_kernels._swarm(
+            X.copy(), 0, coefficients, params[dpso_kernels.POSITION_SWITCH],
+            params[dpso_kernels.VMAX_FRACTION], robot.model, target.goal, True,
+            np.array([1], dtype=np.uint64), 8, NO_CELL)
+        fitness = [rho * p + sigma * o for p, o in (
+            oracle_errors(robot, q, target.position, target.rotation) for q in ranked)]
+        assert (iterations, evaluations) == (0, 48), name
+        assert sorted(map(tuple, ranked)) == sorted(map(tuple, X)), name  # the same particles
+        assert np.all(np.diff(fitness) >= -1e-12), name  # best first

@@ -32,8 +32,10 @@ def _swarm(X, k, coefficients, switch, vmax_fraction, model, goal, orient, state
     personal bests ranked best first, their count of iterations and evaluations. In a cell
     with no iteration to run, only the first `wanted` ranks are exact (`_ranked_in_cell`)."""
     n = X.shape[0]
-    if k == 0 and cell[0].shape[0] > 0:
-        return _ranked_in_cell(X, coefficients, model, goal, orient, wanted, cell), 0, n
+    if k == 0:  # a round that only ranks its particles: nothing of a swarm's state is needed
+        if cell[0].shape[0] > 0:
+            return _ranked_in_cell(X, coefficients, model, goal, orient, wanted, cell), 0, n
+        return X[_plain_order(X, coefficients, model, goal, orient)[0]], 0, n
     V, P = np.zeros_like(X), np.empty_like(X)
     Pf, Perr = np.empty(n), np.empty((n, 2))
     best = swarm_init(X, P, Pf, Perr, model, goal, orient, coefficients[RHO], coefficients[SIGMA],
@@ -49,17 +51,26 @@ def _swarm(X, k, coefficients, switch, vmax_fraction, model, goal, orient, state
 
 
 @njit(**JIT)
+def _plain_order(X, coefficients, model, goal, orient):
+    """The order of X's rows by their fitness without the cell (best first), and the fitness:
+    the same numbers, so the same order, as a swarm's personal bests before any iteration (a
+    round that only ranks costs its FKs and a sort, ~30 % less than setting up a swarm)."""
+    n = X.shape[0]
+    rho, sigma = coefficients[RHO], coefficients[SIGMA]
+    pos, ori = np.empty(n), np.empty(n)
+    evaluate(X, model, goal, orient and sigma != 0.0, pos, ori)
+    plain = rho * pos + sigma * ori
+    return np.argsort(plain), plain
+
+
+@njit(**JIT)
 def _ranked_in_cell(X, coefficients, model, goal, orient, wanted, cell):
     """X's rows ranked by their fitness with the cell's penalty, exactly for the first `wanted`:
     the penalty costs ~20 FKs, and is never negative, so rows are taken in the order of the
     fitness alone and penalised until `wanted` of them are no worse than the next row's
     fitness alone; the rows never penalised follow in that order."""
     n, wanted = X.shape[0], max(wanted, 1)
-    rho, sigma = coefficients[RHO], coefficients[SIGMA]
-    pos, ori = np.empty(n), np.empty(n)
-    evaluate(X, model, goal, orient and sigma != 0.0, pos, ori)
-    plain = rho * pos + sigma * ori
-    order = np.argsort(plain)
+    order, plain = _plain_order(X, coefficients, model, goal, orient)
     total = np.empty(n)
     ends, out = scratch(cell)
     m = 0
