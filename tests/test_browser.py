@@ -15,6 +15,7 @@ from __future__ import annotations
 import io
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -215,9 +216,9 @@ def viewport_pixels(page, png: bytes) -> np.ndarray:
     return np.asarray(crop)
 
 
-def check_scene_pixels(px: np.ndarray) -> None:
-    """A rendered scene, not a blank canvas: a dark background, many colours, the arm's light-grey
-    links and its orange joints."""
+def scene_problem(px: np.ndarray) -> str | None:
+    """None for a rendered scene, not a blank canvas: a dark background, many colours, the arm's
+    light-grey links and its orange joints; else what is missing."""
     flat = px.reshape(-1, 3).astype(int)
     colours = len(np.unique(flat[:, 0] * 65536 + flat[:, 1] * 256 + flat[:, 2]))
     spread = flat.max(axis=1) - flat.min(axis=1)
@@ -225,10 +226,26 @@ def check_scene_pixels(px: np.ndarray) -> None:
     orange = int(((flat[:, 0] > 150) & (flat[:, 0] - flat[:, 2] > 80) & (flat[:, 1] > 60)).sum())
     dark = float((flat.max(axis=1) < 80).mean())
     summary = f"{colours} colours, {grey} grey, {orange} orange, {dark:.0%} dark"
-    assert colours > 150, f"the 3D view looks blank: {summary}"
-    assert dark > 0.3, f"no dark background in the 3D view: {summary}"
-    assert grey > 400, f"no arm-grey pixels in the 3D view: {summary}"
-    assert orange > 10, f"no orange joint pixels in the 3D view: {summary}"
+    for ok, problem in ((colours > 150, "the 3D view looks blank"),
+                        (dark > 0.3, "no dark background in the 3D view"),
+                        (grey > 400, "no arm-grey pixels in the 3D view"),
+                        (orange > 10, "no orange joint pixels in the 3D view")):
+        if not ok:
+            return f"{problem}: {summary}"
+    return None
+
+
+def rendered_view(page, path: Path | None = None, within: float = 15.0) -> np.ndarray:
+    """The 3D view's pixels once the scene shows (`scene_problem`), asserted within `within` s:
+    software WebGL on a loaded machine draws the arm's meshes seconds after the grid."""
+    deadline = time.monotonic() + within
+    while True:
+        px = viewport_pixels(page, page.screenshot(path=None if path is None else str(path)))
+        problem = scene_problem(px)
+        if problem is None:
+            return px
+        assert time.monotonic() < deadline, problem
+        time.sleep(0.5)
 
 
 # ----- driving ---------------------------------------------------------------------------------
@@ -242,8 +259,7 @@ def test_console_gamepad_drives_the_arm(server, robot, context):
     scene = wait_for_scene(page)
     assert not scene.get_by_text("Top view (Fig. 7)").is_visible()  # viser's panel starts minimised
     start = server_joints(server)
-    home_px = viewport_pixels(page, page.screenshot())
-    check_scene_pixels(home_px)
+    home_px = rendered_view(page)
     # "no solve yet" until this page has seen a solved step (the shared station may have one)
     first = page_state(page)
     expected = ("reached" if first["reached"] else "not reached") if first["solve_time_ms"] > 0 \
@@ -304,9 +320,7 @@ def test_console_gamepad_drives_the_arm(server, robot, context):
 
     # The 3D view follows the arm: the picture changed where the arm moved.
     time.sleep(1.0)
-    png = page.screenshot(path=str(ARTIFACTS / "console-after-drive.png"))
-    px = viewport_pixels(page, png)
-    check_scene_pixels(px)
+    px = rendered_view(page, ARTIFACTS / "console-after-drive.png")
     changed = int((np.abs(px.astype(int) - home_px.astype(int)).max(axis=2) > 40).sum())
     assert changed > 300, f"the 3D view did not follow the arm ({changed} pixels changed)"
 
