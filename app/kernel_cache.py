@@ -19,21 +19,25 @@ import hashlib
 import os
 from pathlib import Path
 
-PACKAGE = Path(__file__).parent
+SELF = Path(__file__)
+PACKAGE = SELF.parent
 STAMP = "kernel-sources.sha256"  # in PACKAGE/__pycache__
 MARKER = b"from numba"  # a module that compiles kernels imports numba so
 
 
-def kernel_sources(root: Path) -> list[Path]:
-    """Every module under `root` that imports numba, in a fixed order."""
-    return sorted(p for p in root.rglob("*.py") if MARKER in p.read_bytes())
+def kernel_sources(root: Path) -> dict[str, bytes]:
+    """Every module under `root` that imports numba: its path relative to `root`, its source
+    (each file read once: this runs at every process's start)."""
+    sources = {p.relative_to(root).as_posix(): p.read_bytes() for p in root.rglob("*.py")
+               if p != SELF}  # this module names the marker but compiles nothing
+    return {name: text for name, text in sorted(sources.items()) if MARKER in text}
 
 
 def digest(root: Path) -> str:
-    """One hash over the kernel modules' paths (relative to `root`) and their sources."""
+    """One hash over the kernel modules' paths and their sources."""
     h = hashlib.sha256()
-    for path in kernel_sources(root):
-        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    for name, text in kernel_sources(root).items():
+        h.update(name.encode() + b"\0" + text + b"\0")
     return h.hexdigest()
 
 
