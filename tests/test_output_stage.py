@@ -113,7 +113,7 @@ def test_braking_speed_inverts_braking() -> None:
     v = np.linspace(0.0, 3.0, 61)
     a, j = np.full_like(v, 2.0), np.full_like(v, 10.0)  # a^2 / j = 0.4: both profiles
     _, distance = braking(v, a, j)
-    assert np.allclose(braking_speed(distance, a, j), v)
+    assert np.allclose([braking_speed(*args) for args in zip(distance, a, j, strict=True)], v)
 
 
 @pytest.mark.parametrize("emergency", [False, True])

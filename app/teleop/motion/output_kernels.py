@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, vectorize
+from numba import njit
 
 from app.dh_kernels import JIT
 
@@ -22,7 +22,8 @@ LOWER, UPPER, VMAX, ACC, JERK, MODEL_LOWER, MODEL_UPPER = range(7)
 LIMIT_ROWS = 7
 
 
-def _braking_speed(distance: float, acceleration: float, jerk: float) -> float:
+@njit(**JIT)
+def braking_speed(distance: float, acceleration: float, jerk: float) -> float:
     """The highest speed from which `output.braking` stops within `distance` (its inverse; 0
     for a distance <= 0)."""
     d = max(distance, 0.0)
@@ -34,23 +35,18 @@ def _braking_speed(distance: float, acceleration: float, jerk: float) -> float:
     return 0.5 * (-ratio + math.sqrt(ratio * ratio + 8.0 * acceleration * d))
 
 
-# elementwise on arrays (numpy's broadcasting), and the scalar form the kernels call
-braking_speed = vectorize(["float64(float64, float64, float64)"], cache=True)(_braking_speed)
-_scalar_braking_speed = njit(**JIT)(_braking_speed)
-
-
 @njit(**JIT)
 def _cap_up(q: np.ndarray, limits: np.ndarray, i: int) -> float:
     """The fastest motion of joint i up from q that can still stop before its upper limit."""
     return min(limits[VMAX, i],
-               _scalar_braking_speed(limits[UPPER, i] - q[i], limits[ACC, i], limits[JERK, i]))
+               braking_speed(limits[UPPER, i] - q[i], limits[ACC, i], limits[JERK, i]))
 
 
 @njit(**JIT)
 def _cap_down(q: np.ndarray, limits: np.ndarray, i: int) -> float:
     """Likewise down, before its lower limit."""
     return min(limits[VMAX, i],
-               _scalar_braking_speed(q[i] - limits[LOWER, i], limits[ACC, i], limits[JERK, i]))
+               braking_speed(q[i] - limits[LOWER, i], limits[ACC, i], limits[JERK, i]))
 
 
 @njit(**JIT)
