@@ -11,7 +11,6 @@ from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse
 
 from app import recording
-from app.foxglove_layout import layout
 from app.server.station import Station
 from app.wire.ops import FoxgloveLayoutOut, RecordingOut, errors
 
@@ -46,6 +45,9 @@ async def foxglove_layout(request: Request) -> dict:
     target and the cell in 3D, the errors, joint velocities and status over time, the raw
     states. For this station's robot and cell. Declared before `/recordings/{id}`; no
     recording is shadowed, as every id begins with its start time."""
+    # imported here: foxglove's layout classes cost every station 0.1 s at start-up otherwise
+    from app.foxglove_layout import layout
+
     _recordings_dir(request)  # who may read the recordings may read their layout
     api = request.app.state.api
     return layout(api.robot, None if api.clearance is None else api.clearance.cell)
