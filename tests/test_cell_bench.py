@@ -23,14 +23,20 @@ def test_the_cell_bench_reports_cost_and_agreement_with_coal(tmp_path, capsys):
     assert "Against coal on 300" in capsys.readouterr().out
 
 
-def test_a_replay_runs_the_benchs_own_path_again(tmp_path, capsys):
+def test_a_replay_runs_the_benchs_own_path_again(tmp_path, capsys, monkeypatch):
     """Two paths per mode through the bench's loop, then each again by its replay key: the
     closest pair the bench measured on each mode is the least of the replays' (so the replay
-    draws the same paths from the seed and steps them on the same clock)."""
+    draws the same paths from the seed and steps them on the same clock). The step's IK budget
+    (wall-clock time) is raised to 1 s for both so that a loaded machine cannot make it bind: where a
+    step runs out of it, its later solves get less and its refining ones are skipped, and the
+    path differs. Under `make test`'s load the closest pair once came out 0.0222 against
+    0.0213 m; quiet, no solve of these paths takes over 6 ms of the bench's 20."""
+    from app.bench import cell_teleop
     from app.bench.cell_teleop import _teleop_part
     from app.cell import CellClearance, load_cell
     from app.robot import paper_robot
 
+    monkeypatch.setattr(cell_teleop, "SOLVE_BUDGET", 1.0)
     robot = paper_robot()
     clearance = CellClearance(robot, load_cell("vessel"))
     part = _teleop_part(robot, clearance, 2, 7)

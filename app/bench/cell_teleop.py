@@ -178,7 +178,7 @@ def _session(robot: Robot, config: TeleopConfig, clearance: CellClearance, path:
 
 def _teleop_part(robot: Robot, clearance: CellClearance, paths: int, seed: int) -> dict:
     """The raw counts and samples of `paths` random stick paths per mode."""
-    config = TeleopConfig(solve_budget=SOLVE_BUDGET)
+    config = TeleopConfig(solve_budget=SOLVE_BUDGET, min_solve_budget=SOLVE_BUDGET)
     stop, slow = config.stop_distance, config.slow_distance
     out: dict = {"stop_distance": stop, "slow_distance": slow, "closest_us": [], "limit_us": []}
     for mode in MODES:
@@ -244,7 +244,7 @@ def replay(robot: Robot, clearance: CellClearance, key: str) -> list[dict]:
     if mode not in MODES or not 0 <= index < paths:
         raise DpsoError(f"--replay: the mode is one of {list(MODES)} and the index is in "
                         f"[0, {paths}), got {key!r}")
-    config = TeleopConfig(solve_budget=SOLVE_BUDGET)
+    config = TeleopConfig(solve_budget=SOLVE_BUDGET, min_solve_budget=SOLVE_BUDGET)
     path = next(p for p in _paths(robot, clearance, config, np.random.default_rng(seed), paths)
                 if (p.mode, p.index) == (mode, index))
     session = _session(robot, config, clearance, path)
