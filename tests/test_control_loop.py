@@ -39,6 +39,42 @@ class HangingSolver:
         return self.real(*args, **kwargs)
 
 
+class HangingArm:
+    """The session's arm backend, hanging in `follow` until the test lets it go (a real
+    controller's link that stops answering)."""
+
+    def __init__(self, session) -> None:
+        self.real, session.arm = session.arm, self
+        self.entered, self.go = threading.Event(), threading.Event()
+
+    def __getattr__(self, name: str):
+        return getattr(self.real, name)
+
+    def follow(self, command, dt: float) -> None:
+        self.entered.set()
+        assert self.go.wait(30), "the test never let the arm backend go"
+        self.real.follow(command, dt)
+
+
+def returns(fn) -> bool:
+    """fn() returned within 5 s, run on a thread of its own (so a call that blocks fails the
+    test instead of hanging it)."""
+    thread = threading.Thread(target=fn, daemon=True)
+    thread.start()
+    thread.join(5)
+    return not thread.is_alive()
+
+
+def step_on_a_thread(loop: ControlLoop, clock: Clock, seq: int) -> tuple[threading.Thread, float]:
+    """A driving sample, then the control step that takes it on a thread of its own (the test
+    watches it from this one): the thread, and the clock when the sample was sent."""
+    clock.now += PERIOD
+    loop.submit(CLIENT, driving(seq), 0.0)
+    control = threading.Thread(target=loop.step)
+    control.start()
+    return control, clock.now
+
+
 def driving(seq: int) -> Sample:
     buttons = [False] * BUTTONS
     buttons[TeleopConfig().mapping.deadman] = True
@@ -84,11 +120,7 @@ def test_a_hung_step_is_held_stale_then_latched_by_the_watchdog(rig, monkeypatch
     session = loop.session
     solver = HangingSolver(monkeypatch)
     estop = session.safety.estop
-    clock.now += PERIOD
-    loop.submit(CLIENT, driving(1), 0.0)
-    sent = clock.now
-    control = threading.Thread(target=loop.step)
-    control.start()
+    control, sent = step_on_a_thread(loop, clock, 1)
     try:
         assert solver.entered.wait(30), "the step never reached the solver"
         clock.now += TICK_PERIOD / 2  # busy for less than a tick: the control thread watches
@@ -108,6 +140,46 @@ def test_a_hung_step_is_held_stale_then_latched_by_the_watchdog(rig, monkeypatch
         solver.go.set()
         control.join(30)
     assert not control.is_alive()
+
+
+@pytest.mark.parametrize("latcher", ["an e-stop press", "the watchdog"])
+def test_an_arm_backend_that_hangs_holds_back_neither_the_estop_nor_the_watchdog(rig, latcher):
+    """R9, R11: the arm backend is called after the step's R10 check, not under the latch's
+    lock (under it, a press waited for the backend, and the watchdog's hold and latch too)."""
+    loop, clock, published, stale = rig
+    session = loop.session
+    for seq in range(1, 31):  # half a second of driving: the arm moves
+        clock.now += PERIOD
+        loop.submit(CLIENT, driving(seq), 0.0)
+        loop.step()
+    assert np.abs(published[-1].velocities).max() > 0.01  # moving
+    arm, estop = HangingArm(session), session.safety.estop
+    control, sent = step_on_a_thread(loop, clock, 31)
+    try:
+        assert arm.entered.wait(30), "the step never reached the arm backend"
+        if latcher == "an e-stop press":
+            assert returns(lambda: estop.latch("e-stop pressed by op")), \
+                "the e-stop waited for the arm backend"
+            assert estop.reason == "e-stop pressed by op"
+        else:
+            clock.now = sent + session.config.stale_after + TICK_PERIOD
+            assert returns(loop.watch), "the watchdog's hold waited for the arm backend"
+            assert estop.holds == 1 and stale == [clock.now]
+            clock.now = sent + STEP_TIMEOUT + TICK_PERIOD
+            assert returns(loop.watch), "the watchdog's latch waited for the arm backend"
+            assert estop.reason == (f"internal fault: a control step has run for more than "
+                                    f"{STEP_TIMEOUT:g} s (stalled in the arm backend)")
+        assert not arm.go.is_set()  # all while the backend still hangs
+    finally:
+        arm.go.set()
+        control.join(30)
+    assert not control.is_alive()
+    # The step under way when it latched was the last one: from the next, the arm brakes.
+    for seq in (32, 33):
+        clock.now += PERIOD
+        loop.submit(CLIENT, driving(seq), 0.0)
+        loop.step()
+    assert published[-1].estop and session.output.emergency and session.output.stopping
 
 
 def test_a_free_control_thread_is_left_to_its_own_tick(rig):

@@ -231,8 +231,7 @@ class SafetyRules(RuleBasedStateMachine):
     def hold_from_the_watchdog(self):
         ticket = self.m.estop.ticket()
         self.m.estop.hold()
-        with self.m.estop.permit(ticket) as allowed:
-            assert not allowed, "a step begun before the hold reached the arm (R10)"
+        assert not self.m.estop.permits(ticket), "a step begun before the hold reached the arm (R10)"
         self._disarm()
 
     # ----- commands ------------------------------------------------------------------------
@@ -263,8 +262,8 @@ class SafetyRules(RuleBasedStateMachine):
         if self.latched:
             assert not behind and not self.disk_full, "a reset cleared a newer latch or was lost"
             assert self.on_disk is None  # on disk before it is visible (R13)
-            with self.m.estop.permit(ticket) as allowed:
-                assert not allowed, "a step begun while latched reached the arm after the reset"
+            assert not self.m.estop.permits(ticket), \
+                "a step begun while latched reached the arm after the reset"
             self.latched = False
             self._disarm()
 
@@ -348,8 +347,8 @@ class SafetyRules(RuleBasedStateMachine):
         assert self.m.latched == self.latched
         assert self.m.mode == self.mode and self.m.speed == self.speed
         assert self.m.homing == self.homing
-        with self.m.estop.permit(self.m.estop.ticket()) as allowed:
-            assert allowed == (not self.latched), "the arm takes fresh steps iff not latched"
+        assert self.m.estop.permits(self.m.estop.ticket()) == (not self.latched), \
+            "the arm takes fresh steps iff not latched"
 
 
 TestSafetyRules = SafetyRules.TestCase

@@ -39,7 +39,10 @@ R9 The e-stop waits for nothing. The latch (`EstopLatch`) is the one piece of th
    came after the reset was read stays (refused, `estop_relatched`).
 R10 The arm refuses every step after a latch or an outside hold: each control step takes a ticket
    when it starts, and a step whose ticket is older than the newest latch or hold never reaches
-   the arm (checked under the latch's lock, so no step slips in between).
+   the arm: the ticket is checked just before the step's command is made and handed to the arm.
+   The arm backend is called after the check, not under the latch's lock, so a latch never waits
+   for it (R9): one that lands while the arm takes a command comes after that step, and the next
+   step brakes.
 R11 The watchdog does not share the control thread: when a control step has been running for
    more than one tick (so the control thread cannot watch the link itself) while the operator's
    newest sample is older than `stale_after`, it holds (R10) and every channel shows `stale` at
@@ -70,7 +73,7 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Literal
@@ -192,12 +195,12 @@ class EstopLatch:
     def ticket(self) -> int:
         return self.generation
 
-    @contextlib.contextmanager
-    def permit(self, ticket: int) -> Iterator[bool]:
-        """R10: whether a step with `ticket` may reach the arm, held under the lock for the step,
-        so a latch cannot land between the check and the step."""
+    def permits(self, ticket: int) -> bool:
+        """R10: whether a step with `ticket` may reach the arm (no latch or hold since it began).
+        Nothing is held after it answers: the arm backend it permits may stall, and a latch must
+        not wait for it (R9)."""
         with self._lock:
-            yield self._reason is None and ticket == self.generation
+            return self._reason is None and ticket == self.generation
 
 
 def estop_status(reason: str, button_held: bool) -> tuple[str, str]:

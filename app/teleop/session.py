@@ -410,12 +410,11 @@ class TeleopSession:
                   goal_acceleration: np.ndarray | None = None) -> bool:
         """One jerk-limited step of the arm towards the goal (True: a joint at its speed limit),
         unless a latch or hold came since this step began (safety R10: raises Late)."""
-        with self.safety.estop.permit(self._ticket) as allowed:
-            if not allowed:
-                raise Late
-            command = self.output.track(self.goal, goal_velocity, dt, goal_acceleration)
-            with self.seams.part("the arm backend"):
-                self.arm.follow(command, dt)
+        if not self.safety.estop.permits(self._ticket):
+            raise Late
+        command = self.output.track(self.goal, goal_velocity, dt, goal_acceleration)
+        with self.seams.part("the arm backend"):
+            self.arm.follow(command, dt)
         self._check_following()
         return bool(np.any(np.abs(command.velocity) >= SPEED_LIMITED * self.robot.max_velocity))
 
