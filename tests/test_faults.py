@@ -130,6 +130,33 @@ def test_a_stalled_solve_holds_back_neither_the_estop_nor_stale(station, monkeyp
     observer.close()
 
 
+def test_a_latched_estop_is_never_shown_as_stale_while_a_step_hangs(station, monkeypatch):
+    """R7 over R11: the watchdog's `stale` (a hung step, a silent operator) does not replace a
+    latched e-stop's status in what every client sees: it was shown as `stale` from 250 ms
+    after the operator's last sample until the hung step ended."""
+    solver = FaultySolver(monkeypatch)
+    pad = operator_pad(station)
+    observer = Pad(station, role="observer")
+    drive_until_moving(pad)
+    solver.stall = 1.5  # past stale_after and the step timeout
+    pad.sample(MOVE, (DEADMAN,), wait=False)
+    assert solver.stalling.wait(2)
+    pad.command("estop")  # then silent
+    shown = []
+    for client in (pad, observer):
+        shown.append(state_until(client, lambda m: m["estop"]))
+    while solver.stalling.is_set():
+        for client in (pad, observer):
+            try:
+                shown.append(state_until(client, lambda m: True, timeout=0.1))
+            except TimeoutError:
+                pass
+    assert all(m["estop"] and m["status"] == "estop" for m in shown), \
+        [(m["status"], m["estop"]) for m in shown]
+    pad.close()
+    observer.close()
+
+
 def test_an_arm_backend_that_raises_latches_naming_it(station):
     pad = operator_pad(station)
     drive_until_moving(pad)

@@ -129,21 +129,32 @@ class Station:
                                       operator=self.session.safety.operator, by=event.by,
                                       by_name=name))
         if event.kind == "latch":
-            status, message = estop_status(event.reason, self.session.safety.estop_button)
-            self._show_now(event.received, status=status, message=message, estop=True,
-                           estop_reason=event.reason, needs_rearm=True)
+            self._show_now(event.received)
 
     def _show_stale(self) -> None:
-        """On the watchdog thread, while a control step hangs: the link is stale (R11)."""
+        """On the watchdog thread, while a control step hangs: the link is stale (R11), unless
+        the e-stop is latched (R7: `_show_now`)."""
         c = self.session.config
         self._show_now(None, status="stale", message=f"no gamepad sample for "
                        f"{1000 * c.stale_after:.0f} ms while a control step hangs: holding")
 
     def _show_now(self, received: float | None, **changes: object) -> None:
-        """`received`: when the frame that caused it was read (its state's server_ms)."""
-        state = replace(self._last, generation=self.estop.generation, **changes)
+        """Show the newest published state with `changes` at once, off the control thread. A
+        latched e-stop outranks them (R7: its status and reason, whatever `changes` or a state
+        published before the latch say), and a latch that lands while this is sent is shown
+        after it, so the last state shown is never one that hides a latch. `received`: when
+        the frame that caused it was read (its state's server_ms)."""
         server_ms = None if received is None else 1000 * (time.perf_counter() - received)
-        self._send(state, server_ms, self.hub.publish_now)
+        shown_latches = None
+        while shown_latches != self.estop.latches:
+            shown_latches = self.estop.latches
+            state = replace(self._last, generation=self.estop.generation, **changes)
+            reason = self.estop.reason
+            if reason is not None:
+                status, message = estop_status(reason, self.session.safety.estop_button)
+                state = replace(state, status=status, message=message, estop=True,
+                                estop_reason=reason, needs_rearm=True)
+            self._send(state, server_ms, self.hub.publish_now)
 
     def _scene_failed(self, exc: Exception) -> None:
         """The 3D view is how the operator sees the arm: a failing scene latches (R12)."""
