@@ -4,6 +4,7 @@ through), an arm backend that raises, a safety state store that fills up, a reco
 The figures (latencies over many tries) are `python -m app bench faults`'; here the behaviours.
 """
 
+import contextlib
 import errno
 import threading
 import time
@@ -147,10 +148,8 @@ def test_a_latched_estop_is_never_shown_as_stale_while_a_step_hangs(station, mon
         shown.append(state_until(client, lambda m: m["estop"]))
     while solver.stalling.is_set():
         for client in (pad, observer):
-            try:
+            with contextlib.suppress(TimeoutError):
                 shown.append(state_until(client, lambda m: True, timeout=0.1))
-            except TimeoutError:
-                pass
     assert all(m["estop"] and m["status"] == "estop" for m in shown), \
         [(m["status"], m["estop"]) for m in shown]
     pad.close()
