@@ -6,7 +6,9 @@ by the output stage) and reads back what the arm measured; it never assumes the 
 was told. What a real controller must provide (`Arm`):
 - `follow(command, dt)`: take the commanded state as its position set-point for the next `dt`
   seconds (velocity and acceleration as feed-forward where its servo interface has them); it
-  must not block for longer than a control step;
+  must not block for longer than a control step. One that does holds back neither the e-stop
+  nor the watchdog (safety R9, R11): it is called outside the latch's lock, and a step that
+  runs past `step_timeout` latches, naming the arm backend;
 - `measured()` / `velocities()`: its encoders now, and the joint velocities it measures;
 - `following_error()`: the joint whose |commanded - measured| is over the controller's
   threshold, if any (the session latches the e-stop on it: a drive that cannot follow is
