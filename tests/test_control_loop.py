@@ -182,6 +182,36 @@ def test_an_arm_backend_that_hangs_holds_back_neither_the_estop_nor_the_watchdog
     assert published[-1].estop and session.output.emergency and session.output.stopping
 
 
+def test_a_watchdog_whose_stale_display_fails_latches_and_goes_on_watching(robot, monkeypatch):
+    """R12 for the watchdog itself: a failure in what it calls (here showing `stale`) latches,
+    naming it, and its thread goes on (it died, and no hung step was ever latched again). The
+    loop's own threads run here; only the clock is the test's."""
+    clock, session = Clock(), armed_session(robot, TeleopConfig(), "rate")
+
+    def failing_display() -> None:
+        raise RuntimeError("the hub is gone")
+
+    loop = ControlLoop(session, lambda _state, _received: None, on_stale=failing_display,
+                       clock=clock)
+    solver, estop = HangingSolver(monkeypatch), session.safety.estop
+    loop.start()
+    try:
+        clock.now += PERIOD
+        loop.submit(CLIENT, driving(1), 0.0)
+        assert solver.entered.wait(30), "the step never reached the solver"
+        clock.now += session.config.stale_after + TICK_PERIOD  # the watchdog's next look
+        for _ in range(500):  # it looks every TICK_PERIOD of real time
+            if estop.latched:
+                break
+            threading.Event().wait(0.01)
+        assert estop.reason == ("internal fault: the watchdog failed "
+                                "(RuntimeError: the hub is gone)")
+        assert estop.holds == 1 and loop._watchdog.is_alive()
+    finally:
+        solver.go.set()
+        loop.stop()
+
+
 def test_a_free_control_thread_is_left_to_its_own_tick(rig):
     loop, clock, _, stale = rig
     clock.now += PERIOD

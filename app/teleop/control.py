@@ -20,6 +20,7 @@ session's snapshot after every step (it decides what reaches the disk when).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -221,7 +222,12 @@ class ControlLoop:
     def _watch(self) -> None:
         while not self._stopped:
             time.sleep(self._tick_period)
-            self.watch()
+            try:
+                self.watch()
+            except Exception as exc:  # R12: it fails safe, and it goes on watching
+                log.exception("the watchdog failed: e-stop latched")
+                with contextlib.suppress(Exception):  # a listener's failure: latched anyway
+                    self.session.safety.estop.latch(fault_of(exc, "the watchdog").reason)
 
     def watch(self) -> None:
         """R11, one look: holds a hung step's stale link at once, and latches a step that has

@@ -51,7 +51,9 @@ R11 The watchdog does not share the control thread: when a control step has been
    event; `status` counts it at once).
 R12 Fail-safe steps: an exception anywhere in a control step (solver, arm backend, safety state
    store, scene, publisher) latches with a reason that names the part that failed; every pending
-   command is still answered. Recording is not safety: a failing recorder stops recording only.
+   command is still answered. The watchdog fails safe too: an exception in its look (its
+   `stale` display included) latches ("the watchdog failed") and it goes on watching.
+   Recording is not safety: a failing recorder stops recording only.
 R13 Durable before acknowledged: a latch and a reset are on disk (fsync) before any state that
    shows them exists. A reset that cannot be written is refused (the station stays latched); a
    latch that cannot be written still latches, and says the state can no longer be kept. A
