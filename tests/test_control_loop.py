@@ -212,6 +212,35 @@ def test_a_watchdog_whose_stale_display_fails_latches_and_goes_on_watching(robot
         loop.stop()
 
 
+def test_a_latch_listener_that_raises_loses_neither_the_latch_nor_the_control_loop(rig,
+                                                                                monkeypatch):
+    """R9, R12: what hears a latch (the broadcast, the recorder) cannot undo it or stop the
+    latching thread: a failing solve latches, a listener that raises is logged and the next
+    listener still hears it, and the control loop answers the next call (the exception used to
+    escape the step and end the control thread)."""
+    loop, clock, _, _ = rig
+    estop = loop.session.safety.estop
+    heard = []
+
+    def failing(_event) -> None:
+        raise RuntimeError("the event loop is closed")
+
+    estop.listeners[:] = [failing, heard.append]
+
+    def broken_solver(*_args, **_kwargs):
+        raise ValueError("no answer")
+
+    monkeypatch.setattr(ik, "solve", broken_solver)
+    clock.now += PERIOD
+    loop.submit(CLIENT, driving(1), 0.0)
+    loop.step()
+    assert estop.reason == "internal fault: the solver failed (ValueError: no answer)"
+    assert [e.kind for e in heard] == ["latch"]
+    answer = loop.call(lambda session: session.state().estop)
+    loop.step()
+    assert answer.result(timeout=5) is True
+
+
 def test_a_free_control_thread_is_left_to_its_own_tick(rig):
     loop, clock, _, stale = rig
     clock.now += PERIOD

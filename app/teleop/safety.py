@@ -35,8 +35,10 @@ R8 Every hold event (R1 latch, R3 disarm, R4 stale, R6 change of hands, a deadma
 R9 The e-stop waits for nothing. The latch (`EstopLatch`) is the one piece of this state that any
    thread may set: the code that reads a frame latches it at once (an e-stop button in any frame
    from any client, an `estop` command), as do the watchdog and every fault (R12), without waiting
-   for a control step. A reset clears only the latches its sender could have seen: a latch that
-   came after the reset was read stays (refused, `estop_relatched`).
+   for a control step. What hears a latch (the broadcast, the recorder) cannot undo it or stop
+   the thread that latched: a listener that raises is logged. A reset clears only the latches
+   its sender could have seen: a latch that came after the reset was read stays (refused,
+   `estop_relatched`).
 R10 The arm refuses every step after a latch or an outside hold: each control step takes a ticket
    when it starts, and a step whose ticket is older than the newest latch or hold never reaches
    the arm: the ticket is checked just before the step's command is made and handed to the arm.
@@ -73,6 +75,7 @@ R16 Events, each typed: `LatchEvent` (latched, reset) on the thread that latched
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import threading
 from collections.abc import Callable, Sequence
@@ -83,6 +86,8 @@ from typing import Literal
 from app.teleop.faults import describe
 from app.teleop.mapping import MODES, SPEEDS, PadMapping, Sample, button_edges
 from app.wire.statuses import STATUSES
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -185,8 +190,14 @@ class EstopLatch:
         self._tell(LatchEvent("reset", old, by=by))
 
     def _tell(self, event: LatchEvent) -> None:
+        """Every listener hears it; one that raises is logged and the rest still hear it. The
+        latch stands, and the thread that latched (a socket's reader, the watchdog, a failing
+        step's handler) goes on: the next state the control thread publishes shows it."""
         for listener in self.listeners:
-            listener(event)
+            try:
+                listener(event)
+            except Exception:
+                log.exception("a listener of the e-stop latch failed on its %s", event.kind)
 
     def hold(self) -> None:
         """R10, R11: an outside hold (the watchdog): steps already under way are refused."""
