@@ -241,6 +241,31 @@ def test_a_latch_listener_that_raises_loses_neither_the_latch_nor_the_control_lo
     assert answer.result(timeout=5) is True
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # its end
+def test_a_control_thread_that_ends_is_latched_by_the_watchdog(robot, monkeypatch):
+    """Defence in depth: every failure inside a step is caught (R12), but a fault in the loop
+    itself ended the control thread silently: nothing stepped, ticked or answered, and the
+    watchdog, seeing no step under way, took the thread for free."""
+    clock, session = Clock(), armed_session(robot, TeleopConfig(), "rate")
+    loop = ControlLoop(session, lambda _state, _received: None, clock=clock)
+
+    def broken_step() -> None:
+        raise RuntimeError("a bug in the loop")
+
+    monkeypatch.setattr(loop, "step", broken_step)
+    estop = session.safety.estop
+    loop.start()
+    try:
+        loop.submit(CLIENT, driving(1), 0.0)  # wakes the control thread into the broken step
+        for _ in range(500):  # the watchdog looks every TICK_PERIOD of real time
+            if estop.latched:
+                break
+            threading.Event().wait(0.01)
+        assert estop.reason == "internal fault: the control thread has stopped"
+    finally:
+        loop.stop()
+
+
 def test_a_free_control_thread_is_left_to_its_own_tick(rig):
     loop, clock, _, stale = rig
     clock.now += PERIOD

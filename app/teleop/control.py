@@ -231,8 +231,12 @@ class ControlLoop:
 
     def watch(self) -> None:
         """R11, one look: holds a hung step's stale link at once, and latches a step that has
-        stalled."""
+        stalled, or a control thread that has ended (every failure of a step is caught, so
+        only a fault in the loop itself ends it)."""
         session, estop = self.session, self.session.safety.estop
+        if self._thread.ident is not None and not self._thread.is_alive() and not self._stopped:
+            estop.latch("internal fault: the control thread has stopped")
+            return  # nothing steps, ticks or answers any more: latched, and shown by the latch
         busy, now = self._busy_since, self._clock()
         if busy is None or now - busy <= self._tick_period:
             return  # the control thread is free (or just busy): its own tick watches (R4)

@@ -49,8 +49,8 @@ R11 The watchdog does not share the control thread: when a control step has been
    more than one tick (so the control thread cannot watch the link itself) while the operator's
    newest sample is older than `stale_after`, it holds (R10) and every channel shows `stale` at
    once; a step that runs for longer than `step_timeout` latches ("internal fault: ...
-   stalled"). Either counts as a hold event for R3 and R8 (told at the control thread's next
-   event; `status` counts it at once).
+   stalled"), and so does a control thread that has ended. Either counts as a hold event for
+   R3 and R8 (told at the control thread's next event; `status` counts it at once).
 R12 Fail-safe steps: an exception anywhere in a control step (solver, arm backend, safety state
    store, scene, publisher) latches with a reason that names the part that failed; every pending
    command is still answered. The watchdog fails safe too: an exception in its look (its
