@@ -266,6 +266,22 @@ def test_a_control_thread_that_ends_is_latched_by_the_watchdog(robot, monkeypatc
         loop.stop()
 
 
+def test_a_stop_with_a_step_still_running_says_so(robot, monkeypatch):
+    """The station writes its clean mark only when the loop stopped (`Station.close`)."""
+    clock, session = Clock(), armed_session(robot, TeleopConfig(), "rate")
+    loop = ControlLoop(session, lambda _state, _received: None, clock=clock)
+    solver = HangingSolver(monkeypatch)
+    loop.start()
+    try:
+        clock.now += PERIOD
+        loop.submit(CLIENT, driving(1), 0.0)
+        assert solver.entered.wait(30), "the step never reached the solver"
+        assert loop.stop(timeout=0.2) is False
+    finally:
+        solver.go.set()
+    assert loop.stop() is True
+
+
 def test_a_free_control_thread_is_left_to_its_own_tick(rig):
     loop, clock, _, stale = rig
     clock.now += PERIOD

@@ -44,6 +44,16 @@ def test_a_station_that_did_not_stop_cleanly_starts_latched_where_it_was(tmp_pat
     assert "stopped uncleanly" in state.estop_reason and "pressed by client-3" in state.estop_reason
 
 
+def test_a_shutdown_that_is_not_clean_starts_latched(tmp_path, robot):
+    """`close(clean=False)`: the station stopped with a control step still running."""
+    joints = (6.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+    persister = Persister(StateStore(tmp_path, robot), SavedState(None, robot.home))
+    persister.close(joints, clean=False)
+    state, why = StateStore(tmp_path, robot).load()
+    assert why.startswith("the station stopped uncleanly at ") and state.estop_reason == why
+    assert state.joints == joints
+
+
 @pytest.mark.parametrize("mutate, problem", [
     (lambda d: d.pop("joints"), "invalid"),
     (lambda d: d.update(joints=[0, 0, 0, 0, 0, 0]), "outside"),  # d1 = 0 is below the mast's 2.5

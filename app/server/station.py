@@ -209,13 +209,17 @@ class Station:
             statuses=status_table(), state=self._message(state)).model_dump_json()
 
     def close(self) -> None:
-        """A clean shutdown: the safety state's clean mark is written last (persistence)."""
+        """A shutdown: the safety state's clean mark is written last (persistence), unless a
+        control step still ran after the loop's stop timeout (the arm may not be where the state
+        says: the next start is latched, "stopped uncleanly")."""
         self.hub.stop()
-        self.control.stop()
+        stopped = self.control.stop()
+        if not stopped:
+            log.error("a control step was still running at shutdown: the next start is latched")
         if self.recorder is not None:
             self.recorder.close()
         if self.persister is not None:
-            self.persister.close(tuple(self.session.joints.tolist()))
+            self.persister.close(tuple(self.session.joints.tolist()), clean=stopped)
         self.scene_feed.close()
         self.pool.shutdown()
         self.viser_server.stop()

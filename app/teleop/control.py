@@ -90,13 +90,16 @@ class ControlLoop:
         self._thread.start()
         self._watchdog.start()
 
-    def stop(self) -> None:
+    def stop(self, timeout: float = 5.0) -> bool:
+        """Stop both threads; False when one still runs after `timeout` s each (a step that
+        hangs: the station's stop is then not a clean one)."""
         with self._cond:
             self._stopped = True
             self._cond.notify()
         for thread in (self._thread, self._watchdog):
             if thread.is_alive():
-                thread.join(timeout=5)
+                thread.join(timeout=timeout)
+        return not (self._thread.is_alive() or self._watchdog.is_alive())
 
     # ----- from any thread ---------------------------------------------------------------------
     def submit(self, client: str, sample: Sample, received: float) -> None:

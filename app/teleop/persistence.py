@@ -260,9 +260,10 @@ class Persister:
                     self.failed(exc)
             time.sleep(JOINT_SAVE_PERIOD)
 
-    def close(self, joints: tuple[float, ...] | None = None) -> None:
-        """A clean shutdown: stop the writer, then write the newest state with the clean mark
-        (`joints`: where the arm stopped)."""
+    def close(self, joints: tuple[float, ...] | None = None, clean: bool = True) -> None:
+        """A shutdown: stop the writer, then write the newest state (`joints`: where the arm
+        stopped), with the clean mark unless `clean` is False (a control step still ran: the
+        next start comes back latched, as after a kill)."""
         with self._cond:
             self._stopped = True
             self._cond.notify()
@@ -270,7 +271,7 @@ class Persister:
         pending = self._pending_joints if self._joints_due else self._last.joints
         self._update(joints=joints or pending)
         try:
-            self._write(clean=True)
+            self._write(clean=clean)
         except OSError as exc:  # the next start says the station stopped uncleanly: it did
             log.error("cannot mark the clean shutdown in %s: %s", self.store.path, exc)
         self.store.close()

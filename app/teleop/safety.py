@@ -59,7 +59,8 @@ R12 Fail-safe steps: an exception anywhere in a control step (solver, arm backen
 R13 Durable before acknowledged: a latch and a reset are on disk (fsync) before any state that
    shows them exists. A reset that cannot be written is refused (the station stays latched); a
    latch that cannot be written still latches, and says the state can no longer be kept. A
-   station that stopped without its clean-shutdown mark starts latched (`persistence`).
+   station that stopped without its clean-shutdown mark starts latched (`persistence`); a stop
+   with a control step still running writes no such mark.
 R14 Pad 1 (the orientation pad of the two-pad layout) drives only while fresh: the motion layer
    gets the operator's newest pad-1 sample while it is at most `stale_after` s old, else none
    (its sticks read as centred); a change of hands forgets it (`pad1`).
