@@ -580,3 +580,20 @@ def test_homing_ends_only_at_home_and_a_latch_ends_it_first():
     s.home("op")
     s.estop.latch("another thread")
     assert not s.homing and not s.homed(HOME)
+
+
+@pytest.mark.parametrize("fault", [OSError(5, "Input/output error"),
+                                   RuntimeError("a bug in the store")])
+def test_a_latch_whose_write_fails_in_any_way_still_latches_and_its_reset_is_refused(fault):
+    """R13 for any failure of the durable hook, not only the disk's own: a bug in the store
+    used to escape `latch()` before the reason was set, so that press was lost."""
+    def failing(_reason):
+        raise fault
+
+    estop = EstopLatch(durable=failing)
+    assert estop.latch("e-stop pressed by op") is True
+    assert estop.reason == ("e-stop pressed by op; the safety state can no longer be kept "
+                            f"({type(fault).__name__}: {fault})")
+    with pytest.raises(Refused) as refused:
+        estop.clear()
+    assert refused.value.code == "internal" and estop.latched

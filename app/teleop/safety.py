@@ -131,8 +131,9 @@ class EstopLatch:
     """R9, R10, R13: the e-stop latch, safe to set from any thread.
 
     `durable(reason)` writes the new latch state (the reason, or None for a reset) to disk before
-    it becomes visible; it raises OSError when it cannot. `listeners` hear every latch and reset
-    on the thread that made it, once it is on disk, to show it at once (they must not block).
+    it becomes visible; it raises when it cannot (OSError from the disk; anything else is a bug
+    in the store, treated alike). `listeners` hear every latch and reset on the thread that
+    made it, once it is on disk, to show it at once (they must not block).
     `generation` counts latches, resets and outside holds: a step's ticket (R10)."""
 
     def __init__(self, reason: str | None = None,
@@ -163,7 +164,8 @@ class EstopLatch:
             try:
                 if self._durable is not None:
                     self._durable(reason)
-            except OSError as exc:  # R13: latched all the same, and it says why it may not last
+            except Exception as exc:  # R13: latched all the same (whatever failed: a full disk,
+                # a bug in the store), and it says why it may not last
                 reason = f"{reason}; the safety state can no longer be kept ({describe(exc)})"
             self._reason = reason
             self.latches += 1
@@ -183,7 +185,7 @@ class EstopLatch:
             try:
                 if self._durable is not None:
                     self._durable(None)
-            except OSError as exc:
+            except Exception as exc:  # the disk's or the store's: refused, still latched
                 raise Refused("internal", "the e-stop stays latched: the reset cannot be saved "
                                           f"({describe(exc)})") from None
             old, self._reason = self._reason, None
