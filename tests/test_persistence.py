@@ -162,6 +162,26 @@ def test_a_state_that_cannot_be_kept_is_said(tmp_path, robot):
     persister.close()  # logged, not raised
 
 
+def test_a_joint_write_that_fails_in_any_way_is_said_and_the_writer_goes_on(tmp_path, robot):
+    """A bug in the store (not the disk's OSError) used to end the writer thread silently: the
+    joints were no longer kept, and nothing latched."""
+    store = StateStore(tmp_path, robot)
+    failures = []
+    persister = Persister(store, SavedState(None, robot.home), failed=failures.append)
+
+    def broken(*_args, **_kwargs):
+        raise RuntimeError("a bug in the store")
+
+    store.save = broken
+    persister.offer(SavedState(None, (5.5, 0, 0, 0.5, 0.5, 0)))
+    deadline = time.monotonic() + 5
+    while not failures and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert [str(f) for f in failures] == ["a bug in the store"]
+    assert persister._thread.is_alive()  # and it writes the next joints when it can again
+    persister.close()  # logged, not raised
+
+
 def test_the_e_stop_record_is_the_authority_and_a_missing_or_torn_one_starts_latched(
         tmp_path, robot):
     store = StateStore(tmp_path, robot)

@@ -198,7 +198,7 @@ class Persister:
     write holds `_lock` and writes the newest of everything."""
 
     def __init__(self, store: StateStore, initial: SavedState,
-                 failed: Callable[[OSError], None] | None = None) -> None:
+                 failed: Callable[[Exception], None] | None = None) -> None:
         """Writes the running mark at once: raises OSError when the state cannot be kept."""
         self.store = store
         self.failed = failed
@@ -254,7 +254,7 @@ class Persister:
             try:
                 with self._lock:
                     self.store.save(self._update(joints=joints))
-            except OSError as exc:
+            except Exception as exc:  # the disk's, or a bug in the store: said, and it goes on
                 log.error("cannot save the safety state to %s: %s", self.store.path, exc)
                 if self.failed is not None:
                     self.failed(exc)
@@ -272,6 +272,6 @@ class Persister:
         self._update(joints=joints or pending)
         try:
             self._write(clean=clean)
-        except OSError as exc:  # the next start says the station stopped uncleanly: it did
+        except Exception as exc:  # the next start says the station stopped uncleanly: it did
             log.error("cannot mark the clean shutdown in %s: %s", self.store.path, exc)
         self.store.close()
