@@ -1,7 +1,10 @@
-"""The control loop's watchdogs (safety R4, R11) on a manual clock: the loop is not started, the
-test calls its `step` and `watch` itself, so no test sleeps and no window of wall time is asserted."""
+"""The control loop's watchdogs (safety R4, R11) on a manual clock: mostly the loop is not
+started and the test calls its `step` and `watch` itself. The few tests about the loop's own
+threads (a watchdog that fails, a control thread that ends, a stop) start it and wait for what
+they check; none asserts a window of wall time."""
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -73,6 +76,14 @@ def step_on_a_thread(loop: ControlLoop, clock: Clock, seq: int) -> tuple[threadi
     control = threading.Thread(target=loop.step)
     control.start()
     return control, clock.now
+
+
+def wait_latched(estop, timeout: float = 5.0) -> None:
+    """Until `estop` latches or `timeout` s of real time pass (a watchdog thread of the loop's
+    own looks every TICK_PERIOD); the test then asserts the reason."""
+    deadline = time.monotonic() + timeout
+    while not estop.latched and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 def driving(seq: int) -> Sample:
@@ -200,10 +211,7 @@ def test_a_watchdog_whose_stale_display_fails_latches_and_goes_on_watching(robot
         loop.submit(CLIENT, driving(1), 0.0)
         assert solver.entered.wait(30), "the step never reached the solver"
         clock.now += session.config.stale_after + TICK_PERIOD  # the watchdog's next look
-        for _ in range(500):  # it looks every TICK_PERIOD of real time
-            if estop.latched:
-                break
-            threading.Event().wait(0.01)
+        wait_latched(estop)
         assert estop.reason == ("internal fault: the watchdog failed "
                                 "(RuntimeError: the hub is gone)")
         assert estop.holds == 1 and loop._watchdog.is_alive()
@@ -257,10 +265,7 @@ def test_a_control_thread_that_ends_is_latched_by_the_watchdog(robot, monkeypatc
     loop.start()
     try:
         loop.submit(CLIENT, driving(1), 0.0)  # wakes the control thread into the broken step
-        for _ in range(500):  # the watchdog looks every TICK_PERIOD of real time
-            if estop.latched:
-                break
-            threading.Event().wait(0.01)
+        wait_latched(estop)
         assert estop.reason == "internal fault: the control thread has stopped"
     finally:
         loop.stop()

@@ -19,6 +19,13 @@ def latch_on_disk(path):
     return json.loads((path / LATCH_FILE).read_bytes())["estop_reason"]
 
 
+def wait_for(failures, timeout=5.0):
+    """Until the persister's background writer has reported a failure, or `timeout` s pass."""
+    deadline = time.monotonic() + timeout
+    while not failures and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
 def saved(store, state, clean=False):
     """Both files, as a running station writes them."""
     store.save_latch(state.estop_reason)
@@ -155,9 +162,7 @@ def test_a_state_that_cannot_be_kept_is_said(tmp_path, robot):
     with pytest.raises(OSError):
         persister.offer(SavedState(None, robot.home, "absolute"))
     persister.offer(SavedState(None, (5.5, 0, 0, 0.5, 0.5, 0), "absolute"))  # joints: the writer
-    deadline = time.monotonic() + 5
-    while not failures and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_for(failures)
     assert failures and failures[0].errno == errno.ENOSPC
     persister.close()  # logged, not raised
 
@@ -174,9 +179,7 @@ def test_a_joint_write_that_fails_in_any_way_is_said_and_the_writer_goes_on(tmp_
 
     store.save = broken
     persister.offer(SavedState(None, (5.5, 0, 0, 0.5, 0.5, 0)))
-    deadline = time.monotonic() + 5
-    while not failures and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_for(failures)
     assert [str(f) for f in failures] == ["a bug in the store"]
     assert persister._thread.is_alive()  # and it writes the next joints when it can again
     persister.close()  # logged, not raised

@@ -20,7 +20,6 @@ session's snapshot after every step (it decides what reaches the disk when).
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import threading
 import time
@@ -229,8 +228,7 @@ class ControlLoop:
                 self.watch()
             except Exception as exc:  # R12: it fails safe, and it goes on watching
                 log.exception("the watchdog failed: e-stop latched")
-                with contextlib.suppress(Exception):  # a listener's failure: latched anyway
-                    self.session.safety.estop.latch(fault_of(exc, "the watchdog").reason)
+                self.session.safety.estop.latch(fault_of(exc, "the watchdog").reason)
 
     def watch(self) -> None:
         """R11, one look: holds a hung step's stale link at once, and latches a step that has
