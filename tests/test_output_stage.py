@@ -4,20 +4,30 @@ position limit passed, stops at rest, and the stopping figures equal a simulated
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from app.robot import Robot, paper_robot
 from app.teleop.motion.output import (
     OPERATING_FRACTION,
+    TRACKING_GAIN,
     MotionError,
     OutputStage,
     braking,
     stopping_figures,
 )
-from app.teleop.motion.output_kernels import braking_speed
+from app.teleop.motion.output_kernels import (
+    LOWER,
+    UPPER,
+    braking_speed,
+    follow_targets,
+    velocity_change,
+)
 
 ROBOT = paper_robot()
 SLACK = 1e-6  # relative, for rounding in the divided differences
@@ -189,3 +199,98 @@ def test_an_estop_holds_until_reset() -> None:
     assert state.resting and not np.allclose(state.position, goal)
     stage.reset(state.position)
     assert stage.track(goal, None, 0.02).velocity.any()
+
+
+def ruckig_velocity_change(p: float, v0: float, a0: float, vf: float, af: float, amax: float,
+                           jmax: float, t: float) -> tuple[float, float, float]:
+    """The reference: Ruckig's velocity interface for one joint, its state t on."""
+    inp = InputParameter(1)
+    inp.control_interface = ControlInterface.Velocity
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [p], [v0], [a0]
+    inp.target_velocity, inp.target_acceleration = [vf], [af]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [1.0], [amax], [jmax]
+    trajectory = Trajectory(1)
+    assert Ruckig(1).calculate(inp, trajectory) in (Result.Working, Result.Finished)
+    (q,), (v,), (a,) = trajectory.at_time(t)
+    return q, v, a
+
+
+def grid(low: float, high: float) -> st.SearchStrategy[float]:
+    """Numbers from low to high in steps of 1e-4 (zero among them): Ruckig itself fails on
+    subnormal inputs such as 1e-199, which no joint state here has."""
+    return st.integers(round(low * 1e4), round(high * 1e4)).map(lambda k: k / 1e4)
+
+
+@settings(max_examples=400, deadline=None)
+@given(v0=grid(-3, 3), vf=grid(-3, 3), a0=grid(-2, 2), af=grid(-1, 1), amax=grid(0.2, 8),
+       jmax=grid(1, 100), t=grid(0, 2))
+def test_a_joints_velocity_change_is_rucks_velocity_interface(v0, vf, a0, af, amax, jmax, t):
+    """`velocity_change`, the compiled step towards a moving goal, against Ruckig's velocity
+    interface (the time-optimal change, extrapolated at the target acceleration once over):
+    the target acceleration inside the limit, the start's anywhere up to twice it (Ruckig
+    brakes it first)."""
+    a0, af = a0 * amax, af * amax
+    mine = velocity_change(0.25, v0, a0, vf, af, amax, jmax, t)
+    reference = ruckig_velocity_change(0.25, v0, a0, vf, af, amax, jmax, t)
+    scale = 1.0 + abs(v0) + abs(vf) + amax * (1.0 + t) + t * t * jmax
+    assert np.allclose(mine, reference, rtol=0, atol=1e-9 * scale), (mine, reference)
+
+
+@settings(max_examples=200, deadline=None)
+@given(v0=grid(-3, 3), a0=grid(-1, 1), af=grid(-1, 1), amax=grid(0.2, 8), jmax=grid(1, 100),
+       t=grid(0, 0.1))
+def test_a_speed_the_direct_ramp_reaches_is_reached_by_that_ramp(v0, a0, af, amax, jmax, t):
+    """The speed asked is exactly what ramping the acceleration straight from a0 to af gives
+    (what `follow_targets` aims at where the direct turn would overshoot): the change is that
+    ramp, the fastest there is, and not the long way round (the acceleration out past both and
+    back) that rounding can make of it; Ruckig itself goes the long way on some of these."""
+    a0, af = a0 * amax, af * amax
+    ramp = abs(af - a0) / jmax
+    jerk = math.copysign(jmax, af - a0)
+    vf = v0 + 0.5 * (a0 + af) * ramp
+    s = min(t, ramp)  # along the ramp, then on at af
+    p = 0.25 + v0 * s + a0 * s ** 2 / 2 + jerk * s ** 3 / 6
+    v = v0 + a0 * s + jerk * s ** 2 / 2
+    rest = t - s
+    expected = (p + v * rest + af * rest ** 2 / 2, v + af * rest, a0 + jerk * s if rest == 0 else af)
+    mine = velocity_change(0.25, v0, a0, vf, af, amax, jmax, t)
+    assert np.allclose(mine, expected, rtol=0, atol=1e-9), (mine, expected)
+
+
+def test_tracking_a_moving_goal_is_each_joint_on_its_own_ruckig_trajectory() -> None:
+    """Every step of the stage towards a moving goal (that does not brake) is the state dt on
+    along Ruckig's unsynchronised velocity-interface trajectory from the step before to the
+    targets `follow_targets` aims at."""
+    rng = np.random.default_rng(5)
+    stage = OutputStage(ROBOT, ROBOT.home)
+    limits = stage._kernel_limits
+    inp = InputParameter(ROBOT.dof)
+    inp.control_interface, inp.synchronization = ControlInterface.Velocity, Synchronization.No
+    inp.max_velocity = ROBOT.max_velocity.tolist()
+    inp.max_acceleration = (OPERATING_FRACTION * ROBOT.max_acceleration).tolist()
+    inp.max_jerk = (OPERATING_FRACTION * ROBOT.max_jerk).tolist()
+    compared = 0
+    for goal, velocity in random_goals(rng, 300):
+        velocity = rng.normal(size=ROBOT.dof) * ROBOT.max_velocity if velocity is None else velocity
+        speeding = rng.normal(size=ROBOT.dof)
+        dt = float(rng.uniform(0.004, 0.05))
+        before = stage.state
+        targets = np.empty((2, ROBOT.dof))
+        follow_targets(np.clip(goal, limits[LOWER], limits[UPPER]), velocity, speeding,
+                       before.position, before.velocity, before.acceleration, limits, dt,
+                       TRACKING_GAIN, targets)
+        after = stage.track(goal, velocity, dt, speeding)
+        if stage.stopping:  # it braked: no safe stop from the tracking step
+            continue
+        inp.current_position = before.position.tolist()
+        inp.current_velocity = before.velocity.tolist()
+        inp.current_acceleration = before.acceleration.tolist()
+        inp.target_velocity, inp.target_acceleration = targets[0].tolist(), targets[1].tolist()
+        trajectory = Trajectory(ROBOT.dof)
+        Ruckig(ROBOT.dof).calculate(inp, trajectory)
+        expected = [np.array(x) for x in trajectory.at_time(dt)]
+        for mine, theirs in zip((after.position, after.velocity, after.acceleration), expected,
+                                strict=True):
+            assert np.allclose(mine, theirs, rtol=0, atol=1e-9)
+        compared += 1
+    assert compared > 200

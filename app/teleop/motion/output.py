@@ -1,13 +1,15 @@
 """The jerk-limited output stage: between the session's goal and the arm, the joint state the arm
 is commanded each step, within every joint's velocity, acceleration and jerk limits.
 
-Built on Ruckig (the field's online trajectory generator): each step computes the time-optimal
-trajectory from the commanded state (position, velocity, acceleration) and commands its state
-`dt` later: to a goal at rest, the move there; to a moving goal, the goal's velocity plus
-TRACKING_GAIN times the distance to it (Ruckig's velocity interface: aiming at the goal's
-position with its velocity would back away first when the goal is close), so the lag once up to
-speed is small (samples arrive irregularly, so no fixed cycle: `calculate` + `at_time(dt)` is also cheaper
-than `update` with a per-step delta_time, `python -m app bench motion` measures both).
+Each step computes the time-optimal trajectory from the commanded state (position, velocity,
+acceleration) and commands its state `dt` later: to a goal at rest, the move there (Ruckig, the
+field's online trajectory generator); to a moving goal, the goal's velocity plus TRACKING_GAIN
+times the distance to it, each joint on its own (the velocity change Ruckig's velocity interface
+computes; aiming at the goal's position with its velocity would back away first when the goal is
+close), so the lag once up to speed is small. A moving goal is rate mode's every step, so that
+step is one compiled call (`output_kernels.follow_step`, checked against Ruckig in the tests).
+Samples arrive irregularly, so no fixed cycle: `calculate` + `at_time(dt)` is also cheaper than
+`update` with a per-step delta_time (`python -m app bench motion` measures both).
 
 Operating limits: motion and the controlled stop use OPERATING_FRACTION of each joint's
 max_acceleration and max_jerk (and its full max_velocity); the e-stop uses ESTOP_FRACTION of the
@@ -42,11 +44,19 @@ from ruckig import (
 
 from app.robot import Robot
 from app.teleop.motion.output_kernels import (
+    BAD_ACCELERATION,
+    BAD_GOAL,
+    BAD_VELOCITY,
+    FAR,
+    FOLLOW_ROWS,
     MODEL_LOWER,
     MODEL_UPPER,
+    NEXT_A,
+    NEXT_P,
+    NEXT_V,
     clipped,
     far,
-    follow_targets,
+    follow_step,
     may_reach,
     velocity_bounds,
 )
@@ -65,6 +75,10 @@ _AT_REST = 1e-9  # /s: a speed below this is rest
 
 class MotionError(ValueError):
     """The stage was given a goal it cannot use (wrong length, not finite)."""
+
+
+# a moving goal's inputs, indexed by follow_step's answers for an input it cannot use
+_INPUTS = ("the goal", "the goal's velocity", "the goal's acceleration")
 
 
 @dataclass(frozen=True)
@@ -155,12 +169,6 @@ class OutputStage:
         # Each joint tracks its own goal: synchronising them would slow every joint to the
         # slowest one's time and let a moving goal run ahead.
         self._track_input.synchronization = Synchronization.No
-        self._follow_input = InputParameter(self.dof)
-        self._follow_input.control_interface = ControlInterface.Velocity
-        self._follow_input.synchronization = Synchronization.No
-        self._follow_input.max_velocity = self._v.tolist()
-        self._follow_input.max_acceleration = self._a.tolist()
-        self._follow_input.max_jerk = self._j.tolist()
         self._track_input.max_acceleration = self._a.tolist()
         self._track_input.max_jerk = self._j.tolist()
         self._stop_inputs = {emergency: self._stop_input(emergency) for emergency in (False, True)}
@@ -206,7 +214,7 @@ class OutputStage:
     def trajectory_to(self, goal: np.ndarray) -> Trajectory | None:
         """The time-optimal trajectory from the commanded state to `goal`, at rest there (None:
         Ruckig finds none)."""
-        return self._calculate(self._tracking_input(self._goal(goal), None))
+        return self._calculate(self._move_input(self._goal(goal)))
 
     def time_to(self, goal: np.ndarray) -> float:
         """Seconds the trajectory from the commanded state needs to reach `goal` and rest there:
@@ -233,11 +241,12 @@ class OutputStage:
         second squared); it ends any controlled stop (never an e-stop: `reset` does)."""
         if self._emergency:
             return self.stop(dt, emergency=True)
-        goal = self._goal(goal)
-        inp = self._tracking_input(goal, goal_velocity, dt, goal_acceleration)
-        trajectory = self._calculate(inp)
-        if trajectory is not None:
-            candidate = _state_at(trajectory, dt)
+        if goal_velocity is None:
+            trajectory = self._calculate(self._move_input(self._goal(goal)))
+            candidate = None if trajectory is None else _state_at(trajectory, dt)
+        else:
+            candidate = self._follow(goal, goal_velocity, goal_acceleration, dt)
+        if candidate is not None:
             if self._far(candidate):  # no stop from it can reach a limit: no stop to check
                 self._stop, self._state, self._rest = None, candidate, None
                 return candidate
@@ -296,49 +305,47 @@ class OutputStage:
         inp.current_velocity = state.velocity.tolist()
         inp.current_acceleration = state.acceleration.tolist()
 
-    def _tracking_input(self, goal: np.ndarray, goal_velocity: np.ndarray | None,
-                        dt: float = 0.0, goal_acceleration: np.ndarray | None = None
-                        ) -> InputParameter:
-        """Ruckig's input towards `goal`, its velocity capped so that the arm can stop from it
-        before a limit, and the velocity limits capped where the arm is now. A moving goal is
-        where the arm should be `dt` on: the distance closed is the one left after this step at
-        the goal's velocity (closing the whole distance now would lead the goal by a step)."""
-        out = self._kernel_out
-        if goal_velocity is None:  # a goal at rest: the time-optimal move there
-            inp = self._track_input
-            velocity_bounds(self._state.position, self._kernel_limits, out)
-            inp.target_position, inp.target_velocity = goal.tolist(), [0.0] * self.dof
-            inp.max_velocity, inp.min_velocity = out[0].tolist(), out[1].tolist()
-        else:  # a moving goal: its velocity, and closing the distance to it
-            inp = self._follow_input
-            self._follow_targets(goal, goal_velocity, goal_acceleration, dt)
-            inp.target_velocity, inp.target_acceleration = out[0].tolist(), out[1].tolist()
+    def _move_input(self, goal: np.ndarray) -> InputParameter:
+        """Ruckig's input towards `goal` at rest: the time-optimal move there, the velocity
+        limits capped where the arm is now so that it can stop from them before a limit."""
+        inp, out = self._track_input, self._kernel_out
+        velocity_bounds(self._state.position, self._kernel_limits, out)
+        inp.target_position, inp.target_velocity = goal.tolist(), [0.0] * self.dof
+        inp.max_velocity, inp.min_velocity = out[0].tolist(), out[1].tolist()
         self._current(inp, self._state)
         return inp
 
-    def _follow_targets(self, goal: np.ndarray, goal_velocity: np.ndarray,
-                        goal_acceleration: np.ndarray | None, dt: float) -> None:
-        """Per joint, into the kernels' output: the velocity to aim at (the goal's velocity
-        within the caps here and at the goal, plus TRACKING_GAIN times the distance it will
-        still be behind after the step at that velocity, within the caps) and the acceleration to
-        arrive with: the goal's `speeding`, within the operating limit and small enough that
-        keeping it for the rest of the step (a trajectory shorter than dt ends at it) and then
-        bringing it to zero at the jerk limit (gaining a^2 / 2j of speed) stays within the caps,
-        a^2 / 2j + a dt <= the room to the cap: the velocity interface bounds acceleration and
-        jerk only, and arriving faster would carry the joint past max_velocity. Where turning
-        the acceleration straight from a0 to that one at the jerk limit (a change of speed of
-        turn (acc^2 - a0^2) / 2j) would overshoot the speed asked, Ruckig would first turn it
-        the other way (the joint moving away from the goal): it arrives instead at the
-        acceleration that turn reaches just as the speed reaches the aim. (Compiled: this
-        runs every step, and numpy's per-call cost on six numbers is more than the sums.)"""
-        velocity = np.ascontiguousarray(goal_velocity, dtype=float)
-        if velocity.shape != (self.dof,) or not np.isfinite(velocity).all():
-            raise MotionError(f"the goal's velocity must be {self.dof} finite numbers")
-        speeding = self._zeros if goal_acceleration is None else \
-            np.ascontiguousarray(goal_acceleration, dtype=float)
-        follow_targets(goal, velocity, speeding, self._state.position, self._state.velocity,
-                       self._state.acceleration, self._kernel_limits, dt, TRACKING_GAIN,
-                       self._kernel_out)
+    def _follow(self, goal: np.ndarray, goal_velocity: np.ndarray,
+                goal_acceleration: np.ndarray | None, dt: float) -> JointState:
+        """The state dt on towards a goal moving at `goal_velocity`, in one compiled call: per
+        joint, the velocity to aim at (the goal's velocity within the caps here and at the
+        goal, plus TRACKING_GAIN times the distance it will still be behind after the step at
+        that velocity, within the caps: closing the whole distance now would lead the goal by a
+        step) and the acceleration to arrive with (the goal's `speeding`, within the operating
+        limit and small enough that keeping it for the rest of the step (a change shorter than
+        dt ends at it) and then bringing it to zero at the jerk limit (gaining a^2 / 2j of
+        speed) stays within the caps, a^2 / 2j + a dt <= the room to the cap: the change bounds
+        acceleration and jerk only, and arriving faster would carry the joint past
+        max_velocity. Where turning the acceleration straight from a0 to that one at the jerk
+        limit (a change of speed of turn (acc^2 - a0^2) / 2j) would overshoot the speed asked,
+        the change would first turn it the other way (the joint moving away from the goal): it
+        arrives instead at the acceleration that turn reaches just as the speed reaches the
+        aim. Then each joint's time-optimal change to them, and whether the new state is
+        `_far` (kept for `_far`'s next question)."""
+        speeding = self._zeros if goal_acceleration is None else goal_acceleration
+        arrays = [np.ascontiguousarray(a, dtype=float) for a in (goal, goal_velocity, speeding)]
+        for name, array in zip(_INPUTS, arrays, strict=True):
+            if array.shape != (self.dof,):
+                raise MotionError(f"{name} must be {self.dof} finite numbers")
+        out = np.empty((FOLLOW_ROWS, self.dof))
+        state = self._state
+        answer = follow_step(*arrays, state.position, state.velocity, state.acceleration,
+                             self._kernel_limits, dt, TRACKING_GAIN, out)
+        if answer in (BAD_GOAL, BAD_VELOCITY, BAD_ACCELERATION):
+            raise MotionError(f"{_INPUTS[answer]} must be {self.dof} finite numbers")
+        candidate = JointState(out[NEXT_P], out[NEXT_V], out[NEXT_A])
+        self._far_memo = (candidate, answer == FAR)
+        return candidate
 
     def _stop_input(self, emergency: bool) -> InputParameter:
         """A stop's input: every joint to zero velocity, at the operating limits or (an

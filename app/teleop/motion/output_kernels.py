@@ -1,9 +1,13 @@
-"""Compiled (numba) arithmetic of the output stage's step, around its Ruckig calls.
+"""Compiled (numba) arithmetic of the output stage's step: the whole step towards a moving goal
+(`follow_step`), and the sums around its Ruckig calls.
 
-Why compiled: the stage runs every control step, and its own per-joint sums (the velocity to aim
-at, whether a stop could reach a limit) cost ~10 us each in Python floats, against ~2 us for
-Ruckig's own calculation; compiled, each is well under a microsecond plus the call. The
-formulas, and why they hold, are in `motion.output`'s docstrings of the callers.
+Why compiled: the stage runs every control step, between IK solves that leave the caches cold;
+there every Python call and every Ruckig call into the stage cost 5-20 us (measured inside the
+session), against well under a microsecond for the sums themselves. A moving goal is therefore
+tracked in one compiled call: its own time-optimal jerk-limited velocity change per joint, the
+profile Ruckig's velocity interface computes without synchronisation (tests check the two agree
+to rounding). The formulas, and why they hold, are in `motion.output`'s docstrings of the
+callers.
 """
 
 from __future__ import annotations
@@ -20,6 +24,12 @@ from app.dh_kernels import JIT
 # acceleration and jerk, and the model's own position limits (no joint may pass them).
 LOWER, UPPER, VMAX, ACC, JERK, MODEL_LOWER, MODEL_UPPER = range(7)
 LIMIT_ROWS = 7
+# follow_step's scratch rows (a (FOLLOW_ROWS, dof) array): the goal within the limits, the
+# velocity and acceleration aimed at, then the next state's positions, velocities, accelerations
+GOAL, AIM, ARRIVE, NEXT_P, NEXT_V, NEXT_A = range(6)
+FOLLOW_ROWS = 6
+# follow_step's answers: which input is unusable, or the next state and whether it is `far`
+BAD_GOAL, BAD_VELOCITY, BAD_ACCELERATION, NEAR, FAR = range(5)
 
 
 @njit(**JIT)
@@ -63,7 +73,7 @@ def follow_targets(goal: np.ndarray, velocity: np.ndarray, speeding: np.ndarray,
                    q: np.ndarray, v0: np.ndarray, a0: np.ndarray, limits: np.ndarray, dt: float,
                    gain: float, out: np.ndarray) -> None:
     """out[0], out[1]: per joint, the velocity to aim at and the acceleration to arrive with
-    towards a goal moving at `velocity` (OutputStage._follow_targets says why)."""
+    towards a goal moving at `velocity` (OutputStage._follow says why)."""
     for i in range(q.shape[0]):
         ai, ji = limits[ACC, i], limits[JERK, i]
         high, low = _cap_up(q, limits, i), _cap_down(q, limits, i)
@@ -122,3 +132,85 @@ def far(q: np.ndarray, v: np.ndarray, acc: np.ndarray, limits: np.ndarray) -> bo
         if not min(q[i] - limits[LOWER, i], limits[UPPER, i] - q[i]) > peaks[i] * longest:
             return False
     return True
+
+
+_ROUNDING = 1e-12  # relative: velocity_change's peak equation, rounded, at its boundary
+
+
+@njit(**JIT)
+def _phase(p: float, v: float, a: float, jerk: float, t: float) -> tuple[float, float, float]:
+    """The state t after (p, v, a) at constant jerk."""
+    return (p + v * t + a * t * t / 2.0 + jerk * t * t * t / 6.0, v + a * t + jerk * t * t / 2.0,
+            a + jerk * t)
+
+
+@njit(**JIT)
+def velocity_change(p: float, v0: float, a0: float, vf: float, af: float, amax: float,
+                    jmax: float, t: float) -> tuple[float, float, float]:
+    """One joint's state t after (p, v0, a0) along the time-optimal change to velocity vf and
+    acceleration af with |a| <= amax and |jerk| <= jmax, extrapolated at af once it is over.
+    An acceleration beyond amax is first brought to it at the jerk limit (Ruckig's brake). The
+    change is one of two mirror images: UP, the acceleration rising to a peak ap >= a0, af
+    (held there at amax if the peak would pass it) and falling to af, or DOWN, its mirror; UP
+    when the speed asked is above what the direct ramp from a0 to af gives. Along UP the ramps
+    gain (2 ap^2 - a0^2 - af^2) / 2j of speed, so the peak is +-sqrt of that equation's
+    solution: the smaller one that is still >= a0 and af (the shorter change)."""
+    if abs(a0) > amax:  # the brake: the acceleration back to its limit first
+        brake = (abs(a0) - amax) / jmax
+        jerk = -math.copysign(jmax, a0)
+        if t <= brake:
+            return _phase(p, v0, a0, jerk, t)
+        p, v0, a0 = _phase(p, v0, a0, jerk, brake)
+        t -= brake
+    change = vf - v0
+    direct = 0.5 * (a0 + af) * abs(af - a0) / jmax
+    sign = 1.0 if change >= direct else -1.0
+    a0m, afm, changem = sign * a0, sign * af, sign * change  # the UP image
+    squared = 0.5 * (2.0 * jmax * changem + a0m * a0m + afm * afm)
+    root = math.sqrt(max(squared, 0.0))
+    # -root is the peak where it is >= a0 and af, that is where squared <= lowest^2 (lowest <=
+    # 0). At equality the change is the direct ramp (the peak at a0 or af), which a speed asked
+    # of it exactly needs, and which follow_targets often asks: the comparison allows for the
+    # rounding of `squared`, which must not send it the long way round (+root).
+    lowest = max(a0m, afm)
+    slack = _ROUNDING * (a0m * a0m + afm * afm + 2.0 * jmax * abs(changem))
+    short = lowest <= 0.0 and squared <= lowest * lowest + slack
+    peak = max(-root if short else root, lowest)
+    hold = 0.0
+    if peak > amax:
+        peak = amax
+        hold = max((changem - (2.0 * amax * amax - a0m * a0m - afm * afm) / (2.0 * jmax))
+                   / amax, 0.0)
+    phases = ((max(peak - a0m, 0.0) / jmax, sign * jmax), (hold, 0.0),
+              (max(peak - afm, 0.0) / jmax, -sign * jmax))
+    v, a = v0, a0
+    for length, jerk in phases:
+        step = min(max(t, 0.0), length)
+        p, v, a = _phase(p, v, a, jerk, step)
+        t -= length
+    if t > 0.0:
+        p, v, a = _phase(p, v, a, 0.0, t)
+    return p, v, a
+
+
+@njit(**JIT)
+def follow_step(goal: np.ndarray, velocity: np.ndarray, speeding: np.ndarray, q: np.ndarray,
+                v0: np.ndarray, a0: np.ndarray, limits: np.ndarray, dt: float, gain: float,
+                out: np.ndarray) -> int:
+    """The stage's step towards a goal moving at `velocity` and speeding up at `speeding`, into
+    `out` (FOLLOW_ROWS x dof): the goal clipped inside the limits, the targets aimed at
+    (`follow_targets`), and the state dt on along each joint's velocity change to them. Returns
+    BAD_GOAL, BAD_VELOCITY or BAD_ACCELERATION for an input that is not finite, else FAR when
+    no controlled stop from the new state can reach a limit (`far`), else NEAR."""
+    if not clipped(goal, limits, out[GOAL]):
+        return BAD_GOAL
+    for i in range(q.shape[0]):
+        if not math.isfinite(velocity[i]):
+            return BAD_VELOCITY
+        if not math.isfinite(speeding[i]):
+            return BAD_ACCELERATION
+    follow_targets(out[GOAL], velocity, speeding, q, v0, a0, limits, dt, gain, out[AIM:ARRIVE + 1])
+    for i in range(q.shape[0]):
+        out[NEXT_P, i], out[NEXT_V, i], out[NEXT_A, i] = velocity_change(
+            q[i], v0[i], a0[i], out[AIM, i], out[ARRIVE, i], limits[ACC, i], limits[JERK, i], dt)
+    return FAR if far(out[NEXT_P], out[NEXT_V], out[NEXT_A], limits) else NEAR
