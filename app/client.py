@@ -219,7 +219,8 @@ CLOSE_TIMEOUT = 1.0
 
 class TeleopClient(_Frames):
     """A teleop websocket client: `first` is the server's answer to the hello (a Welcome, or
-    an ErrorMessage; `control_held` is followed by an observer's welcome, read by `recv`)."""
+    an ErrorMessage; `control_held` and `control_busy` are followed by an observer's welcome,
+    read by `recv`)."""
 
     def __init__(self, url: str, role: str = "observer", token: str | None = None,
                  open_timeout: float = 10.0, close_timeout: float = CLOSE_TIMEOUT,

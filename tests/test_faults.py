@@ -156,6 +156,43 @@ def test_a_latched_estop_is_never_shown_as_stale_while_a_step_hangs(station, mon
     observer.close()
 
 
+def test_a_newcomer_is_welcomed_and_can_press_the_estop_while_a_step_hangs(station, monkeypatch):
+    """R9 for a client that connects while a control step hangs: its hello waited for the
+    control thread (its welcome's state is taken there), so until the step ended it had no
+    welcome, and its frames, an e-stop among them, were not read. Now it is welcomed as an
+    observer from the newest state shown, and its e-stop latches at once; an operator's hello
+    is told why it is an observer, and is granted control once the step ends."""
+    solver = FaultySolver(monkeypatch)
+    # the watchdog does not latch this stall (it would again at every look): the newcomer's
+    # e-stop is then the latch, and shows that its frame was read during the stall
+    monkeypatch.setattr(station.station.control, "_step_timeout", 60.0)
+    pad = operator_pad(station)
+    drive_until_moving(pad)
+    solver.stall = 6.0  # two welcome waits, and an e-stop
+    pad.sample(MOVE, (DEADMAN,), wait=False)
+    assert solver.stalling.wait(2)
+    pad.close()  # its disconnect waits behind the hung step too
+    observer = Pad(station, role="observer")
+    assert observer.first["type"] == "welcome" and observer.first["role"] == "observer"
+    assert solver.stalling.is_set(), "the welcome waited for the hung step"
+    assert observer.first["state"]["status"] == "stale"  # what the others are shown (R11)
+    operator = Pad(station)
+    assert solver.stalling.is_set(), "the operator's answer waited for the hung step"
+    assert operator.first["type"] == "error" and operator.first["code"] == "control_busy"
+    welcome = operator.recv_until(lambda m: m["type"] == "welcome")
+    assert welcome["role"] == "observer" and welcome["state"]["status"] == "stale"
+    assert solver.stalling.is_set()
+    observer.command("estop")  # read and latched at once, while the step still hangs
+    state = state_until(operator, lambda m: m["estop"])
+    assert solver.stalling.is_set(), "the newcomer's e-stop waited for the hung step"
+    assert state["estop_event"]["by"] == observer.first["client_id"]
+    # once the step ends, the claim made during it is answered: control is granted
+    welcome = operator.recv_until(lambda m: m["type"] == "welcome", timeout=10)
+    assert welcome["role"] == "operator" and not solver.stalling.is_set()
+    observer.close()
+    operator.close()
+
+
 def test_an_arm_backend_that_raises_latches_naming_it(station):
     pad = operator_pad(station)
     drive_until_moving(pad)

@@ -70,6 +70,7 @@ class Station:
         self._loop_thread = threading.get_ident()  # built in the lifespan, on the event loop
         self.estop = self.session.safety.estop  # safety R9: any thread may latch it
         self._last = self.session.state()  # the newest state published (R9's broadcast base)
+        self._showing: dict[str, object] = {}  # what _show_now changed in it since (stale)
         self._estop_events = itertools.count(1)
         self._estop_event: dict | None = None  # the newest latch or reset, in its wire form
         self.estop.listeners.append(self._latch_changed)
@@ -88,7 +89,7 @@ class Station:
     def publish(self, state: TeleopState, received: float | None) -> None:
         """On the control thread: serialise once, fan out on the event loop, draw the scene."""
         server_ms = None if received is None else 1000 * (time.perf_counter() - received)
-        self._last = state
+        self._last, self._showing = state, {}
         message = self._send(state, server_ms, self.hub.publish_state)
         self.scene_feed.offer(message, state.moving)
         if state.moving:
@@ -145,16 +146,25 @@ class Station:
         after it, so the last state shown is never one that hides a latch. `received`: when
         the frame that caused it was read (its state's server_ms)."""
         server_ms = None if received is None else 1000 * (time.perf_counter() - received)
+        if changes:
+            self._showing = changes
         shown_latches = None
         while shown_latches != self.estop.latches:
             shown_latches = self.estop.latches
-            state = replace(self._last, generation=self.estop.generation, **changes)
-            reason = self.estop.reason
-            if reason is not None:
-                status, message = estop_status(reason, self.session.safety.estop_button)
-                state = replace(state, status=status, message=message, estop=True,
-                                estop_reason=reason, needs_rearm=True)
-            self._send(state, server_ms, self.hub.publish_now)
+            self._send(self.shown_state(), server_ms, self.hub.publish_now)
+
+    def shown_state(self) -> TeleopState:
+        """The newest state shown, as any thread may show it: the newest published one with
+        what `_show_now` changed in it since (a hung step's `stale`), and a latched e-stop
+        outranking both (R7: its status and reason, whatever a state published before the latch
+        says)."""
+        state = replace(self._last, generation=self.estop.generation, **self._showing)
+        reason = self.estop.reason
+        if reason is None:
+            return state
+        status, message = estop_status(reason, self.session.safety.estop_button)
+        return replace(state, status=status, message=message, estop=True, estop_reason=reason,
+                       needs_rearm=True)
 
     def _scene_failed(self, exc: Exception) -> None:
         """The 3D view is how the operator sees the arm: a failing scene latches (R12)."""

@@ -12,11 +12,13 @@ home or change the mode or speed.
 Nothing here decides who drives: the safety rules do, on the control thread, and the hub's
 roles follow their events (`Station._control_changed`); this edge parses, calls the control
 service (`teleop.service`) and sends its answers.
-Nothing here waits on the control loop after the handshake: each sample is parsed and handed
-over at once, and a command's answer is sent when the control loop gives it, so the socket is read
-as fast as frames come (pongs included), a backlog never forms, and a hung control step cannot
-stop a socket (see `teleop.control`). An e-stop, from a pad's button in any client's frame or an
-`estop` command, is latched here, as the frame is read (safety R9), before anything is queued.
+Nothing here waits on the control loop after the handshake, and the handshake waits for it at
+most WELCOME_WAIT (a hung step must not keep a newcomer from pressing the e-stop): each sample
+is parsed and handed over at once, and a command's answer is sent when the control loop gives
+it, so the socket is read as fast as frames come (pongs included), a backlog never forms, and a
+hung control step cannot stop a socket (see `teleop.control`). An e-stop, from a pad's button
+in any client's frame or an `estop` command, is latched here, as the frame is read (safety R9),
+before anything is queued.
 Hostile input: the Origin is checked before the handshake; every bad frame gets an error with a
 code and the socket stays open until its bad-frame budget runs out; wrong tokens close the
 socket after a few and back off per address (`access`).
@@ -38,7 +40,7 @@ from app.recording import COMMAND, ERROR, SAMPLE, CommandRecord, ErrorRecord, Sa
 from app.server.access import SOCKET_FAILURES
 from app.server.hub import Client
 from app.server.station import Station
-from app.teleop.control import Stopped
+from app.teleop.control import STEP_TIMEOUT, Stopped
 from app.teleop.faults import describe
 from app.teleop.safety import Refusal
 from app.teleop.service import Caller
@@ -49,6 +51,11 @@ from app.wire.teleop import Command, ErrorCode, Gamepad, Ping, ProtocolError
 router = APIRouter()
 log = logging.getLogger(__name__)
 HELLO_TIMEOUT = 5.0  # s
+# s: how long a hello waits for the control thread's answer (a healthy step takes milliseconds)
+# before the step under way is taken to hang: as long as the watchdog lets a step run before it
+# latches. The client is then welcomed as an observer from the newest state shown (the latch
+# included), so that it can press the e-stop (R9)
+WELCOME_WAIT = STEP_TIMEOUT
 POLICY_VIOLATION = 1008
 FAILURE_LOG_PERIOD = 10.0  # s
 
@@ -165,12 +172,30 @@ async def _handshake(st: Station, client: Client) -> bool:
     if hello.role == "observer":
         if st.access.observer_token is not None:
             _check_token(st, client, hello.token, observer=True)
-        state = await asyncio.wrap_future(st.service.observe(_caller(client)))
+        observed = st.service.observe(_caller(client))
+        state = observed.result() if await _answered(observed) else st.shown_state()
         st.hub.admit(client, "observer", [st.welcome(client.id, "observer", state)])
     else:
         _check_token(st, client, hello.token, observer=False)
-        await asyncio.wrap_future(_claim(st, client, hello.token, take=False))
+        if not await _answered(_claim(st, client, hello.token, take=False)) \
+                and client.id not in st.hub.clients:
+            busy = _fail(st, client, ErrorCode.control_busy,
+                         f"the control loop has not answered for {WELCOME_WAIT:g} s (a control "
+                         "step hangs): you are an observer until it answers your claim; the "
+                         "e-stop works")
+            st.hub.admit(client, "observer",
+                         [busy, st.welcome(client.id, "observer", st.shown_state())])
     _count_clients(st)
+    return True
+
+
+async def _answered(answer: Future) -> bool:
+    """Whether the control thread answered within WELCOME_WAIT (its exception, if it raised);
+    it goes on either way, and a claim answered later changes the client's role then."""
+    try:
+        await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(answer)), WELCOME_WAIT)
+    except TimeoutError:
+        return False
     return True
 
 

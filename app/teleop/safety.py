@@ -35,8 +35,10 @@ R8 Every hold event (R1 latch, R3 disarm, R4 stale, R6 change of hands, a deadma
 R9 The e-stop waits for nothing. The latch (`EstopLatch`) is the one piece of this state that any
    thread may set: the code that reads a frame latches it at once (an e-stop button in any frame
    from any client, an `estop` command), as do the watchdog and every fault (R12), without waiting
-   for a control step. What hears a latch (the broadcast, the recorder) cannot undo it or stop
-   the thread that latched: a listener that raises is logged. A reset clears only the latches
+   for a control step; a client that connects while a step hangs is welcomed from the newest
+   state shown after at most `step_timeout`, so that its frames are read too. What hears a latch
+   (the broadcast, the recorder) cannot undo it or stop the thread that latched: a listener that
+   raises is logged. A reset clears only the latches
    its sender could have seen: a latch that came after the reset was read stays (refused,
    `estop_relatched`).
 R10 The arm refuses every step after a latch or an outside hold: each control step takes a ticket

@@ -40,6 +40,7 @@ class ErrorCode(StrEnum):
     too_many_clients = "too_many_clients"
     control_held = "control_held"  # another operator holds control with a live link
     control_taken = "control_taken"  # your stale link lost control to another operator
+    control_busy = "control_busy"  # a control step hangs: an observer until the claim is answered
     read_only = "read_only"  # observers cannot drive, reset, home or change the mode
     estop_held = "estop_held"  # reset refused while the e-stop button is held
     estop_relatched = "estop_relatched"  # reset refused: the e-stop latched again after it was sent
