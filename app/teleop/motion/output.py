@@ -16,8 +16,10 @@ max_acceleration and max_jerk (and its full max_velocity); the e-stop uses ESTOP
 maximum, so an e-stop really stops sooner, and no step ever asks more than the model's maximum.
 
 Stops: a controlled stop (IEC 60204-1 category 2) brings every joint to rest at the same moment
-(phase-synchronised: along the path) at the operating limits, then holds; an e-stop brakes each
-joint on its own at (nearly) the maximum. Position limits (Ruckig's community edition does not enforce
+at the operating limits, then holds: along the straight joint line where Ruckig can synchronise
+the phases (the joints' velocities and accelerations in proportion: rare in rate mode, 4 of 347
+moving states measured), else time-synchronised, each joint on its own curve. An e-stop brakes
+each joint on its own at (nearly) the maximum. Position limits (Ruckig's community edition does not enforce
 them): each joint's velocity is capped so that a jerk-limited stop from it ends before its limit,
 and a tracking step is only taken when the controlled stop from where it ends stays inside every
 limit; otherwise the stage brakes along that stop instead. Starting at rest inside the limits,
