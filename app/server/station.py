@@ -70,7 +70,9 @@ class Station:
         self._loop_thread = threading.get_ident()  # built in the lifespan, on the event loop
         self.estop = self.session.safety.estop  # safety R9: any thread may latch it
         self._last = self.session.state()  # the newest state published (R9's broadcast base)
-        self._showing: dict[str, object] = {}  # what _show_now changed in it since (stale)
+        # what _show_now changed (stale) in the state it was shown on: void once a newer one is
+        # published (a watchdog that looked just before the step ended must not outlast it)
+        self._showing: tuple[TeleopState, dict[str, object]] = (self._last, {})
         self._estop_events = itertools.count(1)
         self._estop_event: dict | None = None  # the newest latch or reset, in its wire form
         self.estop.listeners.append(self._latch_changed)
@@ -89,7 +91,7 @@ class Station:
     def publish(self, state: TeleopState, received: float | None) -> None:
         """On the control thread: serialise once, fan out on the event loop, draw the scene."""
         server_ms = None if received is None else 1000 * (time.perf_counter() - received)
-        self._last, self._showing = state, {}
+        self._last = state
         message = self._send(state, server_ms, self.hub.publish_state)
         self.scene_feed.offer(message, state.moving)
         if state.moving:
@@ -147,7 +149,7 @@ class Station:
         the frame that caused it was read (its state's server_ms)."""
         server_ms = None if received is None else 1000 * (time.perf_counter() - received)
         if changes:
-            self._showing = changes
+            self._showing = (self._last, changes)
         shown_latches = None
         while shown_latches != self.estop.latches:
             shown_latches = self.estop.latches
@@ -158,7 +160,10 @@ class Station:
         what `_show_now` changed in it since (a hung step's `stale`), and a latched e-stop
         outranking both (R7: its status and reason, whatever a state published before the latch
         says)."""
-        state = replace(self._last, generation=self.estop.generation, **self._showing)
+        last = self._last
+        shown_on, changes = self._showing
+        state = replace(last, generation=self.estop.generation,
+                        **(changes if shown_on is last else {}))
         reason = self.estop.reason
         if reason is None:
             return state
