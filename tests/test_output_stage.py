@@ -224,7 +224,7 @@ def grid(low: float, high: float) -> st.SearchStrategy[float]:
 @settings(max_examples=400, deadline=None)
 @given(v0=grid(-3, 3), vf=grid(-3, 3), a0=grid(-2, 2), af=grid(-1, 1), amax=grid(0.2, 8),
        jmax=grid(1, 100), t=grid(0, 2))
-def test_a_joints_velocity_change_is_rucks_velocity_interface(v0, vf, a0, af, amax, jmax, t):
+def test_a_joints_velocity_change_is_ruckigs_velocity_interface(v0, vf, a0, af, amax, jmax, t):
     """`velocity_change`, the compiled step towards a moving goal, against Ruckig's velocity
     interface (the time-optimal change, extrapolated at the target acceleration once over):
     the target acceleration inside the limit, the start's anywhere up to twice it (Ruckig
