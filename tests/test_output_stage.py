@@ -186,6 +186,17 @@ def test_bad_goals_are_refused_clearly() -> None:
         stage.track(np.full(ROBOT.dof, np.nan), None, 0.02)
     with pytest.raises(MotionError, match="velocity"):
         stage.track(np.array(ROBOT.home), np.ones(3), 0.02)
+    # towards a moving goal (one compiled call): each input that is not finite is named
+    moving, home = np.ones(ROBOT.dof), np.array(ROBOT.home)
+    for goal, velocity, speeding, named in (
+            (np.full(ROBOT.dof, np.nan), moving, None, "the goal must"),
+            (home, np.full(ROBOT.dof, np.inf), None, "the goal's velocity must"),
+            (home, moving, np.full(ROBOT.dof, -np.inf), "the goal's acceleration must"),
+            (home, moving, np.ones(2), "the goal's acceleration must")):
+        before = stage.state
+        with pytest.raises(MotionError, match=f"{named} be 6 "):
+            stage.track(goal, velocity, 0.02, speeding)
+        assert stage.state is before  # refused: nothing commanded
 
 
 def test_an_estop_holds_until_reset() -> None:
