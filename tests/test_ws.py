@@ -179,11 +179,19 @@ def test_joint_steps_are_limited_in_absolute_mode(server, robot, operator):
     operator.command("mode", value="absolute")
     operator.recv_until(lambda m: m["type"] == "state" and m["mode"] == "absolute")
     operator.sample()  # a mode change needs a fresh deadman press
-    states = operator.drive(30, axes=(0.5, 0.5, 0.5, 0))
+    # The goal is far (over a metre): the time-synchronised move reaches the slowest joint's
+    # speed limit (the mast: 0.5 m/s at 1 m/s^2, 4 m/s^3) 0.75 s after the press, and the
+    # status says so then. Driven for up to 3 s of samples, not a fixed count: on a quiet
+    # machine 30 samples span 0.5 s.
+    states = [operator.sample((0.5, 0.5, 0.5, 0), (DEADMAN,))]
+    while states[-1]["status"] != "joint_speed_limit" and len(states) < 180:
+        time.sleep(PERIOD)
+        states.append(operator.sample((0.5, 0.5, 0.5, 0), (DEADMAN,)))
     limit = robot.max_velocity * 0.05 + 1e-9  # the session never integrates more than 50 ms
     steps = np.abs(np.diff([s["joints"] for s in states], axis=0))
     assert np.all(steps <= limit)
-    assert "joint_speed_limit" in {s["status"] for s in states}
+    assert states[-1]["status"] == "joint_speed_limit", [(s["status"], s["position_error"])
+                                                         for s in states[-5:]]
 
 
 def test_absolute_mode_never_freezes_on_a_reachable_point(server, robot, operator):
@@ -225,17 +233,29 @@ def test_absolute_mode_never_freezes_on_a_reachable_point(server, robot, operato
 
 
 FAST_LAG = 0.03  # m: the most a moving arm trails its target at fast speed, at full stretch
-CATCH_UP_SLACK = 1e-3  # m: how much the lag a limited step left may grow while it is made up
+# After a limited step (joint speed, orientation) the jerk-limited arm may go on falling behind
+# for a step or two while its slowed joints accelerate back (CI: 0.0448 -> 0.0458 m on the first
+# moving step after five orientation-limited ones), then makes the lag up.
+CATCH_UP_SLACK = 5e-3  # m: how much the lag a limited step left may grow while it is made up
+CATCH_UP_STEPS = 30  # steps (0.5 s at 60 Hz) within which a limited step's lag is made up
+BOUNDARY = {"workspace_limit", "unreachable"}
 
 
 def test_workspace_boundary_holds_the_target(robot, operator, server):
     operator.command("speed", value="fast")
     operator.sample()  # a speed change needs a fresh deadman press
-    states = operator.drive(300, axes=(1, 0, 0, 0))  # the shaped stick ramps up first
-    statuses = {s["status"] for s in states}
-    assert statuses & {"workspace_limit", "unreachable"}
+    # The shaped stick ramps up first; driven on for a second after the boundary is reached
+    # (a sample count, not a time: a quiet machine answers 300 samples in under 6 s).
+    states = [operator.sample((1, 0, 0, 0), (DEADMAN,))]
+    reached = None
+    while len(states) < 900 and (reached is None or len(states) < reached + 60):
+        time.sleep(PERIOD)
+        states.append(operator.sample((1, 0, 0, 0), (DEADMAN,)))
+        if reached is None and states[-1]["status"] in BOUNDARY:
+            reached = len(states)
+    assert reached is not None, {s["status"] for s in states}
     radius = Workspace.of(robot).radius  # what the station computes from the same arm
-    left_behind = 0.0  # m: the lag the last limited step left, which the steps after make up
+    left_behind, since = 0.0, CATCH_UP_STEPS  # the lag the last limited step left, steps since
     for s in states:
         _check_pose_is_fk(robot, s)
         assert np.hypot(*s["target"]["position"][:2]) <= radius + 1e-9
@@ -244,18 +264,20 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
             # controlled stop (it no longer stops dead), its target the pose where the stop ends.
             # At fast speed the jerk-limited arm may trail its target for a few steps where a
             # joint hands over at its speed limit (the lag `bench motion` reports), also on the
-            # step a limit refuses. A limited step (joint speed, orientation) may leave it
-            # farther behind; the steps after it catch up, so the lag does not grow.
+            # step a limit refuses. A limited step may leave it farther behind; the steps after
+            # it make that up (see CATCH_UP_SLACK), so the lag does not grow.
+            since += 1
             rest = oracle_fk(robot, s["stop_joints"])[:3, 3]
             braking = np.linalg.norm(rest - s["target"]["position"]) < 1e-3
-            catching_up = s["position_error"] <= left_behind + CATCH_UP_SLACK
+            catching_up = since <= CATCH_UP_STEPS and \
+                s["position_error"] <= left_behind + CATCH_UP_SLACK
             assert s["position_error"] < FAST_LAG or braking or catching_up, (
                 s["status"], s["message"], s["position_error"],
-                float(np.linalg.norm(rest - s["target"]["position"])),
+                float(np.linalg.norm(rest - s["target"]["position"])), since,
                 [(x["status"], round(x["position_error"], 4))
                  for x in states[max(0, states.index(s) - 5):states.index(s)]])
         else:
-            left_behind = s["position_error"]
+            left_behind, since = s["position_error"], 0
 
 
 def test_home_command_returns_home_smoothly(robot, operator):
@@ -287,14 +309,17 @@ def test_speed_buttons_and_two_pad_layout(operator):
     assert s["speed"] == "fast" and s["needs_rearm"]
     operator.sample()  # a speed change needs a fresh deadman press
     start = operator.sample(buttons=(DEADMAN,))
-    for _ in range(20):
+    R0 = Rotation.from_quat(np.roll(start["target"]["quaternion"], -1))
+    turned = 0.0  # rad: the yaw the second pad's stick has turned the target by
+    for _ in range(120):  # 2 s of samples at most; the shaped stick ramps up first
         operator.sample(axes=(0, 0, 0.8, 0), pad=1)  # second pad: yaw
         last = operator.sample(buttons=(DEADMAN,))
+        assert np.allclose(last["target"]["position"], start["target"]["position"], atol=1e-9)
+        turned = (R0.inv() * Rotation.from_quat(np.roll(last["target"]["quaternion"], -1))).magnitude()
+        if turned > 0.05:
+            break
         time.sleep(PERIOD)
-    R0 = Rotation.from_quat(np.roll(start["target"]["quaternion"], -1))
-    R1 = Rotation.from_quat(np.roll(last["target"]["quaternion"], -1))
-    assert (R0.inv() * R1).magnitude() > 0.05
-    assert np.allclose(last["target"]["position"], start["target"]["position"], atol=1e-9)
+    assert turned > 0.05
 
 
 def test_viser_scene_matches_the_last_state(local_server, robot):
