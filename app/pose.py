@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
@@ -188,14 +187,21 @@ class Target:
     def position_only(self) -> bool:
         return self.rotation is None
 
-    @cached_property
+    @property
     def goal(self) -> np.ndarray:
         """The target as one contiguous (4, 4) pose (identity rotation when position only): the
-        form the compiled kernels take, built once per target."""
-        goal = np.eye(4)
-        goal[:3, 3] = self.position
-        if self.rotation is not None:
-            goal[:3, :3] = self.rotation
+        form the compiled kernels take, built once per target. Cached by hand: Python 3.11's
+        cached_property takes a lock, and with np.eye that was 8 us of a 30 us warm start."""
+        goal = self.__dict__.get("_goal")
+        if goal is None:
+            goal = np.zeros((4, 4))
+            goal[:3, 3] = self.position
+            if self.rotation is None:
+                goal[0, 0] = goal[1, 1] = goal[2, 2] = 1.0
+            else:
+                goal[:3, :3] = self.rotation
+            goal[3, 3] = 1.0
+            object.__setattr__(self, "_goal", goal)  # frozen: the cache is not a field
         return goal
 
     def toward(self, other: Target, fraction: float) -> Target:

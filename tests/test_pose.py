@@ -92,3 +92,18 @@ def test_rpy_rebuilds_the_matrix_next_to_gimbal_lock():
             R = Rotation.from_euler("XYZ", rpy).as_matrix()
             back = Rotation.from_euler("XYZ", matrix_to_rpy(R)).as_matrix()
             np.testing.assert_allclose(back, R, atol=1e-12)
+
+
+def test_a_targets_goal_is_its_homogeneous_pose_built_once():
+    """The kernels' (4, 4) goal: the rotation and position in place, identity rotation for a
+    position-only target, a proper last row; one array per target (cached by hand)."""
+    rng = np.random.default_rng(5)
+    R = rotation_exp(rng.normal(size=3))
+    p = rng.normal(size=3)
+    full, point = Target(p, R), Target(p)
+    expected = np.block([[R, p[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])
+    np.testing.assert_array_equal(full.goal, expected)
+    expected[:3, :3] = np.eye(3)
+    np.testing.assert_array_equal(point.goal, expected)
+    assert full.goal is full.goal and point.goal is point.goal
+    assert repr(full) == repr(Target(p, R))

@@ -54,7 +54,10 @@ def warm_start(robot: Robot, n: int) -> tuple[str, dict]:
     for name, tol in (("paper 5 mm / 0.008 rad", LOOSE), ("teleop 1e-4 m / 1e-3 rad", STRICT)):
         ms, change, ok, local = [], [], [], []
         for q, target in pairs:
-            res = ik.solve(robot, target, "dpso", options(tol, 1, seed_joints=q))
+            # a fresh target per solve, as the session makes one per step: the kernels' goal
+            # array it builds once is then paid inside the timed solve at both tolerances
+            res = ik.solve(robot, Target(target.position, target.rotation), "dpso",
+                           options(tol, 1, seed_joints=q))
             ms.append(res.solve_time_ms)
             change.append(float(np.max(np.abs(res.joints - q))))
             ok.append(within(robot, res.joints, target, tol))
