@@ -21,6 +21,12 @@ from app.teleop.records import TeleopConfig
 from app.teleop.session import TeleopSession
 
 STOP, SLOW = TeleopConfig().stop_distance, TeleopConfig().slow_distance
+# The station's 4 ms of IK a step is wall-clock time: a step the machine preempts (CI, other
+# test workers) has less of it left, its refining solves are skipped, and the braking at the
+# wall comes out differently (with a random 0-6 ms pause before 30 % of the solves, 3 of 10
+# runs ended `moving` or braked unevenly; the distances held). What is tested is the avoidance's
+# policy: 200 ms a step, which a solve that converges never spends (as test_teleop_priority's).
+UNHURRIED = TeleopConfig(solve_budget=0.2, min_solve_budget=0.2)
 DT = 0.05
 DOWN, UP, ALONG = (0, 0, 0, 1), (0, 0, 0, -1), (1, 0, 0, 0)  # the pad's z and x axes
 
@@ -37,7 +43,7 @@ class Driver:
 
     def __init__(self, robot, cell_text: str, mode: str = "rate") -> None:
         self.clearance = CellClearance(robot, parse_cell(cell_text))
-        self.session = TeleopSession(robot, TeleopConfig(), SavedState(None, robot.home, mode),
+        self.session = TeleopSession(robot, UNHURRIED, SavedState(None, robot.home, mode),
                                      clearance=self.clearance)
         self.session.claim("op", 0.0)
         self.seq, self.t = 0, 0.0
@@ -197,7 +203,7 @@ def test_the_band_brakes_each_pair_to_the_stop_distance_and_never_past_it(dt):
 def test_homing_through_a_wall_is_held_at_the_last_clear_pose(robot):
     sheet = json.dumps({"obstacles": [{"name": "sheet", "kind": "box", "center": [1.6, 0.75, -5.0],
                                        "size": [0.01, 1.0, 1.0]}]})
-    free = TeleopSession(robot, TeleopConfig(), SavedState(None, robot.home, "absolute"))
+    free = TeleopSession(robot, UNHURRIED, SavedState(None, robot.home, "absolute"))
     free.claim("op", 0.0)
     scale = 0.7 * free.workspace.radius
     for k in range(40):  # without the cell, put the arm behind where the sheet will be
@@ -205,7 +211,7 @@ def test_homing_through_a_wall_is_held_at_the_last_clear_pose(robot):
         free.samples("op", [Sample(k, (2.0 / scale, -0.75 / scale, 0, 0), pressed)], k * DT)
     behind = free.joints
     assert robot.fk(behind)[0, 3] > 1.7
-    session = TeleopSession(robot, TeleopConfig(), SavedState(None, tuple(behind)),
+    session = TeleopSession(robot, UNHURRIED, SavedState(None, tuple(behind)),
                             clearance=CellClearance(robot, parse_cell(sheet)))
     session.claim("op", 0.0)
     session.command("op", "home")
