@@ -22,14 +22,17 @@ setup: $(VENV)/.installed
 serve: setup
 	$(PY) -m app serve --host $(HOST) --port $(PORT)
 
-# Two workers for all but the browser tests, then the browser tests on their own: a Chromium
-# beside the other worker's real-time tests starved both (stale links, missed waits).
+# Three workers for all but the browser tests, then the browser tests on their own: a Chromium
+# beside the other workers' real-time tests starved both (stale links, missed waits). Most of
+# the main tier's wall time is waiting (real-time drives, watchdogs), so a third worker on two
+# cores overlaps more of it: 88-100 s against 106-117 s on two; beside two busy processes it
+# still passed (137-163 s).
 test: setup
 	$(VENV)/bin/ruff check .
 	@# numba's kernels compiled once, before the workers (on a fresh checkout 3.5 min of one
 	@# core, which must not count against the first test's timeout on each worker)
 	$(PY) -c "from app.ik import warm_up; warm_up()"
-	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15 -m "not slow and not browser"
+	$(PY) -m pytest -q -n 3 --dist loadfile --durations=15 -m "not slow and not browser"
 	$(PY) -m pytest -q --durations=5 -m "browser and not slow"
 
 # The slow tier (the `slow` marker): the wheel installed in a fresh venv, the benchmarks run end
