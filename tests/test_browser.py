@@ -33,6 +33,7 @@ from browser_support import (
 from live_server import TOKEN
 from oracle import oracle_fk
 
+from app.teleop.arm import IN_POSITION
 from app.wire.statuses import PLAIN, STATUSES, status_table
 
 if not os.path.exists(CHROMIUM):
@@ -174,11 +175,13 @@ def assert_pose_matches_fk(robot, q, position, quaternion, tol=1e-6):
 
 
 def joints_settle(server, hold=0.8) -> np.ndarray:
-    """The server's joints, asserted unchanged over `hold` seconds."""
+    """The server's joints, asserted unchanged over `hold` seconds, to within the drive's
+    in-position window: the simulated servo's last sub-micron of settling after a stop, then
+    its snap onto the command (a run saw 3.8e-7 rad of it after "deadman_released")."""
     before = server_joints(server)
     time.sleep(hold)
     after = server_joints(server)
-    np.testing.assert_array_equal(after, before)
+    np.testing.assert_allclose(after, before, rtol=0, atol=IN_POSITION)
     return after
 
 
