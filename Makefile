@@ -27,13 +27,17 @@ serve: setup
 # the main tier's wall time is waiting (real-time drives, watchdogs), so a third worker on two
 # cores overlaps more of it: 88-100 s against 106-117 s on two; beside two busy processes it
 # still passed (137-163 s).
+# The files that hold browser tests (each names the marker): the browser run collects only
+# these, 1.8 s instead of 3.3 for the whole suite.
+BROWSER_TESTS = $(shell grep -l 'mark\.browser' tests/test_*.py)
+
 test: setup
 	$(VENV)/bin/ruff check .
 	@# numba's kernels compiled once, before the workers (on a fresh checkout 3.5 min of one
 	@# core, which must not count against the first test's timeout on each worker)
 	$(PY) -c "from app.ik import warm_up; warm_up()"
 	$(PY) -m pytest -q -n 3 --dist loadfile --durations=15 -m "not slow and not browser"
-	$(PY) -m pytest -q --durations=5 -m "browser and not slow"
+	$(PY) -m pytest -q --durations=5 -m "browser and not slow" $(BROWSER_TESTS)
 
 # The slow tier (the `slow` marker): the wheel installed in a fresh venv, the benchmarks run end
 # to end. Minutes each, so not in `make test`; CI runs both.
