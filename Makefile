@@ -22,15 +22,15 @@ setup: $(VENV)/.installed
 serve: setup
 	$(PY) -m app serve --host $(HOST) --port $(PORT)
 
+# The files that hold browser tests (each names the marker): the browser run collects only
+# these, 1.8 s instead of 3.3 for the whole suite.
+BROWSER_TESTS = $(shell grep -l 'mark\.browser' tests/test_*.py)
+
 # Three workers for all but the browser tests, then the browser tests on their own: a Chromium
 # beside the other workers' real-time tests starved both (stale links, missed waits). Most of
 # the main tier's wall time is waiting (real-time drives, watchdogs), so a third worker on two
 # cores overlaps more of it: 88-100 s against 106-117 s on two; beside two busy processes it
 # still passed (137-163 s).
-# The files that hold browser tests (each names the marker): the browser run collects only
-# these, 1.8 s instead of 3.3 for the whole suite.
-BROWSER_TESTS = $(shell grep -l 'mark\.browser' tests/test_*.py)
-
 test: setup
 	$(VENV)/bin/ruff check .
 	@# numba's kernels compiled once, before the workers (on a fresh checkout 3.5 min of one

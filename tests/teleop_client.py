@@ -55,6 +55,16 @@ class Pad:
             time.sleep(PERIOD)
         return states
 
+    def drive_until(self, done, most, axes=(0, 0, 0, 0), buttons=(DEADMAN,)):
+        """Samples at the pad's rate until `done(states so far)` or `most` samples: a drive
+        that waits for the arm's real motion, not a sample count (a quiet machine answers a
+        count in less real time)."""
+        states = [self.sample(axes, buttons)]
+        while len(states) < most and not done(states):
+            time.sleep(PERIOD)
+            states.append(self.sample(axes, buttons))
+        return states
+
     def command(self, action, **extra):
         self.client.command(action, **extra)
 

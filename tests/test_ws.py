@@ -183,10 +183,8 @@ def test_joint_steps_are_limited_in_absolute_mode(server, robot, operator):
     # speed limit (the mast: 0.5 m/s at 1 m/s^2, 4 m/s^3) 0.75 s after the press, and the
     # status says so then. Driven for up to 3 s of samples, not a fixed count: on a quiet
     # machine 30 samples span 0.5 s.
-    states = [operator.sample((0.5, 0.5, 0.5, 0), (DEADMAN,))]
-    while states[-1]["status"] != "joint_speed_limit" and len(states) < 180:
-        time.sleep(PERIOD)
-        states.append(operator.sample((0.5, 0.5, 0.5, 0), (DEADMAN,)))
+    states = operator.drive_until(lambda states: states[-1]["status"] == "joint_speed_limit", 180,
+                                  axes=(0.5, 0.5, 0.5, 0))
     limit = robot.max_velocity * 0.05 + 1e-9  # the session never integrates more than 50 ms
     steps = np.abs(np.diff([s["joints"] for s in states], axis=0))
     assert np.all(steps <= limit)
@@ -246,14 +244,11 @@ def test_workspace_boundary_holds_the_target(robot, operator, server):
     operator.sample()  # a speed change needs a fresh deadman press
     # The shaped stick ramps up first; driven on for a second after the boundary is reached
     # (a sample count, not a time: a quiet machine answers 300 samples in under 6 s).
-    states = [operator.sample((1, 0, 0, 0), (DEADMAN,))]
-    reached = None
-    while len(states) < 900 and (reached is None or len(states) < reached + 60):
-        time.sleep(PERIOD)
-        states.append(operator.sample((1, 0, 0, 0), (DEADMAN,)))
-        if reached is None and states[-1]["status"] in BOUNDARY:
-            reached = len(states)
-    assert reached is not None, {s["status"] for s in states}
+    def a_second_past_the_boundary(states):
+        return any(s["status"] in BOUNDARY for s in states[:-60])
+
+    states = operator.drive_until(a_second_past_the_boundary, 900, axes=(1, 0, 0, 0))
+    assert {s["status"] for s in states} & BOUNDARY, {s["status"] for s in states}
     radius = Workspace.of(robot).radius  # what the station computes from the same arm
     left_behind, since = 0.0, CATCH_UP_STEPS  # the lag the last limited step left, steps since
     for s in states:
