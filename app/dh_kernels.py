@@ -29,6 +29,7 @@ kernel_cache.check()
 IS_PRISMATIC, THETA, D, A, COS_ALPHA, SIN_ALPHA, SIGN, LOWER, UPPER = range(9)
 MODEL_ROWS = 9
 JACOBI_SWEEPS = 30
+LIMIT_SLACK = 1e-9  # joints this far outside a limit still pass (rounding in a caller's arithmetic)
 
 
 @njit(**JIT)

@@ -28,7 +28,6 @@ LINK_RADIUS = 0.07  # m: a link's capsule radius when its row gives none (the sc
 # acceleration in 0.1 s): a mid-sized industrial drive's figures, scaled to the joint's speed.
 ACCELERATION_PER_VELOCITY = 4.0  # 1/s
 JERK_PER_ACCELERATION = 10.0  # 1/s
-LIMIT_SLACK = 1e-9  # joints this far outside a limit still pass (rounding in a caller's arithmetic)
 # A link whose JSON omits its `mass` weighs its capsule's volume at this density: a steel tube
 # structure with its drives and cabling, averaged over the tube's whole volume (a rough figure,
 # for simulators that load the URDF; an arm's own data belongs in its JSON).
@@ -199,7 +198,8 @@ class Robot:
             raise RobotError(f"{field_name} must be {self.dof} numbers") from exc
         if arr.shape != (self.dof,):
             raise RobotError(f"{field_name} must have {self.dof} numbers, got shape {arr.shape}")
-        bad = dh_kernels.first_bad_joint(arr, self.model, LIMIT_SLACK if within_limits else math.inf)
+        bad = dh_kernels.first_bad_joint(arr, self.model,
+                                         dh_kernels.LIMIT_SLACK if within_limits else math.inf)
         if bad < 0:
             return arr
         if not np.all(np.isfinite(arr)):

@@ -1,16 +1,19 @@
 """The one-call dpso solve (app/ik/dpso_solve_kernel.py): its clock is the caller's, a Cancel
-stops it mid-solve, and solve_many's compiled chunks answer as one solve at a time, warm starts,
-position-only targets and other methods mixed in."""
+stops it mid-solve, solve_many's compiled chunks answer as one solve at a time, warm starts,
+position-only targets and other methods mixed in, and a plain warm start's own call (teleop's
+path) answers as the checked path does, whatever form its arrays come in."""
 
 import threading
 import time
 
 import numpy as np
+import pytest
 from numba import njit
 from oracle import oracle_errors, oracle_fk
 
 from app import ik
 from app.ik import Cancel, SolveOptions
+from app.ik import dpso_solve_kernel as sk
 from app.ik.clock import monotonic
 from app.pose import Target
 
@@ -97,3 +100,59 @@ def test_a_round_that_only_ranks_orders_its_particles_by_their_fitness(robot, rn
         assert (iterations, evaluations) == (0, 48), name
         assert sorted(map(tuple, ranked)) == sorted(map(tuple, X)), name  # the same particles
         assert np.all(np.diff(fitness) >= -1e-12), name  # best first
+
+
+def _checked(robot, target, options):
+    """The same solve through the dispatcher's checked path (`_prepare`, then solve_dpso): what
+    every warm start took before teleop's got its own call."""
+    problem, run = ik._prepare(robot, target, "dpso", options)
+    return ik._run(problem, "dpso", run, time.perf_counter())
+
+
+def _layouts(q):
+    """q in each form a caller may pass: an array, a list, a strided view, float32."""
+    return [q.copy(), q.tolist(), np.stack([q, q], axis=1)[:, 0], q.astype(np.float32)]
+
+
+def test_a_plain_warm_start_answers_as_the_checked_path_in_any_layout(robot, rng):
+    ik.warm_up()
+    versions = len(sk.dpso_warm_solve.signatures)
+    for i, q in enumerate(robot.random_joints(rng, 24)):
+        T = oracle_fk(robot, q)
+        near = np.clip(q + rng.uniform(-0.05, 0.05, robot.dof), robot.lower, robot.upper)
+        # views of T: its position column and rotation block are not contiguous
+        target = [Target(T[:3, 3].copy()), Target(T[:3, 3], T[:3, :3]),
+                  Target.of_pose(T)][i % 3]
+        seed = _layouts(near)[i % 4]
+        given = np.array(seed, dtype=float)
+        options = SolveOptions(random_seed=i, seed_joints=seed, tolerance_position=1e-5,
+                               tolerance_orientation=1e-5)
+        fast = ik._warm_start(robot, target, options, time.perf_counter())  # what solve takes
+        checked = _checked(robot, target, options)
+        assert fast is not None
+        assert np.array_equal(fast.joints, checked.joints)
+        assert np.array_equal(ik.solve(robot, target, "dpso", options).joints, fast.joints)
+        assert (fast.branch, fast.iterations, fast.evaluations, fast.reached,
+                fast.position_reached, fast.position_error, fast.orientation_error) == (
+            checked.branch, checked.iterations, checked.evaluations, checked.reached,
+            checked.position_reached, checked.position_error, checked.orientation_error)
+        pos, ori = oracle_errors(robot, fast.joints, target.position, target.rotation)
+        assert fast.reached == (pos <= 1e-5 and ori <= 1e-5)
+        assert abs(fast.position_error - pos) < 1e-9
+        assert np.array_equal(np.array(seed, dtype=float), given)  # the caller's seed unwritten
+    # no layout made numba compile another version of the kernel (seconds, mid-solve)
+    assert len(sk.dpso_warm_solve.signatures) == versions
+
+
+def test_a_warm_start_the_kernel_refuses_is_named_by_the_checked_path(robot):
+    target = Target(np.array([0.0, 0.8, -5.0]), np.eye(3))
+    inside = np.array(robot.home)
+    for seed, message in [(np.r_[inside[:5], np.inf], "seed_joints must be finite"),
+                          (np.r_[inside[:5], 1e3], r"seed_joints\[5\] = 1000 is outside"),
+                          (np.zeros((2, 6)), "seed_joints must have 6"),
+                          (["a"] * 6, "seed_joints must be 6 numbers")]:
+        with pytest.raises(ik.SolveError, match=message):
+            ik.solve(robot, target, "dpso", SolveOptions(seed_joints=seed))
+    with pytest.raises(ik.SolveError, match="position must be within"):
+        ik.solve(robot, Target(np.array([0.0, 0.8, 1e9])), "dpso",
+                 SolveOptions(seed_joints=inside))

@@ -24,7 +24,7 @@ from app.ik.base import (
     SolveError,
     SolveOptions,
 )
-from app.ik.dpso import solve_dpso, solve_dpso_many
+from app.ik.dpso import solve_dpso, solve_dpso_many, solve_dpso_warm
 from app.ik.dpso_paper import solve_dpso_paper
 from app.ik.jacobian import solve_jacobian
 from app.ik.priority import solve_position_priority
@@ -64,8 +64,40 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
     """
     warm_up()
     start = time.perf_counter()
-    problem, run = _prepare(robot, target, method, options or DEFAULT_OPTIONS)
+    options = options or DEFAULT_OPTIONS
+    if method == "dpso" and _plain_warm_start(target, options):
+        result = _warm_start(robot, target, options, start)
+        if result is not None:
+            return result
+    problem, run = _prepare(robot, target, method, options)
     return _run(problem, method, run, start)
+
+
+def _plain_warm_start(target: Target, options: SolveOptions) -> bool:
+    """Teleop's every solve, which `solve_dpso_warm` takes whole: a warm start without a cell,
+    at the pose priority (a position-only target is solved so at either priority)."""
+    return options.seed_joints is not None and options.clearance is None and (
+        options.priority != "position" or target.rotation is None)
+
+
+def _warm_start(robot: Robot, target: Target, options: SolveOptions, start: float
+                ) -> IKResult | None:
+    """A plain warm start in `solve_dpso_warm`'s one call (its kernel checks the seed and builds
+    the goal, which `_prepare` and the target do in Python); None where the checked path must
+    answer: it names what is wrong."""
+    if not _within_bounds(target.position):
+        return None
+    try:
+        seed = np.ascontiguousarray(options.seed_joints, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    if seed.shape != (robot.dof,):
+        return None
+    problem = Problem(robot, target, options, seed)
+    attempt = solve_dpso_warm(problem, options.random_state(), start + options.time_budget)
+    if attempt is None:
+        return None
+    return _result(problem, "dpso", attempt, (time.perf_counter() - start) * 1000.0)
 
 
 def _prepare(robot: Robot, target: Target, method: str, options: SolveOptions
@@ -231,7 +263,8 @@ def _pool(size: int) -> ThreadPoolExecutor:
 @cache
 def warm_up() -> None:
     """Load (or, on a fresh checkout, compile) every kernel now, so that no solve's clock pays
-    for it: one solve of each method on a two-joint arm, cold, warm and position only, with
+    for it: one solve of each method on a two-joint arm, cold, warm (also through
+    `_warm_start`, teleop's path) and position only, with
     exactly the argument types real solves use (numba compiles one version per type), a
     solve_many chunk, and the same in a cell (one sphere the arm touches at home) for the
     cell's own kernels."""
@@ -247,6 +280,7 @@ def warm_up() -> None:
             for seed in (None, q.copy()):
                 for opts in (options, in_cell):
                     _run(Problem(arm, target, opts, seed), method, run, time.perf_counter())
+        _warm_start(arm, target, replace(options, seed_joints=q.copy()), time.perf_counter())
     for opts in (options, in_cell):
         solve_dpso_many([Problem(arm, Target.of_pose(T), opts),
                          Problem(arm, Target(T[:3, 3].copy()), opts, q.copy())])

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from app.dh_kernels import JIT, LOWER, UPPER, finish, singularity
+from app.cell.kernels import OBSTACLE_COLUMNS
+from app.dh_kernels import JIT, LIMIT_SLACK, LOWER, UPPER, finish, first_bad_joint, singularity
 from app.ik import dpso_kernels as dk
 from app.ik.clock import monotonic
 from app.ik.lm import INSIDE, NEAR_FACTOR, NEAR_SLACK, TOL_O, TOL_P, _change, local_least_squares
@@ -124,6 +125,27 @@ def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacl
         index += 1
     info[ROUNDS] = index + 1
     info[POSITION_ERROR], info[ORIENTATION_ERROR] = settle(q, seed, model, goal, orient)
+
+
+@njit(**JIT)
+def dpso_warm_solve(model, position, rotation, orient, tol, state, seed, n, settings, deadline,
+                    cancel, out):
+    """dpso_solve of a warm start without a cell, from the target's own arrays (position (3,),
+    rotation (3, 3), any when not orient), into out (dof + INFO_SIZE zeros: q, then info):
+    teleop's every solve, with the goal, the empty cell and the seed's check built here rather
+    than in Python. False, out untouched, when the seed has a joint that is not finite or is
+    outside its limits (the checked path names it); the caller's seed is never written."""
+    if first_bad_joint(seed, model, LIMIT_SLACK) >= 0:
+        return False
+    goal = np.zeros((4, 4))
+    goal[:3, :3] = rotation
+    goal[:3, 3] = position
+    goal[3, 3] = 1.0
+    dof = seed.shape[0]
+    dpso_solve(model, goal, orient, tol, state, seed.copy(), n, settings, np.zeros((0, 3)),
+               np.zeros((0, OBSTACLE_COLUMNS)), np.zeros(3), deadline, cancel, out[:dof],
+               out[dof:])
+    return True
 
 
 @njit(**JIT)
