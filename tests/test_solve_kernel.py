@@ -1,7 +1,7 @@
 """The one-call dpso solve (app/ik/dpso_solve_kernel.py): its clock is the caller's, a Cancel
 stops it mid-solve, solve_many's compiled chunks answer as one solve at a time, warm starts,
-position-only targets and other methods mixed in, and a plain warm start's own call (teleop's
-path) answers as the checked path does, whatever form its arrays come in."""
+position-only targets and other methods mixed in, and a plain solve's own call (no cell:
+teleop's path) answers as the checked path does, whatever form its arrays come in."""
 
 import threading
 import time
@@ -104,30 +104,31 @@ def test_a_round_that_only_ranks_orders_its_particles_by_their_fitness(robot, rn
 
 def _checked(robot, target, options):
     """The same solve through the dispatcher's checked path (`_prepare`, then solve_dpso): what
-    every warm start took before teleop's got its own call."""
+    every solve took before plain ones got their own call."""
     problem, run = ik._prepare(robot, target, "dpso", options)
     return ik._run(problem, "dpso", run, time.perf_counter())
 
 
 def _layouts(q):
-    """q in each form a caller may pass: an array, a list, a strided view, float32."""
-    return [q.copy(), q.tolist(), np.stack([q, q], axis=1)[:, 0], q.astype(np.float32)]
+    """q in each form a caller may pass: an array, a list, a strided view, float32, or no
+    seed at all (a cold solve)."""
+    return [q.copy(), q.tolist(), np.stack([q, q], axis=1)[:, 0], q.astype(np.float32), None]
 
 
-def test_a_plain_warm_start_answers_as_the_checked_path_in_any_layout(robot, rng):
+def test_a_plain_solve_answers_as_the_checked_path_in_any_layout(robot, rng):
     ik.warm_up()
-    versions = len(sk.dpso_warm_solve.signatures)
+    versions = len(sk.dpso_plain_solve.signatures)
     for i, q in enumerate(robot.random_joints(rng, 24)):
         T = oracle_fk(robot, q)
         near = np.clip(q + rng.uniform(-0.05, 0.05, robot.dof), robot.lower, robot.upper)
         # views of T: its position column and rotation block are not contiguous
         target = [Target(T[:3, 3].copy()), Target(T[:3, 3], T[:3, :3]),
                   Target.of_pose(T)][i % 3]
-        seed = _layouts(near)[i % 4]
-        given = np.array(seed, dtype=float)
+        seed = _layouts(near)[i % 5]
+        given = None if seed is None else np.array(seed, dtype=float)
         options = SolveOptions(random_seed=i, seed_joints=seed, tolerance_position=1e-5,
                                tolerance_orientation=1e-5)
-        fast = ik._warm_start(robot, target, options, time.perf_counter())  # what solve takes
+        fast = ik._plain_solve(robot, target, options, time.perf_counter())  # what solve takes
         checked = _checked(robot, target, options)
         assert fast is not None
         assert np.array_equal(fast.joints, checked.joints)
@@ -139,9 +140,10 @@ def test_a_plain_warm_start_answers_as_the_checked_path_in_any_layout(robot, rng
         pos, ori = oracle_errors(robot, fast.joints, target.position, target.rotation)
         assert fast.reached == (pos <= 1e-5 and ori <= 1e-5)
         assert abs(fast.position_error - pos) < 1e-9
-        assert np.array_equal(np.array(seed, dtype=float), given)  # the caller's seed unwritten
+        if seed is not None:  # the caller's seed is never written
+            assert np.array_equal(np.array(seed, dtype=float), given)
     # no layout made numba compile another version of the kernel (seconds, mid-solve)
-    assert len(sk.dpso_warm_solve.signatures) == versions
+    assert len(sk.dpso_plain_solve.signatures) == versions
 
 
 def test_a_warm_start_the_kernel_refuses_is_named_by_the_checked_path(robot):

@@ -24,7 +24,7 @@ from app.ik.base import (
     SolveError,
     SolveOptions,
 )
-from app.ik.dpso import solve_dpso, solve_dpso_many, solve_dpso_warm
+from app.ik.dpso import solve_dpso, solve_dpso_many, solve_dpso_plain
 from app.ik.dpso_paper import solve_dpso_paper
 from app.ik.jacobian import solve_jacobian
 from app.ik.priority import solve_position_priority
@@ -65,36 +65,41 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
     warm_up()
     start = time.perf_counter()
     options = options or DEFAULT_OPTIONS
-    if method == "dpso" and _plain_warm_start(target, options):
-        result = _warm_start(robot, target, options, start)
+    if method == "dpso" and _plain(target, options):
+        result = _plain_solve(robot, target, options, start)
         if result is not None:
             return result
     problem, run = _prepare(robot, target, method, options)
     return _run(problem, method, run, start)
 
 
-def _plain_warm_start(target: Target, options: SolveOptions) -> bool:
-    """Teleop's every solve, which `solve_dpso_warm` takes whole: a warm start without a cell,
-    at the pose priority (a position-only target is solved so at either priority)."""
-    return options.seed_joints is not None and options.clearance is None and (
-        options.priority != "position" or target.rotation is None)
+def _plain(target: Target, options: SolveOptions) -> bool:
+    """A solve `solve_dpso_plain` takes whole: no cell, the pose priority (a position-only
+    target is solved so at either priority); teleop's every solve, and most REST ones."""
+    return options.clearance is None and (options.priority != "position"
+                                          or target.rotation is None)
 
 
-def _warm_start(robot: Robot, target: Target, options: SolveOptions, start: float
-                ) -> IKResult | None:
-    """A plain warm start in `solve_dpso_warm`'s one call (its kernel checks the seed and builds
+def _plain_solve(robot: Robot, target: Target, options: SolveOptions, start: float
+                 ) -> IKResult | None:
+    """A plain solve in `solve_dpso_plain`'s one call (its kernel checks the seed and builds
     the goal, which `_prepare` and the target do in Python); None where the checked path must
-    answer: it names what is wrong."""
-    if not _within_bounds(target.position):
+    answer: it names what is wrong (or fails as it always has: numba would compile a new
+    version for arrays of other shapes)."""
+    rotation = target.rotation
+    if np.shape(target.position) != (3,) or not _within_bounds(target.position) or (
+            rotation is not None and np.shape(rotation) != (3, 3)):
         return None
-    try:
-        seed = np.ascontiguousarray(options.seed_joints, dtype=np.float64)
-    except (TypeError, ValueError):
-        return None
-    if seed.shape != (robot.dof,):
-        return None
+    seed = None
+    if options.seed_joints is not None:
+        try:
+            seed = np.ascontiguousarray(options.seed_joints, dtype=np.float64)
+        except (TypeError, ValueError):
+            return None
+        if seed.shape != (robot.dof,):
+            return None
     problem = Problem(robot, target, options, seed)
-    attempt = solve_dpso_warm(problem, options.random_state(), start + options.time_budget)
+    attempt = solve_dpso_plain(problem, options.random_state(), start + options.time_budget)
     if attempt is None:
         return None
     return _result(problem, "dpso", attempt, (time.perf_counter() - start) * 1000.0)
@@ -263,8 +268,8 @@ def _pool(size: int) -> ThreadPoolExecutor:
 @cache
 def warm_up() -> None:
     """Load (or, on a fresh checkout, compile) every kernel now, so that no solve's clock pays
-    for it: one solve of each method on a two-joint arm, cold, warm (also through
-    `_warm_start`, teleop's path) and position only, with
+    for it: one solve of each method on a two-joint arm, cold, warm and position
+    only (each also through `_plain_solve`, teleop's path), with
     exactly the argument types real solves use (numba compiles one version per type), a
     solve_many chunk, and the same in a cell (one sphere the arm touches at home) for the
     cell's own kernels."""
@@ -280,7 +285,8 @@ def warm_up() -> None:
             for seed in (None, q.copy()):
                 for opts in (options, in_cell):
                     _run(Problem(arm, target, opts, seed), method, run, time.perf_counter())
-        _warm_start(arm, target, replace(options, seed_joints=q.copy()), time.perf_counter())
+        for seed in (None, q.copy()):
+            _plain_solve(arm, target, replace(options, seed_joints=seed), time.perf_counter())
     for opts in (options, in_cell):
         solve_dpso_many([Problem(arm, Target.of_pose(T), opts),
                          Problem(arm, Target(T[:3, 3].copy()), opts, q.copy())])

@@ -26,10 +26,10 @@ full figures on 1000 targets in the same report):
    the third round, because they are the paper's idea and cost nothing at the median.
 4. The whole solve is one compiled call that releases the GIL (app/ik/dpso_solve_kernel.py:
    the local solve, every round, the deadline and the settled answer): Python builds the
-   arguments once and reads the answer, and threads solve in parallel. A plain warm start
-   (teleop's every solve: a seed, no cell) takes its own call, `solve_dpso_warm`, which also
-   builds the goal and checks the seed in place of Python's copy: 24 -> 19 us a solve, median
-   over 300 warm starts in the bench's warm section.
+   arguments once and reads the answer, and threads solve in parallel. A plain solve (no cell,
+   the pose priority: teleop's every solve, and most REST ones) takes its own call,
+   `solve_dpso_plain`, which also builds the goal and checks the seed in place of Python's
+   copy: a warm start 24 -> 19 us, median over 300 in the bench's warm section.
 5. Warm start (seed_joints): the answer is the local one, from a downhill-only, step-limited LM
    from the seed (`lm.local_least_squares`, up to `local_iterations` steps). It aims at the
    polish margin, but once well inside the tolerance it does not chase the last millimetres
@@ -182,21 +182,22 @@ def solve_dpso(problem: Problem, rng: np.ndarray, deadline: float,
     return _attempt(q, info.tolist())
 
 
-def solve_dpso_warm(problem: Problem, rng: np.ndarray, deadline: float,
-                    settings: DpsoSettings = DEFAULT_SETTINGS) -> Attempt | None:
-    """solve_dpso of a warm start without a cell (teleop's every solve) from the target's own
-    arrays: the kernel builds the goal and checks the seed (`python -m app bench`'s warm
-    section: 24 -> 19 us a solve). None when the kernel refuses
-    `problem.seed` (a joint not finite or outside its limits: not yet checked here).
+def solve_dpso_plain(problem: Problem, rng: np.ndarray, deadline: float,
+                     settings: DpsoSettings = DEFAULT_SETTINGS) -> Attempt | None:
+    """solve_dpso without a cell (teleop's every solve), from the target's own arrays: the
+    kernel builds the goal and checks the seed (`python -m app bench`'s warm section: a warm
+    start 24 -> 19 us). None when the kernel refuses `problem.seed` (a joint not finite or
+    outside its limits: not yet checked here).
     """
     robot, target, dof = problem.robot, problem.target, problem.robot.dof
     rotation = _IDENTITY if target.rotation is None else target.rotation
     cancel = problem.options.cancel
     out = np.zeros(dof + sk.INFO_SIZE)
-    if not sk.dpso_warm_solve(robot.model, _contiguous(target.position), _contiguous(rotation),
-                              target.rotation is not None, problem.tolerances(POLISH_MARGIN), rng,
-                              problem.seed, _particles(dof), settings.packed, deadline,
-                              NOT_CANCELLED if cancel is None else cancel.flag, out):
+    if not sk.dpso_plain_solve(robot.model, _contiguous(target.position), _contiguous(rotation),
+                               target.rotation is not None, problem.tolerances(POLISH_MARGIN),
+                               rng, NO_SEED if problem.seed is None else problem.seed,
+                               _particles(dof), settings.packed, deadline,
+                               NOT_CANCELLED if cancel is None else cancel.flag, out):
         return None
     return _attempt(out[:dof], out[dof:].tolist())
 

@@ -128,20 +128,21 @@ def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacl
 
 
 @njit(**JIT)
-def dpso_warm_solve(model, position, rotation, orient, tol, state, seed, n, settings, deadline,
-                    cancel, out):
-    """dpso_solve of a warm start without a cell, from the target's own arrays (position (3,),
-    rotation (3, 3), any when not orient), into out (dof + INFO_SIZE zeros: q, then info):
-    teleop's every solve, with the goal, the empty cell and the seed's check built here rather
-    than in Python. False, out untouched, when the seed has a joint that is not finite or is
-    outside its limits (the checked path names it); the caller's seed is never written."""
+def dpso_plain_solve(model, position, rotation, orient, tol, state, seed, n, settings, deadline,
+                     cancel, out):
+    """dpso_solve without a cell, from the target's own arrays (position (3,), rotation (3, 3),
+    any when not orient), into out (dof + INFO_SIZE zeros: q, then info): teleop's every
+    solve, with the goal, the empty cell and the seed's check built here rather than in
+    Python. False, out untouched, when the seed (empty: a cold solve) has a joint that is not
+    finite or is outside its limits (the checked path names it); the caller's seed is never
+    written."""
     if first_bad_joint(seed, model, LIMIT_SLACK) >= 0:
         return False
     goal = np.zeros((4, 4))
     goal[:3, :3] = rotation
     goal[:3, 3] = position
     goal[3, 3] = 1.0
-    dof = seed.shape[0]
+    dof = model.shape[1]
     dpso_solve(model, goal, orient, tol, state, seed.copy(), n, settings, np.zeros((0, 3)),
                np.zeros((0, OBSTACLE_COLUMNS)), np.zeros(3), deadline, cancel, out[:dof],
                out[dof:])
