@@ -1,12 +1,14 @@
 """The 3D view, second pass, in headless Chromium on a station in this process (the tests read
 viser's clients and their cameras): the camera keeps the arm, the tool and the target in view as
-the arm drives away, stops following once the viewer orbits, and the page's "Frame the arm" aims
-it again; viser's panel starts minimised on a phone too, with the view a usable height and the
-caption beside, not over, it; the dashboard's plots label distinct ticks with their unit.
+the arm drives away, stops following once the viewer moves the view (a drag, or the wheel), and
+the page's "Frame the arm" aims it again; viser's panel starts minimised on a phone too, with the
+view a usable height and the caption beside, not over, it; the dashboard's plots label distinct
+ticks with their unit.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from types import SimpleNamespace
@@ -77,6 +79,29 @@ def assert_in_view(camera, points, what):
     assert (np.abs(xy) <= 1.0).all(), f"{what} leaves the view: {xy}"
 
 
+def move_camera(page, client):
+    """Move the view as a viewer does, the camera it settles at: a drag across the middle (an
+    orbit), or where that brings no camera report at all, the wheel (a zoom out). Headless
+    Chromium's software WebGL on two cores misses every drag now and then, however often it is
+    dragged (3 of 5 runs once, from three spots), while it takes the wheel; either is a camera
+    the scene did not set, which is what stops the following."""
+    box = page.locator("#viewport").bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    dragged = time.time()
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    for k in range(1, 11):
+        page.mouse.move(cx + 20 * k, cy + 4 * k)
+        time.sleep(0.05)
+    page.mouse.up()
+    with contextlib.suppress(AssertionError):
+        return settled_camera(client, dragged, timeout=10.0)
+    zoomed = time.time()
+    page.mouse.move(cx, cy)
+    page.mouse.wheel(0, 400)
+    return settled_camera(client, zoomed, timeout=10.0)
+
+
 def drive(page, server, axes, until, what):
     """Hold the deadman (LB) with the sticks at `axes` until `until(position offset)`, release.
     A starved browser can miss the watchdog (the server then asks for a fresh press): press
@@ -120,10 +145,13 @@ def test_camera_follows_the_arm_until_the_viewer_orbits(local_server, context):
                                  aspect=first.aspect)
     assert_in_view(first, np.vstack([arm_points(st), tool_and_target(server)]), "at the start, the arm")
 
-    # z down and x out, until the first view loses the tool or the target (where that happens
-    # depends on the browser's first framing).
-    drive(page, server, [1, 0, 0, 1], lambda d: d[0] > 0.3 and d[2] < -1.0 and (np.abs(
-        projected(first_view, tool_and_target(server))) > 1.0).any(), "the tool to go +x and -z")
+    # z down (the mast) until the first view loses the tool or the target (where that happens
+    # depends on the browser's first framing), then x out, short of the arm's reach: driven
+    # together from home, x meets the reach first, where unreachable and singular steps stall
+    # z too, for as long as the timing of the page's samples decides (and pull the target back).
+    lost = lambda: (np.abs(projected(first_view, tool_and_target(server))) > 1.0).any()  # noqa: E731
+    drive(page, server, [0, 0, 0, 1], lambda d: d[2] < -1.0 and lost(), "the tool to go -z")
+    drive(page, server, [1, 0, 0, 0], lambda d: d[0] > 0.2, "the tool to go +x")
     moved = tool_and_target(server)
     xy_before = projected(first_view, moved)
     assert (np.abs(xy_before) > 1.0).any(), f"the drive did not leave the first view {xy_before}"
@@ -132,18 +160,9 @@ def test_camera_follows_the_arm_until_the_viewer_orbits(local_server, context):
     followed = np.array(camera.position)
     page.screenshot(path=str(ARTIFACTS / "view2-camera-followed.png"))
 
-    # The viewer orbits (drags the view): the camera stays where they put it as the arm moves on.
-    box = page.locator("#viewport").bounding_box()
-    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
-    dragged = time.time()
-    page.mouse.move(cx, cy)
-    page.mouse.down()
-    for k in range(1, 11):
-        page.mouse.move(cx + 20 * k, cy + 4 * k)
-        time.sleep(0.05)
-    page.mouse.up()
-    orbited = np.array(settled_camera(client, dragged).position)
-    assert np.linalg.norm(orbited - followed) > 0.05, "the drag did not orbit the camera"
+    # The viewer moves the view: the camera stays where they put it as the arm moves on.
+    orbited = np.array(move_camera(page, client).position)
+    assert np.linalg.norm(orbited - followed) > 0.05, "the viewer did not move the camera"
     drive(page, server, [-1, 0, 0, -1], lambda d: d[0] < -0.2 and d[2] > 0.5, "the tool to come back")
     time.sleep(1.0)
     np.testing.assert_allclose(client.camera.position, orbited, atol=1e-6)
