@@ -118,16 +118,22 @@ def station_settings(token: str | None = TOKEN, **fields) -> Settings:
 @contextmanager
 def live_server(robot=None, token: str = TOKEN, access=None, **fields):
     app = create_app(robot or paper_robot(), station_settings(token, **fields), access)
-    port = free_port()
+    # uvicorn serves on a socket bound here: a port only picked here (free_port) could be taken
+    # by another worker's station before uvicorn bound it (a run of make test saw "address
+    # already in use" on the restart of test_an_unlatched_restart_comes_back...).
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
                                            ws_max_size=1 << 20, ws_ping_interval=2.0,
                                            ws_ping_timeout=2.0,
                                            ws_per_message_deflate=WS_PER_MESSAGE_DEFLATE))
-    thread = threading.Thread(target=server.run, daemon=True)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
-    wait_healthy(port, thread.is_alive)
     try:
+        wait_healthy(port, thread.is_alive)
         yield LiveServer(app, port)
     finally:
         server.should_exit = True
         thread.join(timeout=10)
+        sock.close()
