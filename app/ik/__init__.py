@@ -268,11 +268,10 @@ def _pool(size: int) -> ThreadPoolExecutor:
 @cache
 def warm_up() -> None:
     """Load (or, on a fresh checkout, compile) every kernel now, so that no solve's clock pays
-    for it: one solve of each method on a two-joint arm, cold, warm and position
-    only (each also through `_plain_solve`, teleop's path), with
-    exactly the argument types real solves use (numba compiles one version per type), a
-    solve_many chunk, and the same in a cell (one sphere the arm touches at home) for the
-    cell's own kernels."""
+    for it: one solve of each method on a two-joint arm, cold, warm and position only (each
+    also through `_plain_solve`, teleop's path), with exactly the argument types real solves
+    use (numba compiles one version per type), a solve_many chunk, and the same in a cell (one
+    sphere the arm touches at home) for the cell's own kernels."""
     arm = Robot("warm-up", (Joint("p", "prismatic", 0.0, 0.0, 0.0, 0.5, 0.0, 1.0, flip=True),
                             Joint("r", "revolute", 0.0, 0.0, 1.0, 0.0, -3.0, 3.0)))
     q = np.array(arm.home)
