@@ -54,8 +54,8 @@ def warm_start(robot: Robot, n: int) -> tuple[str, dict]:
     for name, tol in (("paper 5 mm / 0.008 rad", LOOSE), ("teleop 1e-4 m / 1e-3 rad", STRICT)):
         ms, change, ok, local = [], [], [], []
         for q, target in pairs:
-            # a fresh target per solve, as the session makes one per step: the kernels' goal
-            # array it builds once is then paid inside the timed solve at both tolerances
+            # a fresh target per solve, as the session makes one per step: nothing a target
+            # caches (its goal array) carries over from one tolerance's solve to the other's
             res = ik.solve(robot, Target(target.position, target.rotation), "dpso",
                            options(tol, 1, seed_joints=q))
             ms.append(res.solve_time_ms)
