@@ -30,9 +30,16 @@ TOKEN = "test-operator-token"
 START_WITHIN = 120.0
 
 
+def loopback_socket() -> socket.socket:
+    """A socket bound to a free loopback port (the system picks it)."""
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    return s
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
+    """A port free now, for a process that binds it itself (another may take it meanwhile)."""
+    with loopback_socket() as s:
         return s.getsockname()[1]
 
 
@@ -121,8 +128,7 @@ def live_server(robot=None, token: str = TOKEN, access=None, **fields):
     # uvicorn serves on a socket bound here: a port only picked here (free_port) could be taken
     # by another worker's station before uvicorn bound it (a run of make test saw "address
     # already in use" on the restart of test_an_unlatched_restart_comes_back...).
-    sock = socket.socket()
-    sock.bind(("127.0.0.1", 0))
+    sock = loopback_socket()
     port = sock.getsockname()[1]
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
                                            ws_max_size=1 << 20, ws_ping_interval=2.0,

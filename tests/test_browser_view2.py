@@ -149,8 +149,10 @@ def test_camera_follows_the_arm_until_the_viewer_orbits(local_server, context):
     # depends on the browser's first framing), then x out, short of the arm's reach: driven
     # together from home, x meets the reach first, where unreachable and singular steps stall
     # z too, for as long as the timing of the page's samples decides (and pull the target back).
-    lost = lambda: (np.abs(projected(first_view, tool_and_target(server))) > 1.0).any()  # noqa: E731
-    drive(page, server, [0, 0, 0, 1], lambda d: d[2] < -1.0 and lost(), "the tool to go -z")
+    def lost_down_there(d) -> bool:
+        return d[2] < -1.0 and (np.abs(projected(first_view, tool_and_target(server))) > 1.0).any()
+
+    drive(page, server, [0, 0, 0, 1], lost_down_there, "the tool to go -z")
     drive(page, server, [1, 0, 0, 0], lambda d: d[0] > 0.2, "the tool to go +x")
     moved = tool_and_target(server)
     xy_before = projected(first_view, moved)
