@@ -21,7 +21,7 @@ from ruckig import Trajectory
 
 from app.pose import Target, rotation_log
 from app.robot import Robot
-from app.teleop.motion.output import JointState, OutputStage
+from app.teleop.motion.output import JointState, OutputStage, StopPlan
 
 PIECE_SECONDS = 0.02  # s of a trajectory between two samples of `path` and of a stop
 MAX_PIECES = 64  # samples of the longest trajectory (a long move is sampled more coarsely)
@@ -85,7 +85,7 @@ class Forecast:
         return None if trajectory is None else _sampled(trajectory, state.position)
 
 
-def _sampled(trajectory: Trajectory, start: np.ndarray) -> list[np.ndarray]:
+def _sampled(trajectory: Trajectory | StopPlan, start: np.ndarray) -> list[np.ndarray]:
     """The joints along `trajectory` from `start`, PIECE_SECONDS apart (at most MAX_PIECES),
     its end included: close enough that the straight pieces between them are what a sweep
     checks."""

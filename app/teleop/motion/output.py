@@ -7,7 +7,8 @@ field's online trajectory generator); to a moving goal, the goal's velocity plus
 times the distance to it, each joint on its own (the velocity change Ruckig's velocity interface
 computes; aiming at the goal's position with its velocity would back away first when the goal is
 close), so the lag once up to speed is small. A moving goal is rate mode's every step, so that
-step is one compiled call (`output_kernels.follow_step`, checked against Ruckig in the tests).
+step is one compiled call (`step_kernel.follow_step`, checked against Ruckig in the tests), which
+plans the controlled stop from the new state too.
 Samples arrive irregularly, so no fixed cycle: `calculate` + `at_time(dt)` is also cheaper than
 `update` with a per-step delta_time (`python -m app bench motion` measures both).
 
@@ -15,16 +16,17 @@ Operating limits: motion and the controlled stop use OPERATING_FRACTION of each 
 max_acceleration and max_jerk (and its full max_velocity); the e-stop uses ESTOP_FRACTION of the
 maximum, so an e-stop really stops sooner, and no step ever asks more than the model's maximum.
 
-Stops: a controlled stop (IEC 60204-1 category 2) brings every joint to rest at the same moment
-at the operating limits, then holds: along the straight joint line where Ruckig can synchronise
-the phases (the joints' velocities and accelerations in proportion: rare in rate mode, 4 of 347
-moving states measured), else time-synchronised, each joint on its own curve. An e-stop brakes
-each joint on its own at (nearly) the maximum. Position limits (Ruckig's community edition does not enforce
-them): each joint's velocity is capped so that a jerk-limited stop from it ends before its limit,
-and a tracking step is only taken when the controlled stop from where it ends stays inside every
-limit; otherwise the stage brakes along that stop instead. Starting at rest inside the limits,
-every commanded state can therefore always stop inside them, and so can an e-stop (braking
-harder, each joint stops in a shorter distance).
+Stops (planned in closed form, `stop_kernels`): a controlled stop (IEC 60204-1 category 2)
+brings every joint to rest at the same moment at the operating limits, then holds: along the
+straight joint line where the phases can be synchronised (the joints' velocities and
+accelerations in proportion: rare in rate mode), else time-synchronised, each joint on its own
+curve. An e-stop brakes each joint on its own at (nearly) the maximum. Position limits
+(Ruckig's community edition does not enforce them): each joint's velocity is capped so that a
+jerk-limited stop from it ends before its limit, and a tracking step is only taken when the
+controlled stop from where it ends stays inside every limit; otherwise the stage brakes along
+that stop instead. Starting at rest inside the limits, every commanded state can therefore
+always stop inside them, and so can an e-stop (braking harder, each joint stops in a shorter
+distance).
 """
 
 from __future__ import annotations
@@ -33,35 +35,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import (
-    ControlInterface,
-    InputParameter,
-    Profile,
-    Result,
-    Ruckig,
-    RuckigError,
-    Synchronization,
-    Trajectory,
-)
+from ruckig import InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
 from app.robot import Robot
-from app.teleop.motion.output_kernels import (
-    BAD_ACCELERATION,
-    BAD_GOAL,
-    BAD_VELOCITY,
-    FAR,
-    FOLLOW_ROWS,
-    MODEL_LOWER,
-    MODEL_UPPER,
-    NEXT_A,
-    NEXT_P,
-    NEXT_V,
-    clipped,
-    far,
-    follow_step,
-    may_reach,
-    velocity_bounds,
-)
+from app.teleop.motion.output_kernels import ACC, JERK, clipped, far, velocity_bounds
+from app.teleop.motion.step_kernel import FOLLOW_ROWS, NEXT_A, NEXT_P, NEXT_V, PLANNED, follow_step
+from app.teleop.motion.stop_kernels import END, PLAN_COLS, plan_state, stop_plan
 
 # 1/s: a moving goal is tracked through the velocity interface, at the goal's velocity plus this
 # gain times the distance to it (a lag decays as about exp(-gain t)).
@@ -114,6 +93,25 @@ def braking(velocity: np.ndarray, acceleration: np.ndarray, jerk: np.ndarray
     return time, 0.5 * v * time
 
 
+class StopPlan:
+    """A stop planned from a commanded state (`stop_kernels`' plan: each joint's phases from
+    it), how long it lasts (s) and whether it stays inside every position limit."""
+
+    def __init__(self, plan: np.ndarray, duration: float, inside: bool) -> None:
+        self._plan, self.duration, self.inside = plan, duration, inside
+
+    @property
+    def end(self) -> np.ndarray:
+        """The joints where it comes to rest (a new array)."""
+        return self._plan[:, END].copy()
+
+    def at_time(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions, velocities and accelerations t seconds into the stop (at rest after)."""
+        out = np.empty((3, self._plan.shape[0]))
+        plan_state(self._plan, max(t, 0.0), out)
+        return out[0], out[1], out[2]
+
+
 @dataclass(frozen=True)
 class StoppingFigures:
     """One joint's stops from its full speed (s, and m or rad): what cell guarding is sized
@@ -161,10 +159,11 @@ class OutputStage:
         self._a, self._j = fraction * robot.max_acceleration, fraction * robot.max_jerk
         self._kernel_limits = np.array([self._lower, self._upper, self._v, self._a, self._j,
                                         robot.lower, robot.upper])
-        self._near = np.zeros(self.dof, dtype=np.bool_)  # may_reach's answer per joint
+        self._estop_limits = self._kernel_limits.copy()  # an e-stop brakes harder
+        self._estop_limits[ACC] = ESTOP_FRACTION * robot.max_acceleration
+        self._estop_limits[JERK] = ESTOP_FRACTION * robot.max_jerk
         self._kernel_out = np.empty((2, self.dof))  # the kernels' answers, written in place
         self._zeros = np.zeros(self.dof)
-        self._far_memo: tuple[JointState | None, bool] = (None, False)  # _far's last answer
         self._otg = Ruckig(self.dof)
         # Ruckig's inputs, their fixed parts set once (the step only sets what changes).
         self._track_input = InputParameter(self.dof)
@@ -173,15 +172,14 @@ class OutputStage:
         self._track_input.synchronization = Synchronization.No
         self._track_input.max_acceleration = self._a.tolist()
         self._track_input.max_jerk = self._j.tolist()
-        self._stop_inputs = {emergency: self._stop_input(emergency) for emergency in (False, True)}
         self._state = JointState.at_rest(robot.check_joints(joints, "joints"))
-        self._stop: Trajectory | None = None  # the stop under way, followed from its start
+        self._stop: StopPlan | None = None  # the stop under way, followed from its start
         self._stop_elapsed = 0.0
         self._emergency = False
         # where a controlled stop now would end (None: not computed yet for this state)
         self._rest: np.ndarray | None = self._state.position
         # the controlled stop from a state, as last computed (a step's check computes it too)
-        self._planned: tuple[JointState, Trajectory] | None = None
+        self._planned: tuple[JointState, StopPlan] | None = None
 
     # ----- what the session reads ------------------------------------------------------------
     @property
@@ -202,13 +200,13 @@ class OutputStage:
         """The joints where a controlled stop started now would bring the arm to rest (computed
         when first asked after a step that did not need the stop)."""
         if self._rest is None:
-            self._rest = _end(self.stop_trajectory())
+            self._rest = self.stop_trajectory().end
         return self._rest.copy()
 
-    def stop_trajectory(self) -> Trajectory:
-        """The controlled stop a stop begun now would follow (phase-synchronised where Ruckig
-        can, so along the straight joint line; else time-synchronised, a curve): computed once
-        per commanded state."""
+    def stop_trajectory(self) -> StopPlan:
+        """The controlled stop a stop begun now would follow (phase-synchronised where the
+        joints move along one line, so along it; else time-synchronised, a curve): computed
+        once per commanded state."""
         if self._planned is None or self._planned[0] is not self._state:
             self._planned = (self._state, self._stop_from(self._state, emergency=False))
         return self._planned[1]
@@ -245,20 +243,20 @@ class OutputStage:
             return self.stop(dt, emergency=True)
         if goal_velocity is None:
             trajectory = self._calculate(self._move_input(self._goal(goal)))
-            candidate = None if trajectory is None else _state_at(trajectory, dt)
-        else:
-            candidate = self._follow(goal, goal_velocity, goal_acceleration, dt)
-        if candidate is not None:
+            if trajectory is None:
+                return self._brake(dt)
+            candidate = _state_at(trajectory, dt)
             if self._far(candidate):  # no stop from it can reach a limit: no stop to check
                 self._stop, self._state, self._rest = None, candidate, None
                 return candidate
             stop = self._stop_from(candidate, emergency=False)
-            if self._inside(stop, candidate):
-                self._stop = None
-                self._state = candidate
-                self._rest, self._planned = _end(stop), (candidate, stop)
-                return candidate
-        return self._brake(dt)
+        else:  # the step and its stop in one compiled call
+            candidate, stop = self._follow(goal, goal_velocity, goal_acceleration, dt)
+        if not stop.inside:
+            return self._brake(dt)
+        self._stop, self._state = None, candidate
+        self._rest, self._planned = stop.end, (candidate, stop)
+        return candidate
 
     def stop(self, dt: float, emergency: bool = False) -> JointState:
         """The next state of a stop `dt` seconds on: controlled (synchronised, at the operating
@@ -285,12 +283,12 @@ class OutputStage:
         if stop is None:
             raise RuntimeError("no stop under way")
         self._stop_elapsed += max(dt, 0.0)
+        rest = np.clip(stop.end, self.robot.lower, self.robot.upper)
         if self._stop_elapsed >= stop.duration:
-            self._state = JointState.at_rest(np.clip(_end(stop), self.robot.lower,
-                                                     self.robot.upper))
+            self._state = JointState.at_rest(rest)
         else:
-            self._state = _state_at(stop, self._stop_elapsed)
-        self._rest = np.clip(_end(stop), self.robot.lower, self.robot.upper)
+            self._state = JointState(*stop.at_time(self._stop_elapsed))
+        self._rest = rest
         return self._state
 
     # ----- Ruckig's inputs -------------------------------------------------------------------
@@ -318,7 +316,7 @@ class OutputStage:
         return inp
 
     def _follow(self, goal: np.ndarray, goal_velocity: np.ndarray,
-                goal_acceleration: np.ndarray | None, dt: float) -> JointState:
+                goal_acceleration: np.ndarray | None, dt: float) -> tuple[JointState, StopPlan]:
         """The state dt on towards a goal moving at `goal_velocity`, in one compiled call: per
         joint, the velocity to aim at (the goal's velocity within the caps here and at the
         goal, plus TRACKING_GAIN times the distance it will still be behind after the step at
@@ -332,54 +330,34 @@ class OutputStage:
         limit (a change of speed of turn (acc^2 - a0^2) / 2j) would overshoot the speed asked,
         the change would first turn it the other way (the joint moving away from the goal): it
         arrives instead at the acceleration that turn reaches just as the speed reaches the
-        aim. Then each joint's time-optimal change to them, and whether the new state is
-        `_far` (kept for `_far`'s next question)."""
+        aim. Then each joint's time-optimal change to them, and the controlled stop from the
+        new state."""
         speeding = self._zeros if goal_acceleration is None else goal_acceleration
         arrays = [np.ascontiguousarray(a, dtype=float) for a in (goal, goal_velocity, speeding)]
         for name, array in zip(_INPUTS, arrays, strict=True):
             if array.shape != (self.dof,):
                 raise MotionError(f"{name} must be {self.dof} finite numbers")
-        out = np.empty((FOLLOW_ROWS, self.dof))
+        out, plan = np.empty((FOLLOW_ROWS, self.dof)), np.empty((self.dof, PLAN_COLS))
         state = self._state
-        answer = follow_step(*arrays, state.position, state.velocity, state.acceleration,
-                             self._kernel_limits, dt, TRACKING_GAIN, out)
-        if answer in (BAD_GOAL, BAD_VELOCITY, BAD_ACCELERATION):
+        answer, duration, inside = follow_step(
+            *arrays, state.position, state.velocity, state.acceleration, self._kernel_limits, dt,
+            TRACKING_GAIN, out, plan)
+        if answer != PLANNED:
             raise MotionError(f"{_INPUTS[answer]} must be {self.dof} finite numbers")
-        candidate = JointState(out[NEXT_P], out[NEXT_V], out[NEXT_A])
-        self._far_memo = (candidate, answer == FAR)
-        return candidate
+        return JointState(out[NEXT_P], out[NEXT_V], out[NEXT_A]), StopPlan(plan, duration, inside)
 
-    def _stop_input(self, emergency: bool) -> InputParameter:
-        """A stop's input: every joint to zero velocity, at the operating limits or (an
-        e-stop) at ESTOP_FRACTION of the maximum."""
-        inp = InputParameter(self.dof)
-        inp.control_interface = ControlInterface.Velocity
-        inp.target_velocity = [0.0] * self.dof
-        inp.max_velocity = self._v.tolist()
-        limits = (ESTOP_FRACTION * self.robot.max_acceleration,
-                  ESTOP_FRACTION * self.robot.max_jerk) if emergency else \
-            (self._a, self._j)
-        inp.max_acceleration, inp.max_jerk = limits[0].tolist(), limits[1].tolist()
-        return inp
-
-    def _stop_from(self, state: JointState, emergency: bool) -> Trajectory:
-        """The stop from `state`: every joint at rest together at the operating limits, or each
-        on its own at ESTOP_FRACTION of the maximum (`emergency`). Where Ruckig finds no
-        synchronised stop, or the synchronised one (slower for every joint but the slowest)
-        would carry a joint past a limit, each joint stops on its own at the operating limits
-        (the stop the velocity caps are sized for: still a valid stop, just not along the
-        path)."""
-        inp = self._stop_inputs[emergency]
-        self._current(inp, state)
-        syncs = (Synchronization.No,) if emergency else (Synchronization.Phase,
-                                                         Synchronization.No)
-        for sync in syncs:
-            inp.synchronization = sync
-            trajectory = self._calculate(inp)
-            if trajectory is not None and (sync is Synchronization.No or self._far(state)
-                                           or self._inside(trajectory, state)):
-                return trajectory
-        raise RuntimeError(f"Ruckig found no stop from {state}")
+    def _stop_from(self, state: JointState, emergency: bool) -> StopPlan:
+        """The stop from `state`, in one compiled call (`stop_kernels.stop_plan`): every joint
+        at rest together at the operating limits, or each on its own at ESTOP_FRACTION of the
+        maximum (`emergency`). Where the synchronised stop (slower for every joint but the
+        slowest) would carry a joint past a limit, each joint stops on its own at the
+        operating limits (the stop the velocity caps are sized for: still a valid stop, just
+        not along the path)."""
+        plan = np.empty((self.dof, PLAN_COLS))
+        limits = self._estop_limits if emergency else self._kernel_limits
+        duration, inside = stop_plan(state.position, state.velocity, state.acceleration, limits,
+                                     not emergency, plan)
+        return StopPlan(plan, duration, inside)
 
     def _calculate(self, inp: InputParameter) -> Trajectory | None:
         """Ruckig's trajectory for `inp`, or None where it finds none (it raises on some)."""
@@ -391,63 +369,14 @@ class OutputStage:
         return trajectory if result in (Result.Working, Result.Finished) else None
 
     def _far(self, start: JointState) -> bool:
-        """No controlled stop from `start` can reach a position limit: each joint first brings
-        its acceleration to zero (|a| / j, gaining at most a^2 / 2j of speed), then brakes (in
-        at most v / a + a / j); the synchronised stop lasts as long as the slowest joint's, and
-        along it no joint is faster than |v| + a^2 / 2j. (Compiled: this runs every step,
-        twice for the same state where the stop's rest is asked too: the last answer is kept.)"""
-        if self._far_memo[0] is not start:
-            self._far_memo = (start, far(start.position, start.velocity, start.acceleration,
-                                         self._kernel_limits))
-        return self._far_memo[1]
-
-    def _inside(self, stop: Trajectory, start: JointState) -> bool:
-        """The stop stays inside every position limit. Only the joints it could carry to a
-        limit are checked exactly: along a stop a joint's speed never exceeds |v| + a^2 / 2j
-        (what it gains while its acceleration is brought to zero)."""
-        near = self._near
-        if not may_reach(start.position, start.velocity, start.acceleration,
-                         float(stop.duration), self._kernel_limits, near):
-            return True
-        profiles, limits = stop.profiles[0], self._kernel_limits
-        for i in np.nonzero(near)[0]:
-            low, high = _extrema(profiles[i])
-            if low < limits[MODEL_LOWER, i] or high > limits[MODEL_UPPER, i]:
-                return False
-        return True
+        """The controlled stop from `start` cannot reach a position limit: each joint's own
+        stop first brings its acceleration to zero (|a| / j, gaining at most a^2 / 2j of
+        speed), then brakes (in at most v / a + a / j), so within the slowest joint's time at
+        |v| + a^2 / 2j it cannot pass a limit; a synchronised stop that would is replaced by
+        those (`stop_kernels.stop_plan`)."""
+        return far(start.position, start.velocity, start.acceleration, self._kernel_limits)
 
 
 def _state_at(trajectory: Trajectory, t: float) -> JointState:
     p, v, a = trajectory.at_time(max(t, 0.0))
     return JointState(np.array(p), np.array(v), np.array(a))
-
-
-def _extrema(profile: Profile) -> tuple[float, float]:
-    """A joint's lowest and highest position along its profile, exactly, from its jerk phases
-    (Ruckig's own `position_extrema` is not reliable for the velocity interface)."""
-    seen = [profile.p[-1]]
-    for b in (profile.brake, profile):
-        ts, ps, vs, accs, js = b.t, b.p, b.v, b.a, b.j
-        for length, p0, v0, a0, jerk in zip(ts, ps, vs, accs, js, strict=False):
-            if length <= 0:
-                continue
-            seen.append(p0)
-            for r in _turns(v0, a0, jerk):
-                if 0 < r < length:
-                    seen.append(p0 + v0 * r + a0 * r * r / 2 + jerk * r ** 3 / 6)
-    return min(seen), max(seen)
-
-
-def _turns(v0: float, a0: float, jerk: float) -> tuple[float, ...]:
-    """The times s where v0 + a0 s + jerk s^2 / 2 = 0 (the position turns)."""
-    if jerk == 0:
-        return (-v0 / a0,) if a0 else ()
-    disc = a0 * a0 - 2 * jerk * v0
-    if disc < 0:
-        return ()
-    root = math.sqrt(disc)
-    return ((-a0 + root) / jerk, (-a0 - root) / jerk)
-
-
-def _end(trajectory: Trajectory) -> np.ndarray:
-    return np.array(trajectory.at_time(trajectory.duration)[0])

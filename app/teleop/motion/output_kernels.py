@@ -1,5 +1,6 @@
-"""Compiled (numba) arithmetic of the output stage's step: the whole step towards a moving goal
-(`follow_step`), and the sums around its Ruckig calls.
+"""Compiled (numba) arithmetic of the output stage's step: each joint's time-optimal velocity
+change, the velocity and acceleration a moving goal is followed at (`step_kernel` composes the
+step from them), and the sums around the stage's Ruckig calls.
 
 Why compiled: the stage runs every control step, between IK solves that leave the caches cold;
 there every Python call and every Ruckig call into the stage cost 5-20 us (measured inside the
@@ -24,12 +25,6 @@ from app.dh_kernels import JIT
 # acceleration and jerk, and the model's own position limits (no joint may pass them).
 LOWER, UPPER, VMAX, ACC, JERK, MODEL_LOWER, MODEL_UPPER = range(7)
 LIMIT_ROWS = 7
-# follow_step's scratch rows (a (FOLLOW_ROWS, dof) array): the goal within the limits, the
-# velocity and acceleration aimed at, then the next state's positions, velocities, accelerations
-GOAL, AIM, ARRIVE, NEXT_P, NEXT_V, NEXT_A = range(6)
-FOLLOW_ROWS = 6
-# follow_step's answers: which input is unusable, or the next state and whether it is `far`
-BAD_GOAL, BAD_VELOCITY, BAD_ACCELERATION, NEAR, FAR = range(5)
 
 
 @njit(**JIT)
@@ -106,19 +101,6 @@ def clipped(q: np.ndarray, limits: np.ndarray, out: np.ndarray) -> bool:
 
 
 @njit(**JIT)
-def may_reach(q: np.ndarray, v: np.ndarray, acc: np.ndarray, duration: float,
-              limits: np.ndarray, near: np.ndarray) -> bool:
-    """near[i]: joint i could reach a model limit within `duration` (at |v| + a^2 / 2j, the
-    fastest it moves along a stop: OutputStage._inside); whether any could."""
-    any_near = False
-    for i in range(q.shape[0]):
-        reach = (abs(v[i]) + acc[i] * acc[i] / (2.0 * limits[JERK, i])) * duration
-        near[i] = min(q[i] - limits[MODEL_LOWER, i], limits[MODEL_UPPER, i] - q[i]) < reach
-        any_near = any_near or near[i]
-    return any_near
-
-
-@njit(**JIT)
 def far(q: np.ndarray, v: np.ndarray, acc: np.ndarray, limits: np.ndarray) -> bool:
     """No controlled stop from (q, v, acc) can reach a position limit (OutputStage._far)."""
     n = q.shape[0]
@@ -145,23 +127,21 @@ def _phase(p: float, v: float, a: float, jerk: float, t: float) -> tuple[float, 
 
 
 @njit(**JIT)
-def velocity_change(p: float, v0: float, a0: float, vf: float, af: float, amax: float,
-                    jmax: float, t: float) -> tuple[float, float, float]:
-    """One joint's state t after (p, v0, a0) along the time-optimal change to velocity vf and
-    acceleration af with |a| <= amax and |jerk| <= jmax, extrapolated at af once it is over.
-    An acceleration beyond amax is first brought to it at the jerk limit (Ruckig's brake). The
-    change is one of two mirror images: UP, the acceleration rising to a peak ap >= a0, af
-    (held there at amax if the peak would pass it) and falling to af, or DOWN, its mirror; UP
-    when the speed asked is above what the direct ramp from a0 to af gives. Along UP the ramps
-    gain (2 ap^2 - a0^2 - af^2) / 2j of speed, so the peak is +-sqrt of that equation's
-    solution: the smaller one that is still >= a0 and af (the shorter change)."""
-    if abs(a0) > amax:  # the brake: the acceleration back to its limit first
-        brake = (abs(a0) - amax) / jmax
-        jerk = -math.copysign(jmax, a0)
-        if t <= brake:
-            return _phase(p, v0, a0, jerk, t)
-        p, v0, a0 = _phase(p, v0, a0, jerk, brake)
-        t -= brake
+def change_phases(v0: float, a0: float, vf: float, af: float, amax: float, jmax: float
+                  ) -> tuple[float, float, float, float, float, float, float, float]:
+    """One joint's time-optimal change from (v0, a0) to velocity vf and acceleration af with
+    |a| <= amax and |jerk| <= jmax, as four constant-jerk phases (length, jerk): the brake,
+    then the rise, hold and fall of the acceleration. An acceleration beyond amax is first
+    brought to it at the jerk limit (Ruckig's brake). The change is one of two mirror images:
+    UP, the acceleration rising to a peak ap >= a0, af (held there at amax if the peak would
+    pass it) and falling to af, or DOWN, its mirror; UP when the speed asked is above what the
+    direct ramp from a0 to af gives. Along UP the ramps gain (2 ap^2 - a0^2 - af^2) / 2j of
+    speed, so the peak is +-sqrt of that equation's solution: the smaller one that is still
+    >= a0 and af (the shorter change)."""
+    brake, brake_jerk = 0.0, 0.0
+    if abs(a0) > amax:
+        brake, brake_jerk = (abs(a0) - amax) / jmax, -math.copysign(jmax, a0)
+        _, v0, a0 = _phase(0.0, v0, a0, brake_jerk, brake)
     change = vf - v0
     direct = 0.5 * (a0 + af) * abs(af - a0) / jmax
     sign = 1.0 if change >= direct else -1.0
@@ -181,10 +161,18 @@ def velocity_change(p: float, v0: float, a0: float, vf: float, af: float, amax: 
         peak = amax
         hold = max((changem - (2.0 * amax * amax - a0m * a0m - afm * afm) / (2.0 * jmax))
                    / amax, 0.0)
-    phases = ((max(peak - a0m, 0.0) / jmax, sign * jmax), (hold, 0.0),
-              (max(peak - afm, 0.0) / jmax, -sign * jmax))
-    v, a = v0, a0
-    for length, jerk in phases:
+    return (brake, brake_jerk, max(peak - a0m, 0.0) / jmax, sign * jmax, hold, 0.0,
+            max(peak - afm, 0.0) / jmax, -sign * jmax)
+
+
+@njit(**JIT)
+def along(p: float, v: float, a: float, phases: tuple[float, float, float, float, float, float,
+                                                          float, float], t: float
+          ) -> tuple[float, float, float]:
+    """The state t after (p, v, a) along `phases` (four (length, jerk) pairs), extrapolated
+    at the last acceleration once they are over."""
+    for k in range(4):
+        length, jerk = phases[2 * k], phases[2 * k + 1]
         step = min(max(t, 0.0), length)
         p, v, a = _phase(p, v, a, jerk, step)
         t -= length
@@ -194,23 +182,8 @@ def velocity_change(p: float, v0: float, a0: float, vf: float, af: float, amax: 
 
 
 @njit(**JIT)
-def follow_step(goal: np.ndarray, velocity: np.ndarray, speeding: np.ndarray, q: np.ndarray,
-                v0: np.ndarray, a0: np.ndarray, limits: np.ndarray, dt: float, gain: float,
-                out: np.ndarray) -> int:
-    """The stage's step towards a goal moving at `velocity` and speeding up at `speeding`, into
-    `out` (FOLLOW_ROWS x dof): the goal clipped inside the limits, the targets aimed at
-    (`follow_targets`), and the state dt on along each joint's velocity change to them. Returns
-    BAD_GOAL, BAD_VELOCITY or BAD_ACCELERATION for an input that is not finite, else FAR when
-    no controlled stop from the new state can reach a limit (`far`), else NEAR."""
-    if not clipped(goal, limits, out[GOAL]):
-        return BAD_GOAL
-    for i in range(q.shape[0]):
-        if not math.isfinite(velocity[i]):
-            return BAD_VELOCITY
-        if not math.isfinite(speeding[i]):
-            return BAD_ACCELERATION
-    follow_targets(out[GOAL], velocity, speeding, q, v0, a0, limits, dt, gain, out[AIM:ARRIVE + 1])
-    for i in range(q.shape[0]):
-        out[NEXT_P, i], out[NEXT_V, i], out[NEXT_A, i] = velocity_change(
-            q[i], v0[i], a0[i], out[AIM, i], out[ARRIVE, i], limits[ACC, i], limits[JERK, i], dt)
-    return FAR if far(out[NEXT_P], out[NEXT_V], out[NEXT_A], limits) else NEAR
+def velocity_change(p: float, v0: float, a0: float, vf: float, af: float, amax: float,
+                    jmax: float, t: float) -> tuple[float, float, float]:
+    """One joint's state t after (p, v0, a0) along the time-optimal change to velocity vf and
+    acceleration af (`change_phases`), extrapolated at af once it is over."""
+    return along(p, v0, a0, change_phases(v0, a0, vf, af, amax, jmax), t)
