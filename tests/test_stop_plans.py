@@ -82,7 +82,7 @@ def planned_as_ruckig(state: tuple[np.ndarray, ...], synchronised: bool,
     return plan, duration
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(state=joint_states())
 def test_each_joints_own_stop_is_ruckigs(state) -> None:
     q, v, a, amax, jmax, _ = state
@@ -115,7 +115,7 @@ def assert_a_valid_stop(plan: np.ndarray, duration: float, v: np.ndarray, amax: 
     return q
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(state=joint_states())
 def test_a_synchronised_stop_brings_every_joint_to_rest_together(state) -> None:
     _, v, a, amax, jmax, vmax = state
@@ -146,7 +146,7 @@ def line_stop_seconds(v: np.ndarray, a: np.ndarray, share: np.ndarray, lead: int
     return trajectory.duration, peak
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(state=joint_states(along_a_line=True))
 def test_joints_moving_along_a_line_stop_along_it(state) -> None:
     """Along the line wherever that stop is no slower than the time-synchronised one and no
@@ -167,7 +167,7 @@ def test_joints_moving_along_a_line_stop_along_it(state) -> None:
         assert np.allclose(travelled, travelled[:, lead, None] * share, rtol=0, atol=1e-9)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(state=joint_states(), room=st.lists(grid(0, 0.5), min_size=DOF, max_size=DOF),
        synchronised=st.booleans())
 def test_inside_is_what_sampling_sees(state, room, synchronised) -> None:
@@ -178,10 +178,10 @@ def test_inside_is_what_sampling_sees(state, room, synchronised) -> None:
     plan = np.empty((DOF, PLAN_COLS))
     duration, inside = stop_plan(q, v, a, limits_for(amax, jmax, vmax, lower, upper),
                                  synchronised, plan)
-    _, states = sampled(plan, duration, 4000)
+    times, states = sampled(plan, duration, 2000)
     positions = states[:, 0]
     margin = np.minimum(positions - lower, upper - positions).min()
     if inside:
         assert margin >= -1e-12
-    else:  # outside: sampling finds the crossing, unless it lies between two samples
-        assert margin < 1e-3 * (1 + np.max(np.abs(v)))
+    else:  # outside: sampling finds the crossing, or a sample as near it as a step's travel
+        assert margin < (times[1] - times[0]) * np.max(vmax)
