@@ -32,12 +32,30 @@ from app.wire.rest import BatchResponse, SolveResponse
 from app.wire.teleop import ErrorMessage, ServerMessage, StateMessage, Welcome
 
 __all__ = ["AsyncStationClient", "AsyncTeleopClient", "StationClient", "StationError",
-           "TeleopClient", "TeleopError"]
+           "TeleopClient", "TeleopError", "wait_answering"]
 
 BUTTONS = 17  # the standard mapping's button count
 M = TypeVar("M", bound=BaseModel)
 _server_message: TypeAdapter[Any] = TypeAdapter(
     Annotated[ServerMessage, Field(discriminator="type")])
+
+
+def wait_answering(url: str, within: float, alive: Callable[[], bool] = lambda: True,
+                   every: float = 0.05) -> bool:
+    """GET `url` until it answers 200 (True), `alive()` turns False or `within` s pass (False):
+    a station (or its load balancer) starting. One httpx client for every try: each new client
+    builds an SSL context, ~40 ms of CPU, which a try every 50 ms would pay each time on the
+    cores the starting station needs (the test suite paid 16 s of CPU so)."""
+    deadline = time.monotonic() + within
+    with httpx.Client(timeout=1.0) as http:
+        while alive() and time.monotonic() < deadline:
+            try:
+                if http.get(url).status_code == 200:
+                    return True
+            except httpx.HTTPError:
+                pass
+            time.sleep(every)
+    return False
 
 
 class StationError(Exception):

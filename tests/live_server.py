@@ -12,14 +12,12 @@ import subprocess
 import sys
 import tempfile
 import threading
-import time
 from contextlib import contextmanager
 from pathlib import Path
 
-import httpx
 import uvicorn
 
-from app.client import TeleopClient
+from app.client import TeleopClient, wait_answering
 from app.config import Settings
 from app.robot import paper_robot
 from app.server.app import create_app
@@ -45,16 +43,10 @@ def free_port() -> int:
 
 def wait_healthy(port: int, alive=lambda: True) -> None:
     """Until GET /healthz answers 200 (or START_WITHIN passes, or `alive()` turns False)."""
-    deadline = time.monotonic() + START_WITHIN
-    while time.monotonic() < deadline:
+    if not wait_answering(f"http://127.0.0.1:{port}/healthz", START_WITHIN, alive):
         if not alive():
             raise RuntimeError("the station failed at start-up (see its log)")
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
-                return
-        except httpx.HTTPError:
-            time.sleep(0.05)
-    raise RuntimeError(f"the station did not start within {START_WITHIN:.0f} s")
+        raise RuntimeError(f"the station did not start within {START_WITHIN:.0f} s")
 
 
 class Endpoint:

@@ -17,8 +17,13 @@ from app.pose import quaternion_to_matrix, rpy_to_matrix
 pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 
 
+# one client for the module: each new httpx client builds an SSL context (~40 ms of CPU); no
+# kept-alive connections (each request its own, as a new client's was: none outlives a server)
+HTTP = httpx.Client(limits=httpx.Limits(max_keepalive_connections=0))
+
+
 def post(server, path, body):
-    return httpx.post(server.url + path, json=body, timeout=30)
+    return HTTP.post(server.url + path, json=body, timeout=30)
 
 
 @pytest.mark.parametrize("index", range(4))
@@ -128,7 +133,7 @@ def test_robot_health_docs(server, robot):
 
 def _metric(server, line_start: str) -> float:
     """The value of the sample whose line starts with `line_start` (0 when absent)."""
-    for line in httpx.get(server.url + "/metrics").text.splitlines():
+    for line in HTTP.get(server.url + "/metrics").text.splitlines():
         if line.startswith(line_start + " "):
             return float(line.split()[-1])
     return 0.0

@@ -23,6 +23,7 @@ from browser_support import BROWSER_ARGS, CHROMIUM, TEST_HOOKS, without_3d_view
 from live_server import free_port
 
 from app import ik
+from app.client import wait_answering
 from app.ik import Cancel, SolveError, SolveOptions
 from app.ik.base import Attempt, Problem
 from app.ik.dpso import solve_dpso
@@ -44,8 +45,13 @@ def server(local_server):
     return local_server
 
 
+# one client for the module: each new httpx client builds an SSL context (~40 ms of CPU); no
+# kept-alive connections (each request its own, as a new client's was: none outlives a server)
+HTTP = httpx.Client(limits=httpx.Limits(max_keepalive_connections=0))
+
+
 def post(server, path, body, **kwargs):
-    return httpx.post(server.url + path, json=body, timeout=kwargs.pop("timeout", 30), **kwargs)
+    return HTTP.post(server.url + path, json=body, timeout=kwargs.pop("timeout", 30), **kwargs)
 
 
 def eventually(condition, timeout: float = 5.0) -> bool:
@@ -122,7 +128,7 @@ def test_ints_are_numbers_and_errors_do_not_echo_huge_input(server):
 ], ids=["long-int", "deep", "not-utf8", "truncated", "trailing"])
 @pytest.mark.parametrize("path", ["/solve", "/solve/batch", "/fk"])
 def test_unparseable_bodies_are_422_with_a_detail(server, path, raw):
-    r = httpx.post(server.url + path, content=raw, timeout=30,
+    r = HTTP.post(server.url + path, content=raw, timeout=30,
                    headers={"content-type": "application/json"})
     assert r.status_code == 422, r.text
     assert r.json()["detail"].startswith("request: the body is not")
@@ -308,12 +314,6 @@ def test_solve_answers_while_batches_fill_their_lane(server):
 
 
 # ----- SIGTERM ---------------------------------------------------------------------------------------
-def healthy(url: str) -> bool:
-    try:
-        return httpx.get(url + "/healthz", timeout=1).status_code == 200
-    except httpx.HTTPError:
-        return False
-
 
 def test_sigterm_mid_batch_exits_within_5_s(tmp_path):
     port = free_port()
@@ -322,7 +322,7 @@ def test_sigterm_mid_batch_exits_within_5_s(tmp_path):
         proc = subprocess.Popen([sys.executable, "-m", "app", "serve", "--port", str(port),
                                  "--operator-token", "t"], cwd=REPO, stdout=log, stderr=log)
     try:
-        assert eventually(lambda: healthy(url), timeout=60), "the server did not start"
+        assert wait_answering(url + "/healthz", 60), "the server did not start"
         replies: list = []
         batch = threading.Thread(target=lambda: replies.append(httpx.post(
             url + "/solve/batch", json={"targets": [UNREACHABLE] * 50}, timeout=30)))

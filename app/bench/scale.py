@@ -27,7 +27,6 @@ import socket
 import subprocess
 import tempfile
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -35,6 +34,7 @@ import httpx
 
 from app.bench.common import table
 from app.bench.teleop import load_level, solve_bodies, station_process
+from app.client import wait_answering
 from app.errors import DpsoError
 from app.robot import Robot
 
@@ -88,16 +88,10 @@ def nginx(conf: str, port: int) -> Iterator[str]:
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         url = f"http://127.0.0.1:{port}"
         try:
-            deadline = time.monotonic() + START_WITHIN
-            while True:
+            if not wait_answering(url + "/nginx-health", START_WITHIN, lambda: proc.poll() is None):
                 if proc.poll() is not None:
                     raise ScaleError(f"nginx exited: {proc.stderr.read().decode()[-2000:]}")
-                with contextlib.suppress(httpx.HTTPError):
-                    if httpx.get(url + "/nginx-health", timeout=1).status_code == 200:
-                        break
-                if time.monotonic() > deadline:
-                    raise ScaleError(f"nginx did not answer within {START_WITHIN:.0f} s")
-                time.sleep(0.05)
+                raise ScaleError(f"nginx did not answer within {START_WITHIN:.0f} s")
             yield url
         finally:
             if proc.poll() is None:

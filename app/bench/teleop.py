@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.client import AsyncStationClient, AsyncTeleopClient, StationError
+from app.client import AsyncStationClient, AsyncTeleopClient, StationError, wait_answering
 from app.pose import matrix_to_quaternion
 from app.robot import Robot
 from app.wire.teleop import Welcome
@@ -59,7 +59,6 @@ def station_process(robot_file: str | None, extra_args: tuple[str, ...] = (),
     `-m app` (a fault injector, `app.bench.inject`)."""
     import tempfile
 
-    import httpx
 
     if port is None:
         with socket.socket() as s:
@@ -75,18 +74,10 @@ def station_process(robot_file: str | None, extra_args: tuple[str, ...] = (),
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 120
-        while True:
+        if not wait_answering(url + "/healthz", 120, lambda: proc.poll() is None, every=0.1):
             if proc.poll() is not None:
                 raise RuntimeError("the station exited during start-up")
-            try:
-                if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("the station did not start within 120 s")
-            time.sleep(0.1)
+            raise RuntimeError("the station did not start within 120 s")
         yield Station(url, proc, port)
     finally:
         proc.terminate()
