@@ -23,6 +23,7 @@ from app.ik.base import (
     Problem,
     SolveError,
     SolveOptions,
+    orientation_tolerance,
 )
 from app.ik.dpso import solve_dpso, solve_dpso_many, solve_dpso_plain
 from app.ik.dpso_paper import solve_dpso_paper
@@ -90,7 +91,7 @@ def _plain_solve(robot: Robot, target: Target, options: SolveOptions, start: flo
     if np.shape(target.position) != (3,) or not _within_bounds(target.position) or (
             rotation is not None and np.shape(rotation) != (3, 3)):
         return None
-    seed = None
+    seed = NO_SEED
     if options.seed_joints is not None:
         try:
             seed = np.ascontiguousarray(options.seed_joints, dtype=np.float64)
@@ -98,11 +99,13 @@ def _plain_solve(robot: Robot, target: Target, options: SolveOptions, start: flo
             return None
         if seed.shape != (robot.dof,):
             return None
-    problem = Problem(robot, target, options, seed)
-    attempt = solve_dpso_plain(problem, options.random_state(), start + options.time_budget)
-    if attempt is None:
+    answer = solve_dpso_plain(robot, target, options, seed, start + options.time_budget)
+    if answer is None:
         return None
-    return _result(problem, "dpso", attempt, (time.perf_counter() - start) * 1000.0)
+    return _judged(robot, options, orientation_tolerance(options, rotation is not None),
+                   answer.joints, answer.position_error, answer.orientation_error,
+                   answer.iterations, answer.evaluations, (time.perf_counter() - start) * 1000.0,
+                   "dpso", answer.branch)
 
 
 def _prepare(robot: Robot, target: Target, method: str, options: SolveOptions
@@ -170,12 +173,21 @@ def _result(problem: Problem, method: str, attempt: Attempt, solve_time_ms: floa
     else:
         pos, ori = attempt.settled
     blocked = None if options.clearance is None else options.clearance.blocked(joints)
+    return _judged(problem.robot, options, problem.tolerance_orientation, joints, pos, ori,
+                   attempt.iterations, attempt.evaluations, solve_time_ms, method, attempt.branch,
+                   attempt.history, blocked)
+
+
+def _judged(robot: Robot, options: SolveOptions, tolerance_orientation: float, joints: np.ndarray,
+            pos: float, ori: float, iterations: dict[str, int], evaluations: int,
+            solve_time_ms: float, method: str, branch: str, history: list[float] | None = None,
+            blocked: str | None = None) -> IKResult:
+    """The result of settled joints with these errors: reached within the tolerances (and,
+    with a cell, only clear of it: `blocked` names the closest pair otherwise)."""
     position_reached = pos <= options.tolerance_position and blocked is None
-    return IKResult(problem.robot, joints, position_reached and ori <= problem.tolerance_orientation,
-                    pos, ori, attempt.iterations, attempt.evaluations, solve_time_ms, method,
-                    attempt.branch,
-                    attempt.history, position_reached=position_reached,
-                    priority=options.priority, detail=blocked)
+    return IKResult(robot, joints, position_reached and ori <= tolerance_orientation, pos, ori,
+                    iterations, evaluations, solve_time_ms, method, branch, history,
+                    position_reached=position_reached, priority=options.priority, detail=blocked)
 
 
 def _finite_joints(joints: np.ndarray | None, problem: Problem) -> np.ndarray:

@@ -29,7 +29,8 @@ full figures on 1000 targets in the same report):
    arguments once and reads the answer, and threads solve in parallel. A plain solve (no cell,
    the pose priority: teleop's every solve, and most REST ones) takes its own call,
    `solve_dpso_plain`, which also builds the goal and checks the seed in place of Python's
-   copy: a warm start 24 -> 19 us, median over 300 in the bench's warm section.
+   copy, and answers a tuple for `ik` to judge (no Problem or Attempt is made): a warm start
+   24 -> 18-19 us, median over 300 in the bench's warm section.
 5. Warm start (seed_joints): the answer is the local one, from a downhill-only, step-limited LM
    from the seed (`lm.local_least_squares`, up to `local_iterations` steps). It aims at the
    polish margin, but once well inside the tolerance it does not chase the last millimetres
@@ -71,14 +72,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cache, cached_property
+from typing import NamedTuple
 
 import numpy as np
 
 from app.ik import dpso_kernels as dk
 from app.ik import dpso_solve_kernel as sk
 from app.ik import lm
-from app.ik.base import Attempt, Problem
+from app.ik.base import Attempt, Problem, SolveOptions, kernel_tolerances
 from app.ik.dpso_paper import PSO1, PSO2, VMAX_FRACTION, particle_count
+from app.pose import Target
+from app.robot import Robot
 from app.solve_bounds import PAPER_TIME_ALLOWANCE, PAPER_TOLERANCE_POSITION
 
 
@@ -182,24 +186,38 @@ def solve_dpso(problem: Problem, rng: np.ndarray, deadline: float,
     return _attempt(q, info.tolist())
 
 
-def solve_dpso_plain(problem: Problem, rng: np.ndarray, deadline: float,
-                     settings: DpsoSettings = DEFAULT_SETTINGS) -> Attempt | None:
-    """solve_dpso without a cell (teleop's every solve), from the target's own arrays: the
-    kernel builds the goal and checks the seed (`python -m app bench`'s warm section: a warm
-    start 24 -> 19 us). None when the kernel refuses `problem.seed` (a joint not finite or
-    outside its limits: not yet checked here).
-    """
-    robot, target, dof = problem.robot, problem.target, problem.robot.dof
-    rotation = _IDENTITY if target.rotation is None else target.rotation
-    cancel = problem.options.cancel
+class PlainAnswer(NamedTuple):
+    """A plain solve's answer as `solve_dpso_plain` reads it off the kernel (a tuple: cheaper to
+    make than an Attempt, on teleop's every step)."""
+
+    joints: np.ndarray
+    iterations: dict[str, int]
+    evaluations: int
+    branch: str
+    position_error: float
+    orientation_error: float
+
+
+def solve_dpso_plain(robot: Robot, target: Target, options: SolveOptions, seed: np.ndarray,
+                     deadline: float, settings: DpsoSettings = DEFAULT_SETTINGS
+                     ) -> PlainAnswer | None:
+    """solve_dpso without a cell (teleop's every solve), from the target's own arrays and the
+    seed as given (NO_SEED: cold), with no Problem: the kernel builds the goal and checks the
+    seed (`python -m app bench`'s warm section). None when the kernel refuses the seed (a joint
+    not finite or outside its limits: not yet checked here)."""
+    dof, orient = robot.dof, target.rotation is not None
+    cancel = options.cancel
     out = np.zeros(dof + sk.INFO_SIZE)
-    if not sk.dpso_plain_solve(robot.model, _contiguous(target.position), _contiguous(rotation),
-                               target.rotation is not None, problem.tolerances(POLISH_MARGIN),
-                               rng, NO_SEED if problem.seed is None else problem.seed,
-                               _particles(dof), settings.packed, deadline,
+    if not sk.dpso_plain_solve(robot.model, _contiguous(target.position),
+                               _contiguous(target.rotation if orient else _IDENTITY), orient,
+                               kernel_tolerances(options, orient, POLISH_MARGIN),
+                               options.random_state(),
+                               seed, _particles(dof), settings.packed, deadline,
                                NOT_CANCELLED if cancel is None else cancel.flag, out):
         return None
-    return _attempt(out[:dof], out[dof:].tolist())
+    info = out[dof:].tolist()
+    return PlainAnswer(out[:dof], _iterations(info), int(info[dk.EVALUATIONS]), _branch(info),
+                       info[sk.POSITION_ERROR], info[sk.ORIENTATION_ERROR])
 
 
 def _contiguous(array: np.ndarray) -> np.ndarray:
@@ -232,12 +250,18 @@ def solve_dpso_many(problems: list[Problem], settings: DpsoSettings = DEFAULT_SE
 
 def _attempt(q: np.ndarray, info: list[float]) -> Attempt:
     """The kernel's answer (q, and its info row as floats) as the dispatcher's Attempt."""
-    iterations = {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
-                  "polish": int(info[dk.POLISH_IT]), "local": int(info[sk.LOCAL_IT]),
-                  "rounds": int(info[sk.ROUNDS])}
-    return Attempt(q, iterations, int(info[dk.EVALUATIONS]),
-                   branch="local" if info[sk.LOCAL] else "global",
+    return Attempt(q, _iterations(info), int(info[dk.EVALUATIONS]), branch=_branch(info),
                    settled=(info[sk.POSITION_ERROR], info[sk.ORIENTATION_ERROR]))
+
+
+def _iterations(info: list[float]) -> dict[str, int]:
+    return {"pso1": int(info[dk.PSO1_IT]), "pso2": int(info[dk.PSO2_IT]),
+            "polish": int(info[dk.POLISH_IT]), "local": int(info[sk.LOCAL_IT]),
+            "rounds": int(info[sk.ROUNDS])}
+
+
+def _branch(info: list[float]) -> str:
+    return "local" if info[sk.LOCAL] else "global"
 
 
 def _scheduled(schedule: tuple[int, ...], index: int) -> int:
