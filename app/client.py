@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import asyncio
 import json
+import ssl
 import time
 from collections.abc import AsyncIterator, Callable, Iterable, Iterator
+from functools import cache
 from typing import Annotated, Any, TypeVar
 
 import httpx
@@ -40,14 +42,29 @@ _server_message: TypeAdapter[Any] = TypeAdapter(
     Annotated[ServerMessage, Field(discriminator="type")])
 
 
+@cache
+def _default_tls() -> ssl.SSLContext:
+    """httpx's default verifying context, built once a process: a new httpx client builds its
+    own, 40-50 ms of CPU (the CA bundle loaded), which a service that makes a client per call
+    pays every time (1 ms with this one). One context serves any number of clients."""
+    return httpx.create_ssl_context()
+
+
+def _http_args(httpx_args: dict[str, Any]) -> dict[str, Any]:
+    """The caller's httpx arguments, with the shared context unless they set TLS themselves."""
+    if {"verify", "cert", "trust_env"} & httpx_args.keys():
+        return httpx_args
+    return {**httpx_args, "verify": _default_tls()}
+
+
 def wait_answering(url: str, within: float, alive: Callable[[], bool] = lambda: True,
                    every: float = 0.05) -> bool:
     """GET `url` until it answers 200 (True), `alive()` turns False or `within` s pass (False):
-    a station (or its load balancer) starting. One httpx client for every try: each new client
-    builds an SSL context, ~40 ms of CPU, which a try every 50 ms would pay each time on the
-    cores the starting station needs (the test suite paid 16 s of CPU so)."""
+    a station (or its load balancer) starting. One httpx client for every try: a new client a
+    try would build an SSL context each time (`_default_tls`), on the cores the starting
+    station needs (the test suite paid 16 s of CPU so)."""
     deadline = time.monotonic() + within
-    with httpx.Client(timeout=1.0) as http:
+    with httpx.Client(timeout=1.0, **_http_args({})) as http:
         while alive() and time.monotonic() < deadline:
             try:
                 if http.get(url).status_code == 200:
@@ -107,7 +124,7 @@ class StationClient:
 
     def __init__(self, url: str, timeout: float = 30.0, **httpx_args: Any) -> None:
         self.url = url.rstrip("/")
-        self._http = httpx.Client(base_url=self.url, timeout=timeout, **httpx_args)
+        self._http = httpx.Client(base_url=self.url, timeout=timeout, **_http_args(httpx_args))
 
     def solve(self, position: Iterable[float], rpy: Iterable[float] | None = None,
               quaternion: Iterable[float] | None = None, **options: Any) -> SolveResponse:
@@ -155,7 +172,8 @@ class AsyncStationClient:
 
     def __init__(self, url: str, timeout: float = 30.0, **httpx_args: Any) -> None:
         self.url = url.rstrip("/")
-        self._http = httpx.AsyncClient(base_url=self.url, timeout=timeout, **httpx_args)
+        self._http = httpx.AsyncClient(base_url=self.url, timeout=timeout,
+                                       **_http_args(httpx_args))
 
     async def solve(self, position: Iterable[float], rpy: Iterable[float] | None = None,
                     quaternion: Iterable[float] | None = None, **options: Any) -> SolveResponse:
