@@ -46,7 +46,8 @@ _server_message: TypeAdapter[Any] = TypeAdapter(
 def _default_tls() -> ssl.SSLContext:
     """httpx's default verifying context, built once a process: a new httpx client builds its
     own, 40-50 ms of CPU (the CA bundle loaded), which a service that makes a client per call
-    pays every time (1 ms with this one). One context serves any number of clients."""
+    would pay every time (0.14 ms a client with this one). One context serves any number of
+    clients."""
     return httpx.create_ssl_context()
 
 

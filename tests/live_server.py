@@ -15,6 +15,7 @@ import threading
 from contextlib import contextmanager
 from pathlib import Path
 
+import httpx
 import uvicorn
 
 from app.client import TeleopClient, wait_answering
@@ -26,6 +27,10 @@ from app.server.run import WS_PER_MESSAGE_DEFLATE
 TOKEN = "test-operator-token"
 # The kernels are compiled before any test (conftest); this leaves room for a loaded CI box.
 START_WITHIN = 120.0
+# One client for the tests' plain requests: each new httpx client builds an SSL context (~40 ms
+# of CPU). No kept-alive connections: each request its own, as a new client's was, so none
+# outlives the server it went to.
+HTTP = httpx.Client(limits=httpx.Limits(max_keepalive_connections=0))
 
 
 def loopback_socket() -> socket.socket:

@@ -8,18 +8,13 @@ import httpx
 import numpy as np
 import pytest
 from conftest import TABLE3
-from live_server import live_server
+from live_server import HTTP, live_server
 from oracle import oracle_errors, oracle_fk
 from teleop_client import Pad
 
 from app.pose import quaternion_to_matrix, rpy_to_matrix
 
 pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
-
-
-# one client for the module: each new httpx client builds an SSL context (~40 ms of CPU); no
-# kept-alive connections (each request its own, as a new client's was: none outlives a server)
-HTTP = httpx.Client(limits=httpx.Limits(max_keepalive_connections=0))
 
 
 def post(server, path, body):

@@ -20,7 +20,7 @@ import httpx
 import numpy as np
 import pytest
 from browser_support import BROWSER_ARGS, CHROMIUM, TEST_HOOKS, without_3d_view
-from live_server import free_port
+from live_server import HTTP, free_port
 
 from app import ik
 from app.client import wait_answering
@@ -43,11 +43,6 @@ REPO = Path(__file__).resolve().parents[1]
 def server(local_server):
     """A station in this process: these tests read its solver pool's queue."""
     return local_server
-
-
-# one client for the module: each new httpx client builds an SSL context (~40 ms of CPU); no
-# kept-alive connections (each request its own, as a new client's was: none outlives a server)
-HTTP = httpx.Client(limits=httpx.Limits(max_keepalive_connections=0))
 
 
 def post(server, path, body, **kwargs):

@@ -28,13 +28,15 @@ def limits_for(amax: np.ndarray, jmax: np.ndarray, vmax: np.ndarray, lower: floa
 
 
 def ruckig_stop(q, v, a, amax, jmax, sync: Synchronization) -> Trajectory:
-    inp = InputParameter(DOF)
+    """Ruckig's velocity-interface stop of len(q) joints (the reference)."""
+    dof = len(q)
+    inp = InputParameter(dof)
     inp.control_interface, inp.synchronization = ControlInterface.Velocity, sync
-    inp.current_position, inp.current_velocity = q.tolist(), v.tolist()
-    inp.current_acceleration, inp.target_velocity = a.tolist(), [0.0] * DOF
-    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [1e3] * DOF, amax.tolist(), jmax.tolist()
-    trajectory = Trajectory(DOF)
-    assert Ruckig(DOF).calculate(inp, trajectory) in (Result.Working, Result.Finished)
+    inp.current_position, inp.current_velocity = list(q), list(v)
+    inp.current_acceleration, inp.target_velocity = list(a), [0.0] * dof
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [1e3] * dof, list(amax), list(jmax)
+    trajectory = Trajectory(dof)
+    assert Ruckig(dof).calculate(inp, trajectory) in (Result.Working, Result.Finished)
     return trajectory
 
 
@@ -129,19 +131,15 @@ def test_a_synchronised_stop_brings_every_joint_to_rest_together(state) -> None:
 
 
 def line_stop_seconds(v: np.ndarray, a: np.ndarray, share: np.ndarray, lead: int,
-                      amax: np.ndarray, jmax: np.ndarray) -> float:
-    """Ruckig's time-optimal stop of the lead joint alone at the limits of the joint that binds
-    first when every joint follows it in its share."""
+                      amax: np.ndarray, jmax: np.ndarray) -> tuple[float, float]:
+    """The duration of Ruckig's time-optimal stop of the lead joint alone at the limits of the
+    joint that binds first when every joint follows it in its share, and the lead's highest
+    speed on the way."""
     moving = share != 0
     line_a = np.min(amax[moving] / np.abs(share[moving]))
     line_j = np.min(jmax[moving] / np.abs(share[moving]))
-    inp = InputParameter(1)
-    inp.control_interface, inp.target_velocity = ControlInterface.Velocity, [0.0]
-    inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [v[lead]], \
-        [a[lead]]
-    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [1e3], [line_a], [line_j]
-    trajectory = Trajectory(1)
-    assert Ruckig(1).calculate(inp, trajectory) in (Result.Working, Result.Finished)
+    trajectory = ruckig_stop([0.0], [v[lead]], [a[lead]], [line_a], [line_j],
+                             Synchronization.Time)
     peak = abs(v[lead]) + a[lead] ** 2 / (2 * line_j)  # the speed it may gain on the way
     return trajectory.duration, peak
 

@@ -59,7 +59,6 @@ def station_process(robot_file: str | None, extra_args: tuple[str, ...] = (),
     `-m app` (a fault injector, `app.bench.inject`)."""
     import tempfile
 
-
     if port is None:
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))

@@ -300,11 +300,6 @@ class OutputStage:
             raise MotionError(f"the goal must be {self.dof} finite numbers")
         return inside
 
-    def _current(self, inp: InputParameter, state: JointState) -> None:
-        inp.current_position = state.position.tolist()
-        inp.current_velocity = state.velocity.tolist()
-        inp.current_acceleration = state.acceleration.tolist()
-
     def _move_input(self, goal: np.ndarray) -> InputParameter:
         """Ruckig's input towards `goal` at rest: the time-optimal move there, the velocity
         limits capped where the arm is now so that it can stop from them before a limit."""
@@ -312,7 +307,10 @@ class OutputStage:
         velocity_bounds(self._state.position, self._kernel_limits, out)
         inp.target_position, inp.target_velocity = goal.tolist(), [0.0] * self.dof
         inp.max_velocity, inp.min_velocity = out[0].tolist(), out[1].tolist()
-        self._current(inp, self._state)
+        state = self._state
+        inp.current_position = state.position.tolist()
+        inp.current_velocity = state.velocity.tolist()
+        inp.current_acceleration = state.acceleration.tolist()
         return inp
 
     def _follow(self, goal: np.ndarray, goal_velocity: np.ndarray,

@@ -120,10 +120,29 @@ _ROUNDING = 1e-12  # relative: velocity_change's peak equation, rounded, at its 
 
 
 @njit(**JIT)
-def _phase(p: float, v: float, a: float, jerk: float, t: float) -> tuple[float, float, float]:
+def jerk_phase(p: float, v: float, a: float, jerk: float, t: float
+               ) -> tuple[float, float, float]:
     """The state t after (p, v, a) at constant jerk."""
     return (p + v * t + a * t * t / 2.0 + jerk * t * t * t / 6.0, v + a * t + jerk * t * t / 2.0,
             a + jerk * t)
+
+
+@njit(**JIT)
+def brake(v0: float, a0: float, amax: float, jmax: float) -> tuple[float, float, float, float]:
+    """Ruckig's brake: an acceleration beyond amax first brought to it at the jerk limit. Its
+    length and jerk (0, 0 where |a0| <= amax), and the velocity and acceleration after it."""
+    if abs(a0) <= amax:
+        return 0.0, 0.0, v0, a0
+    length, jerk = (abs(a0) - amax) / jmax, -math.copysign(jmax, a0)
+    _, v, a = jerk_phase(0.0, v0, a0, jerk, length)
+    return length, jerk, v, a
+
+
+@njit(**JIT)
+def rising(change: float, a0: float, af: float, jmax: float) -> float:
+    """+1 where a change of speed `change` from acceleration a0 to af needs the acceleration
+    to rise to a peak (UP: more than the direct ramp from a0 to af gives), else -1 (DOWN)."""
+    return 1.0 if change >= 0.5 * (a0 + af) * abs(af - a0) / jmax else -1.0
 
 
 @njit(**JIT)
@@ -138,13 +157,9 @@ def change_phases(v0: float, a0: float, vf: float, af: float, amax: float, jmax:
     direct ramp from a0 to af gives. Along UP the ramps gain (2 ap^2 - a0^2 - af^2) / 2j of
     speed, so the peak is +-sqrt of that equation's solution: the smaller one that is still
     >= a0 and af (the shorter change)."""
-    brake, brake_jerk = 0.0, 0.0
-    if abs(a0) > amax:
-        brake, brake_jerk = (abs(a0) - amax) / jmax, -math.copysign(jmax, a0)
-        _, v0, a0 = _phase(0.0, v0, a0, brake_jerk, brake)
+    braking, brake_jerk, v0, a0 = brake(v0, a0, amax, jmax)
     change = vf - v0
-    direct = 0.5 * (a0 + af) * abs(af - a0) / jmax
-    sign = 1.0 if change >= direct else -1.0
+    sign = rising(change, a0, af, jmax)
     a0m, afm, changem = sign * a0, sign * af, sign * change  # the UP image
     squared = 0.5 * (2.0 * jmax * changem + a0m * a0m + afm * afm)
     root = math.sqrt(max(squared, 0.0))
@@ -161,7 +176,7 @@ def change_phases(v0: float, a0: float, vf: float, af: float, amax: float, jmax:
         peak = amax
         hold = max((changem - (2.0 * amax * amax - a0m * a0m - afm * afm) / (2.0 * jmax))
                    / amax, 0.0)
-    return (brake, brake_jerk, max(peak - a0m, 0.0) / jmax, sign * jmax, hold, 0.0,
+    return (braking, brake_jerk, max(peak - a0m, 0.0) / jmax, sign * jmax, hold, 0.0,
             max(peak - afm, 0.0) / jmax, -sign * jmax)
 
 
@@ -174,10 +189,10 @@ def along(p: float, v: float, a: float, phases: tuple[float, float, float, float
     for k in range(4):
         length, jerk = phases[2 * k], phases[2 * k + 1]
         step = min(max(t, 0.0), length)
-        p, v, a = _phase(p, v, a, jerk, step)
+        p, v, a = jerk_phase(p, v, a, jerk, step)
         t -= length
     if t > 0.0:
-        p, v, a = _phase(p, v, a, 0.0, t)
+        p, v, a = jerk_phase(p, v, a, 0.0, t)
     return p, v, a
 
 

@@ -33,7 +33,10 @@ from app.teleop.motion.output_kernels import (
     MODEL_UPPER,
     VMAX,
     along,
+    brake,
     change_phases,
+    jerk_phase,
+    rising,
 )
 
 # a plan's columns per joint: its start, four (length, jerk) phases from it, and where it ends
@@ -56,13 +59,10 @@ def _stretched(v0: float, a0: float, amax: float, jmax: float, duration: float
     root (the other leaves no hold), which falls as T grows. Where it would fall below a0 > 0,
     the acceleration instead ramps down to p, holds and ramps to zero: a0^2 / 2j + p h = c
     with h = T - a0 / j. Either way p is at most the time-optimal peak, so within amax."""
-    brake, brake_jerk = 0.0, 0.0
-    if abs(a0) > amax:
-        brake, brake_jerk = (abs(a0) - amax) / jmax, -math.copysign(jmax, a0)
-        v0, a0 = v0 + a0 * brake + 0.5 * brake_jerk * brake * brake, a0 + brake_jerk * brake
-    left = max(duration - brake, 0.0)
+    braking, brake_jerk, v0, a0 = brake(v0, a0, amax, jmax)
+    left = max(duration - braking, 0.0)
     change = -v0
-    sign = 1.0 if change >= 0.5 * a0 * abs(a0) / jmax else -1.0
+    sign = rising(change, a0, 0.0, jmax)
     a0m, cm = sign * a0, sign * change
     b = jmax * left + a0m
     c = max(jmax * cm + 0.5 * a0m * a0m, 0.0)
@@ -72,11 +72,11 @@ def _stretched(v0: float, a0: float, amax: float, jmax: float, duration: float
         # the hold from the speed equation, so that the joint ends at rest exactly
         hold = max((cm - (2.0 * peak * peak - a0m * a0m) / (2.0 * jmax)) / peak, 0.0) \
             if peak > 0.0 else 0.0
-        return (brake, brake_jerk, (peak - a0m) / jmax, sign * jmax, hold, 0.0, peak / jmax,
+        return (braking, brake_jerk, (peak - a0m) / jmax, sign * jmax, hold, 0.0, peak / jmax,
                 -sign * jmax)
     hold = max(left - a0m / jmax, 0.0)
     peak = max((cm - 0.5 * a0m * a0m / jmax) / hold, 0.0) if hold > 0.0 else 0.0
-    return (brake, brake_jerk, (a0m - peak) / jmax, -sign * jmax, hold, 0.0, peak / jmax,
+    return (braking, brake_jerk, (a0m - peak) / jmax, -sign * jmax, hold, 0.0, peak / jmax,
             -sign * jmax)
 
 
@@ -204,13 +204,9 @@ def within(plan: np.ndarray, limits: np.ndarray) -> bool:
             if not low <= p <= high:
                 return False
             for r in range(_turns(v, a, jerk, length, turns)):
-                s = turns[r]
-                at = p + v * s + a * s * s / 2.0 + jerk * s * s * s / 6.0
-                if not low <= at <= high:
+                if not low <= jerk_phase(p, v, a, jerk, turns[r])[0] <= high:
                     return False
-            p, v, a = (p + v * length + a * length * length / 2.0
-                       + jerk * length * length * length / 6.0,
-                       v + a * length + jerk * length * length / 2.0, a + jerk * length)
+            p, v, a = jerk_phase(p, v, a, jerk, length)
     return True
 
 
