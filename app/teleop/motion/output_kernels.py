@@ -166,9 +166,11 @@ def change_phases(v0: float, a0: float, vf: float, af: float, amax: float, jmax:
     # -root is the peak where it is >= a0 and af, that is where squared <= lowest^2 (lowest <=
     # 0). At equality the change is the direct ramp (the peak at a0 or af), which a speed asked
     # of it exactly needs, and which follow_targets often asks: the comparison allows for the
-    # rounding of `squared`, which must not send it the long way round (+root).
+    # rounding of `squared`, which must not send it the long way round (+root). The change
+    # vf - v0 is rounded at the scale of the speeds themselves, not of their difference.
     lowest = max(a0m, afm)
-    slack = _ROUNDING * (a0m * a0m + afm * afm + 2.0 * jmax * abs(changem))
+    slack = _ROUNDING * (a0m * a0m + afm * afm
+                         + 2.0 * jmax * (abs(changem) + abs(v0) + abs(vf)))
     short = lowest <= 0.0 and squared <= lowest * lowest + slack
     peak = max(-root if short else root, lowest)
     hold = 0.0
