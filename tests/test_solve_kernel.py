@@ -158,3 +158,60 @@ def test_a_warm_start_the_kernel_refuses_is_named_by_the_checked_path(robot):
     with pytest.raises(ik.SolveError, match="position must be within"):
         ik.solve(robot, Target(np.array([0.0, 0.8, 1e9])), "dpso",
                  SolveOptions(seed_joints=inside))
+
+
+def test_a_plain_solve_draws_from_every_bit_of_its_random_seed(robot, rng):
+    """random_seed reaches the plain kernel as the int64 with the same 64 bits: seeds at and
+    past 2**63 (and past 2**64, which are masked) answer as the checked path's uint64 state."""
+    q = robot.random_joints(rng, 1)[0]
+    target = Target.of_pose(oracle_fk(robot, q))
+    answers = set()
+    for random_seed in (0, 2**63 - 1, 2**63, 2**63 + 12345, 2**64 - 1, 2**64 + 7, 2**70 + 3):
+        options = SolveOptions(random_seed=random_seed, tolerance_position=1e-6,
+                               tolerance_orientation=1e-6)
+        fast = ik._plain_solve(robot, target, options, time.perf_counter())
+        checked = _checked(robot, target, options)
+        assert fast is not None and np.array_equal(fast.joints, checked.joints), random_seed
+        assert (fast.iterations, fast.evaluations) == (checked.iterations, checked.evaluations)
+        answers.add((tuple(fast.joints), fast.evaluations))
+    same = ik._plain_solve(robot, target, SolveOptions(random_seed=7, tolerance_position=1e-6,
+                                                      tolerance_orientation=1e-6),
+                           time.perf_counter())
+    masked = ik._plain_solve(robot, target, SolveOptions(random_seed=2**64 + 7,
+                                                        tolerance_position=1e-6,
+                                                        tolerance_orientation=1e-6),
+                             time.perf_counter())
+    assert np.array_equal(same.joints, masked.joints)  # 2**64 + 7 is seed 7's bits
+    assert len(answers) > 1  # the seeds do draw differently
+
+
+def test_the_plain_kernel_takes_read_only_and_integer_arguments_without_compiling(robot):
+    """A read-only position (a frozen array a caller shares) and integer tolerances are not the
+    kernel's types: the solve still answers, exactly as the checked path, and numba compiled no
+    version for them (the kernel is sealed once warm)."""
+    ik.warm_up()
+    versions = len(sk.dpso_plain_solve.signatures)
+    q = np.array(robot.home)
+    T = oracle_fk(robot, q)
+    position = T[:3, 3].copy()
+    position.flags.writeable = False
+    target = Target(position, T[:3, :3].copy())
+    options = SolveOptions(random_seed=3, tolerance_position=1, tolerance_orientation=1,
+                           seed_joints=q)
+    fast = ik._plain_solve(robot, target, options, time.perf_counter())
+    checked = _checked(robot, target, options)
+    assert fast is not None and np.array_equal(fast.joints, checked.joints)
+    assert fast.reached and fast.branch == checked.branch == "local"
+    assert len(sk.dpso_plain_solve.signatures) == versions
+
+
+def test_a_target_the_plain_kernel_refuses_is_named_by_the_checked_path(robot):
+    """The kernel checks the target's position itself (cold and warm): out of bounds or NaN,
+    the checked path answers, naming it."""
+    for position in ([0.0, 0.8, 1e9], [0.0, np.nan, 0.5], [-1e9, 0.0, 0.0]):
+        for seed in (None, np.array(robot.home)):
+            options = SolveOptions(seed_joints=seed)
+            target = Target(np.array(position))
+            assert ik._plain_solve(robot, target, options, time.perf_counter()) is None
+            with pytest.raises(ik.SolveError, match="position must be within"):
+                ik.solve(robot, target, "dpso", options)

@@ -25,7 +25,7 @@ from app.ik.base import (
     SolveOptions,
     orientation_tolerance,
 )
-from app.ik.dpso import solve_dpso, solve_dpso_many, solve_dpso_plain
+from app.ik.dpso import seal_plain_solve, solve_dpso, solve_dpso_many, solve_dpso_plain
 from app.ik.dpso_paper import solve_dpso_paper
 from app.ik.jacobian import solve_jacobian
 from app.ik.priority import solve_position_priority
@@ -83,26 +83,13 @@ def _plain(target: Target, options: SolveOptions) -> bool:
 
 def _plain_solve(robot: Robot, target: Target, options: SolveOptions, start: float
                  ) -> IKResult | None:
-    """A plain solve in `solve_dpso_plain`'s one call (its kernel checks the seed and builds
-    the goal, which `_prepare` and the target do in Python); None where the checked path must
-    answer: it names what is wrong (or fails as it always has: numba would compile a new
-    version for arrays of other shapes)."""
-    rotation = target.rotation
-    if np.shape(target.position) != (3,) or not _within_bounds(target.position) or (
-            rotation is not None and np.shape(rotation) != (3, 3)):
-        return None
-    seed = NO_SEED
-    if options.seed_joints is not None:
-        try:
-            seed = np.ascontiguousarray(options.seed_joints, dtype=np.float64)
-        except (TypeError, ValueError):
-            return None
-        if seed.shape != (robot.dof,):
-            return None
-    answer = solve_dpso_plain(robot, target, options, seed, start + options.time_budget)
+    """A plain solve in `solve_dpso_plain`'s one call (its kernel checks the target and the
+    seed, and builds what `_prepare` and the target build in Python); None where the checked
+    path must answer: it names what is wrong."""
+    answer = solve_dpso_plain(robot, target, options, start + options.time_budget)
     if answer is None:
         return None
-    return _judged(robot, options, orientation_tolerance(options, rotation is not None),
+    return _judged(robot, options, orientation_tolerance(options, target.rotation is not None),
                    answer.joints, answer.position_error, answer.orientation_error,
                    answer.iterations, answer.evaluations, (time.perf_counter() - start) * 1000.0,
                    "dpso", answer.branch)
@@ -283,7 +270,8 @@ def warm_up() -> None:
     for it: one solve of each method on a two-joint arm, cold, warm and position only (each
     also through `_plain_solve`, teleop's path), with exactly the argument types real solves
     use (numba compiles one version per type), a solve_many chunk, and the same in a cell (one
-    sphere the arm touches at home) for the cell's own kernels."""
+    sphere the arm touches at home) for the cell's own kernels. Then the plain kernel is sealed:
+    it compiles no other version, ever (`seal_plain_solve`)."""
     arm = Robot("warm-up", (Joint("p", "prismatic", 0.0, 0.0, 0.0, 0.5, 0.0, 1.0, flip=True),
                             Joint("r", "revolute", 0.0, 0.0, 1.0, 0.0, -3.0, 3.0)))
     q = np.array(arm.home)
@@ -298,6 +286,7 @@ def warm_up() -> None:
                     _run(Problem(arm, target, opts, seed), method, run, time.perf_counter())
         for seed in (None, q.copy()):
             _plain_solve(arm, target, replace(options, seed_joints=seed), time.perf_counter())
+    seal_plain_solve()
     for opts in (options, in_cell):
         solve_dpso_many([Problem(arm, Target.of_pose(T), opts),
                          Problem(arm, Target(T[:3, 3].copy()), opts, q.copy())])

@@ -13,6 +13,7 @@ import numpy as np
 
 from app.cell import CellClearance
 from app.errors import DpsoError
+from app.ik.lm import tolerances
 from app.ik.swarm_kernels import NO_CELL, OFFSET, STOP, WEIGHT
 from app.pose import Target, pose_dict
 from app.robot import Robot, Singularity
@@ -143,8 +144,17 @@ class SolveOptions:
     def random_state(self) -> np.ndarray:
         """The kernels' generator state: from random_seed (reproducible) or fresh entropy."""
         state = np.empty(1, dtype=np.uint64)  # then assigned: ~2x faster than np.array([...])
-        state[0] = (random.getrandbits(64) if self.random_seed is None else self.random_seed) & MASK64
+        state[0] = self._random_bits()
         return state
+
+    def random_int64(self) -> int:
+        """random_state's 64 bits as the int64 with the same bits (dpso_plain_solve's argument:
+        a Python int numba converts without an array made for it)."""
+        bits = self._random_bits()
+        return bits - (1 << 64) if bits >> 63 else bits
+
+    def _random_bits(self) -> int:
+        return (random.getrandbits(64) if self.random_seed is None else self.random_seed) & MASK64
 
 
 def _finite_number(value: object) -> bool:
@@ -299,5 +309,4 @@ def kernel_tolerances(options: SolveOptions, orient: bool, margin: float) -> np.
 @lru_cache(maxsize=64)
 def _tolerances(position: float, orientation: float, margin: float) -> np.ndarray:
     """Cached: a handful of tolerances serve every solve, and building the array costs ~2 us."""
-    return np.array([position, orientation, max(position * margin, MIN_TOLERANCE),
-                     max(orientation * margin, MIN_TOLERANCE)])
+    return tolerances(float(position), float(orientation), float(margin))  # one compiled version

@@ -28,9 +28,11 @@ full figures on 1000 targets in the same report):
    the local solve, every round, the deadline and the settled answer): Python builds the
    arguments once and reads the answer, and threads solve in parallel. A plain solve (no cell,
    the pose priority: teleop's every solve, and most REST ones) takes its own call,
-   `solve_dpso_plain`, which also builds the goal and checks the seed in place of Python's
-   copy, and answers a tuple for `ik` to judge (no Problem or Attempt is made): a warm start
-   24 -> 18-19 us, median over 300 in the bench's warm section.
+   `solve_dpso_plain`, whose kernel checks the target and the seed and builds the goal, the
+   tolerances and the generator state itself, and answers a tuple for `ik` to judge (no
+   Problem or Attempt is made); arrays not in the kernel's form are converted only once it
+   refuses them (it is sealed: numba compiles no other version). A warm start 24 -> 18-19 ->
+   14 us, median over 300 in the bench's warm section.
 5. Warm start (seed_joints): the answer is the local one, from a downhill-only, step-limited LM
    from the seed (`lm.local_least_squares`, up to `local_iterations` steps). It aims at the
    polish margin, but once well inside the tolerance it does not chase the last millimetres
@@ -79,7 +81,7 @@ import numpy as np
 from app.ik import dpso_kernels as dk
 from app.ik import dpso_solve_kernel as sk
 from app.ik import lm
-from app.ik.base import Attempt, Problem, SolveOptions, kernel_tolerances
+from app.ik.base import Attempt, Problem, SolveOptions, orientation_tolerance
 from app.ik.dpso_paper import PSO1, PSO2, VMAX_FRACTION, particle_count
 from app.pose import Target
 from app.robot import Robot
@@ -198,32 +200,50 @@ class PlainAnswer(NamedTuple):
     orientation_error: float
 
 
-def solve_dpso_plain(robot: Robot, target: Target, options: SolveOptions, seed: np.ndarray,
-                     deadline: float, settings: DpsoSettings = DEFAULT_SETTINGS
-                     ) -> PlainAnswer | None:
-    """solve_dpso without a cell (teleop's every solve), from the target's own arrays and the
-    seed as given (NO_SEED: cold), with no Problem: the kernel builds the goal and checks the
-    seed (`python -m app bench`'s warm section). None when the kernel refuses the seed (a joint
-    not finite or outside its limits: not yet checked here)."""
-    dof, orient = robot.dof, target.rotation is not None
-    cancel = options.cancel
-    out = np.zeros(dof + sk.INFO_SIZE)
-    if not sk.dpso_plain_solve(robot.model, _contiguous(target.position),
-                               _contiguous(target.rotation if orient else _IDENTITY), orient,
-                               kernel_tolerances(options, orient, POLISH_MARGIN),
-                               options.random_state(),
-                               seed, _particles(dof), settings.packed, deadline,
-                               NOT_CANCELLED if cancel is None else cancel.flag, out):
+def solve_dpso_plain(robot: Robot, target: Target, options: SolveOptions, deadline: float,
+                     settings: DpsoSettings = DEFAULT_SETTINGS) -> PlainAnswer | None:
+    """solve_dpso without a cell (teleop's every solve), with no Problem: the kernel builds the
+    goal, the tolerances and the generator state, and checks the target and the seed (`python
+    -m app bench`'s warm section). Arrays in another form than the kernel's (a list, a strided
+    view, float32) are made its form once it refuses them: numba compiles no other version
+    (`seal_plain_solve`). None where the checked path must answer: it names what is wrong."""
+    orient = target.rotation is not None
+    seed = options.seed_joints
+    arrays = (target.position, target.rotation if orient else _IDENTITY,
+              NO_SEED if seed is None else seed)
+    out = np.zeros(robot.dof + sk.INFO_SIZE)
+    try:
+        solved = _plain_call(robot, options, orient, arrays, deadline, settings, out)
+    except TypeError:  # not the kernel's form (numba's dispatcher matched no version)
+        try:
+            arrays = tuple(np.require(a, np.float64, ("C", "W")) for a in arrays)
+            solved = _plain_call(robot, options, orient, arrays, deadline, settings, out)
+        except (TypeError, ValueError):  # a form no array of numbers has
+            return None
+    if not solved:
         return None
-    info = out[dof:].tolist()
-    return PlainAnswer(out[:dof], _iterations(info), int(info[dk.EVALUATIONS]), _branch(info),
-                       info[sk.POSITION_ERROR], info[sk.ORIENTATION_ERROR])
+    info = out[robot.dof:].tolist()
+    return PlainAnswer(out[:robot.dof], _iterations(info), int(info[dk.EVALUATIONS]),
+                       _branch(info), info[sk.POSITION_ERROR], info[sk.ORIENTATION_ERROR])
 
 
-def _contiguous(array: np.ndarray) -> np.ndarray:
-    """`array` as the kernels' type (C-contiguous float64; the same array when it is one): any
-    other layout would have numba compile a new version during a solve."""
-    return np.ascontiguousarray(array, dtype=np.float64)
+def _plain_call(robot: Robot, options: SolveOptions, orient: bool,
+                arrays: tuple[np.ndarray, ...], deadline: float, settings: DpsoSettings,
+                out: np.ndarray) -> bool:
+    position, rotation, seed = arrays
+    cancel = options.cancel
+    return sk.dpso_plain_solve(robot.model, position, rotation, orient, options.tolerance_position,
+                               orientation_tolerance(options, orient), POLISH_MARGIN,
+                               options.random_int64(), seed, _particles(robot.dof),
+                               settings.packed, deadline,
+                               NOT_CANCELLED if cancel is None else cancel.flag, out)
+
+
+def seal_plain_solve() -> None:
+    """From now on numba compiles no other version of the plain kernel: a call with arrays of
+    another type raises TypeError (solve_dpso_plain then converts them) instead of compiling
+    for seconds mid-solve. ik.warm_up calls it once the kernel is loaded."""
+    sk.dpso_plain_solve.disable_compile()
 
 
 def solve_dpso_many(problems: list[Problem], settings: DpsoSettings = DEFAULT_SETTINGS

@@ -18,9 +18,19 @@ from app.cell.kernels import OBSTACLE_COLUMNS
 from app.dh_kernels import JIT, LIMIT_SLACK, LOWER, UPPER, finish, first_bad_joint, singularity
 from app.ik import dpso_kernels as dk
 from app.ik.clock import monotonic
-from app.ik.lm import INSIDE, NEAR_FACTOR, NEAR_SLACK, TOL_O, TOL_P, _change, local_least_squares
+from app.ik.lm import (
+    INSIDE,
+    NEAR_FACTOR,
+    NEAR_SLACK,
+    TOL_O,
+    TOL_P,
+    _change,
+    local_least_squares,
+    tolerances,
+)
 from app.ik.nearest import toward_seed
-from app.ik.swarm_kernels import penalty, scratch
+from app.ik.swarm_kernels import generator, penalty, scratch
+from app.solve_bounds import MAX_POSITION
 
 # info: dpso_kernels' round info, then what the solve adds.
 # SECONDS: the solve's own time, filled by dpso_solve_many.
@@ -128,24 +138,32 @@ def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacl
 
 
 @njit(**JIT)
-def dpso_plain_solve(model, position, rotation, orient, tol, state, seed, n, settings, deadline,
-                     cancel, out):
+def dpso_plain_solve(model, position, rotation, orient, tol_p, tol_o, margin, random_seed, seed, n,
+                     settings, deadline, cancel, out):
     """dpso_solve without a cell, from the target's own arrays (position (3,), rotation (3, 3),
     any when not orient), into out (dof + INFO_SIZE zeros: q, then info): teleop's every
-    solve, with the goal, the empty cell and the seed's check built here rather than in
-    Python. False, out untouched, when the seed (empty: a cold solve) has a joint that is not
-    finite or is outside its limits (the checked path names it); the caller's seed is never
-    written."""
+    solve, with what Python would build for it built here (the goal, the tolerances with their
+    polish margin, the generator state from random_seed's bits as an int64, the empty cell)
+    and its arguments checked here. False, out untouched, when they are not a solve the
+    kernels take (a position not three coordinates within MAX_POSITION, a rotation not 3 x 3, a
+    seed neither empty (cold) nor one finite joint inside its limits per joint, out of another
+    size): the checked path names what is wrong. The caller's seed is never written."""
+    dof = model.shape[1]
+    if not (position.shape[0] == 3 and rotation.shape[0] == 3 and rotation.shape[1] == 3
+            and (seed.shape[0] == 0 or seed.shape[0] == dof) and out.shape[0] == dof + INFO_SIZE):
+        return False
+    for i in range(3):
+        if not -MAX_POSITION <= position[i] <= MAX_POSITION:  # NaN too
+            return False
     if first_bad_joint(seed, model, LIMIT_SLACK) >= 0:
         return False
     goal = np.zeros((4, 4))
     goal[:3, :3] = rotation
     goal[:3, 3] = position
     goal[3, 3] = 1.0
-    dof = model.shape[1]
-    dpso_solve(model, goal, orient, tol, state, seed.copy(), n, settings, np.zeros((0, 3)),
-               np.zeros((0, OBSTACLE_COLUMNS)), np.zeros(3), deadline, cancel, out[:dof],
-               out[dof:])
+    dpso_solve(model, goal, orient, tolerances(tol_p, tol_o, margin), generator(random_seed),
+               seed.copy(), n, settings, np.zeros((0, 3)), np.zeros((0, OBSTACLE_COLUMNS)),
+               np.zeros(3), deadline, cancel, out[:dof], out[dof:])
     return True
 
 

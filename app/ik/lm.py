@@ -22,12 +22,23 @@ import numpy as np
 from numba import njit
 
 from app.dh_kernels import JIT, LOWER, UPPER, chain_with_frames, rotation_error, rpy_error
+from app.solve_bounds import MIN_TOLERANCE
 
 ROTATION_VECTOR, RPY_RAW, RPY_WRAPPED = 0, 1, 2
 # tol arrays (Problem.tolerances): what counts as reached, and the tighter aim of a refinement.
 TOL_P, TOL_O, AIM_P, AIM_O = range(4)
 # local_least_squares' settings array.
 MAX_ITERATIONS, MAX_STEP, NEAR_FACTOR, NEAR_SLACK, INSIDE = range(5)
+
+
+@njit(**JIT)
+def tolerances(position, orientation, margin):
+    """A tol array: [tolerance p, o, then margin * each (never below MIN_TOLERANCE)]."""
+    tol = np.empty(4)
+    tol[TOL_P], tol[TOL_O] = position, orientation
+    tol[AIM_P] = max(position * margin, MIN_TOLERANCE)
+    tol[AIM_O] = max(orientation * margin, MIN_TOLERANCE)
+    return tol
 NIELSEN_TAU = 1e-6  # initial damping relative to the largest diagonal of J^T J: a warm start is close
 STALL_STEP = 1e-13  # rad or m: a refused step this small means the local minimum is reached
 MAX_DAMPING = 1e14

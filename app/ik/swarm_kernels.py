@@ -28,6 +28,15 @@ NO_CELL = (np.zeros((0, 3)), np.zeros((0, OBSTACLE_COLUMNS)), np.zeros(3))
 
 
 @njit(**JIT)
+def generator(seed):
+    """A solve's generator state from its seed: random_seed's 64 bits, passed as the int64
+    with the same bits (SolveOptions.random_state's uint64 state, without Python making it)."""
+    state = np.empty(1, dtype=np.uint64)
+    state[0] = np.uint64(seed)
+    return state
+
+
+@njit(**JIT)
 def uniform(state):
     """The next SplitMix64 draw, uniform in [0, 1)."""
     z = state[0] + GAMMA

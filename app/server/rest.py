@@ -81,10 +81,11 @@ def options_of(req: SolveRequest, cancel: ik.Cancel | None = None,
                keepout: ik.Keepout | None = None) -> ik.SolveOptions:
     """A validated request's solver options (the CLI's too); `keepout`, the station's cell,
     unless the request turns it off (`"clearance": false`)."""
+    seed = None if req.seed_joints is None else np.array(req.seed_joints, dtype=float)  # the kernel's form
     return ik.SolveOptions(tolerance_position=req.tolerance.position,
                            tolerance_orientation=req.tolerance.orientation,
                            time_budget=req.time_budget, random_seed=req.random_seed,
-                           seed_joints=None if req.seed_joints is None else list(req.seed_joints),
+                           seed_joints=seed,
                            cancel=cancel, priority=req.priority,
                            clearance=keepout if req.clearance else None)
 
