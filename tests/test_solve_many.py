@@ -61,3 +61,22 @@ def test_bad_arguments_are_named(robot, rng):
         ik.solve_many(robot, targets, ["dpso"])
     with pytest.raises(SolveError, match="seed_joints must have 6"):
         ik.solve_many(robot, targets, "dpso", SolveOptions(seed_joints=np.zeros(2)), workers=2)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_first_bad_target_in_order_is_named_whichever_thread_meets_one(robot, rng, workers):
+    """Each worker checks its own chunks: with bad targets in several chunks (the later one
+    met first, by the calling thread's own chunk), the error still names the first in order."""
+    targets = _targets(robot, rng, 40)
+    opts = [SolveOptions(random_seed=i) for i in range(40)]
+    opts[37] = SolveOptions(seed_joints=np.zeros(3))
+    opts[21] = SolveOptions(seed_joints=np.zeros(4))
+    for _ in range(5):
+        with pytest.raises(SolveError, match=r"seed_joints must have 6 numbers, got shape \(4,\)"):
+            ik.solve_many(robot, targets, "dpso", opts, workers=workers)
+    targets[30] = Target(np.array([0.0, 0.0, 1e9]))
+    with pytest.raises(SolveError, match=r"seed_joints must have 6 numbers, got shape \(4,\)"):
+        ik.solve_many(robot, targets, "dpso", opts, workers=workers)
+    opts[21] = SolveOptions()
+    with pytest.raises(SolveError, match="position must be within"):
+        ik.solve_many(robot, targets, "dpso", opts, workers=workers)

@@ -195,7 +195,8 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
 
     Independent targets are spread over `workers` threads (default: every core), CHUNK at a
     time: a chunk's dpso solves are one compiled call that releases the GIL
-    (dpso.solve_dpso_many), so the threads really solve in parallel. Each result's
+    (dpso.solve_dpso_many), so the threads really solve in parallel; each worker also checks
+    its own chunks' arguments (a bad one: the first in order raises SolveError). Each result's
     solve_time_ms is its own solve plus its share of its chunk's Python. With chain=True the
     targets are one trajectory, each warm-started from the previous answer (continuous joints),
     which is sequential by nature and runs on the calling thread.
@@ -214,24 +215,32 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
             results[i] = solve(robot, targets[i], methods[i], o)
         return results  # type: ignore[return-value]
     warm_up()
-    prepared = [_prepare(robot, t, m, o) for t, m, o in zip(targets, methods, opts, strict=True)]
     threads = max(1, min(workers or os.cpu_count() or 1, n))
     size = max(1, min(CHUNK, -(-n // threads)))  # every thread gets work, however small the batch
     chunks = itertools.count()  # shared: each worker takes the next chunk (balances the load)
+    refused: set[int] = set()  # chunks with a bad argument: no chunk starts after one
 
     def work() -> None:
         for c in iter(lambda: next(chunks), None):
-            if c * size >= n:
+            if c * size >= n or refused:
                 return
             indices = range(c * size, min(n, (c + 1) * size))
-            for i, result in zip(indices, _solve_chunk([prepared[i] for i in indices],
-                                                       [methods[i] for i in indices]), strict=True):
+            try:  # prepared here, not before the threads start: that was serial Python
+                prepared = [_prepare(robot, targets[i], methods[i], opts[i]) for i in indices]
+            except SolveError:
+                refused.add(c)
+                return
+            for i, result in zip(indices, _solve_chunk(prepared, [methods[i] for i in indices]),
+                                 strict=True):
                 results[i] = result
 
     futures = [_pool(threads - 1).submit(work) for _ in range(threads - 1)]
     work()
     for future in futures:
         future.result()  # re-raises a worker's exception here
+    if refused:  # raise the first bad argument in order (an earlier chunk may be unprepared)
+        for i in range(min(n, (min(refused) + 1) * size)):
+            _prepare(robot, targets[i], methods[i], opts[i])
     return results  # type: ignore[return-value]
 
 

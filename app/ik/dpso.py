@@ -164,6 +164,7 @@ NO_CENTERS = np.zeros((1, 1))  # a cold solve draws uniformly: the centers are n
 NO_SEED = np.empty(0)
 NOT_CANCELLED = np.zeros(1, dtype=np.uint8)  # never set: the flag of a solve without a Cancel
 _IDENTITY = np.eye(3)  # a position-only target's rotation argument (not read)
+_PLAIN_ARRAYS = (1, 2, 8)  # dpso_plain_solve's arguments a caller gives: position, rotation, seed
 
 
 @cache
@@ -207,36 +208,27 @@ def solve_dpso_plain(robot: Robot, target: Target, options: SolveOptions, deadli
     -m app bench`'s warm section). Arrays in another form than the kernel's (a list, a strided
     view, float32) are made its form once it refuses them: numba compiles no other version
     (`seal_plain_solve`). None where the checked path must answer: it names what is wrong."""
-    orient = target.rotation is not None
-    seed = options.seed_joints
-    arrays = (target.position, target.rotation if orient else _IDENTITY,
-              NO_SEED if seed is None else seed)
-    out = np.zeros(robot.dof + sk.INFO_SIZE)
+    dof, orient, seed, cancel = robot.dof, target.rotation is not None, options.seed_joints, \
+        options.cancel
+    out = np.zeros(dof + sk.INFO_SIZE)
+    args = [robot.model, target.position, target.rotation if orient else _IDENTITY, orient,
+            options.tolerance_position, orientation_tolerance(options, orient), POLISH_MARGIN,
+            options.random_int64(), NO_SEED if seed is None else seed, _particles(dof),
+            settings.packed, deadline, NOT_CANCELLED if cancel is None else cancel.flag, out]
     try:
-        solved = _plain_call(robot, options, orient, arrays, deadline, settings, out)
-    except TypeError:  # not the kernel's form (numba's dispatcher matched no version)
+        solved = sk.dpso_plain_solve(*args)
+    except TypeError:  # an array not in the kernel's form (numba's dispatcher matched no version)
         try:
-            arrays = tuple(np.require(a, np.float64, ("C", "W")) for a in arrays)
-            solved = _plain_call(robot, options, orient, arrays, deadline, settings, out)
+            for i in _PLAIN_ARRAYS:
+                args[i] = np.require(args[i], np.float64, ("C", "W"))
+            solved = sk.dpso_plain_solve(*args)
         except (TypeError, ValueError):  # a form no array of numbers has
             return None
     if not solved:
         return None
-    info = out[robot.dof:].tolist()
-    return PlainAnswer(out[:robot.dof], _iterations(info), int(info[dk.EVALUATIONS]),
-                       _branch(info), info[sk.POSITION_ERROR], info[sk.ORIENTATION_ERROR])
-
-
-def _plain_call(robot: Robot, options: SolveOptions, orient: bool,
-                arrays: tuple[np.ndarray, ...], deadline: float, settings: DpsoSettings,
-                out: np.ndarray) -> bool:
-    position, rotation, seed = arrays
-    cancel = options.cancel
-    return sk.dpso_plain_solve(robot.model, position, rotation, orient, options.tolerance_position,
-                               orientation_tolerance(options, orient), POLISH_MARGIN,
-                               options.random_int64(), seed, _particles(robot.dof),
-                               settings.packed, deadline,
-                               NOT_CANCELLED if cancel is None else cancel.flag, out)
+    info = out[dof:].tolist()
+    return PlainAnswer(out[:dof], _iterations(info), int(info[dk.EVALUATIONS]), _branch(info),
+                       info[sk.POSITION_ERROR], info[sk.ORIENTATION_ERROR])
 
 
 def seal_plain_solve() -> None:
