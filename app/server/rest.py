@@ -16,6 +16,7 @@ import numpy as np
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import PlainTextResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST
+from pydantic import TypeAdapter
 
 from app import ik, urdf
 from app.cell import Cell, CellClearance
@@ -45,6 +46,7 @@ POLL_INTERVAL = 0.1  # s between checks that the client is still connected
 
 router = APIRouter()
 ERRORS = errors(413, 422, 503)
+SOLVE_RESPONSE, BATCH_RESPONSE = TypeAdapter(SolveResponse), TypeAdapter(BatchResponse)
 
 
 @dataclass
@@ -90,8 +92,16 @@ def options_of(req: SolveRequest, cancel: ik.Cancel | None = None,
                            clearance=keepout if req.clearance else None)
 
 
-def _solve(st: Api, req: SolveRequest, cancel: ik.Cancel) -> dict:
-    return _answer(st, ik.solve(st.robot, req.target(), req.method, options_of(req, cancel, st.keepout)))
+def _solve(st: Api, req: SolveRequest, cancel: ik.Cancel) -> Response:
+    result = ik.solve(st.robot, req.target(), req.method, options_of(req, cancel, st.keepout))
+    return _json(SOLVE_RESPONSE, _answer(st, result))
+
+
+def _json(model: TypeAdapter, answer: dict) -> Response:
+    """The answer checked against its response model and written as JSON by pydantic's compiled
+    serialiser, on the solver's thread: FastAPI would check it again on the event loop and
+    write it with the json module (the routes keep response_model for the schema)."""
+    return Response(model.dump_json(model.validate_python(answer)), media_type="application/json")
 
 
 def _answer(st: Api, result: ik.IKResult) -> dict:
@@ -104,7 +114,7 @@ def _answer(st: Api, result: ik.IKResult) -> dict:
     return result.as_dict()
 
 
-def _solve_batch(st: Api, batch: BatchRequest, cancel: ik.Cancel) -> dict:
+def _solve_batch(st: Api, batch: BatchRequest, cancel: ik.Cancel) -> Response:
     """Every core solves (ik.solve_many), BATCH_CHUNK targets at a time so that a cancel stops
     the batch between chunks; a chained batch runs in order, each chunk seeded by the last."""
     start = time.perf_counter()
@@ -138,11 +148,11 @@ def _solve_batch(st: Api, batch: BatchRequest, cancel: ik.Cancel) -> dict:
     if cancel.is_set():
         answer["detail"] = (f"stopped with {len(results)} of {len(batch.targets)} targets "
                             f"answered: {cancel.reason}")
-    return answer
+    return _json(BATCH_RESPONSE, answer)
 
 
-async def _in_pool(request: Request, fn: Callable[..., dict], *args: object, batch: bool = False,
-                   time_cap: float | None = None) -> dict:
+async def _in_pool(request: Request, fn: Callable[..., Response], *args: object,
+                   batch: bool = False, time_cap: float | None = None) -> Response:
     """Run fn(station, *args, cancel) in the pool and wait for it, cancelling it when the client
     disconnects, when time_cap seconds have passed, or when the server shuts down.
 
@@ -186,7 +196,7 @@ def _unavailable(detail: str) -> HTTPException:
 
 @router.post("/solve", response_model=SolveResponse, responses=ERRORS, tags=["ik"],
              summary="Solve IK for one target")
-async def solve(req: SolveRequest, request: Request) -> dict:
+async def solve(req: SolveRequest, request: Request) -> Response:
     """Unreachable targets answer 200 with `reached: false` and the best joints found."""
     return await _in_pool(request, _solve, req)
 
@@ -200,7 +210,7 @@ async def solve(req: SolveRequest, request: Request) -> dict:
                  "then it answers 200 with the results so far, `complete: false` and a `detail` "
                  "saying why. Batches run on threads of their own, so `/solve` keeps answering "
                  "while they run."))
-async def solve_batch(batch: BatchRequest, request: Request) -> dict:
+async def solve_batch(batch: BatchRequest, request: Request) -> Response:
     return await _in_pool(request, _solve_batch, batch, batch=True, time_cap=BATCH_TIME_CAP)
 
 
