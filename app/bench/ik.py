@@ -105,10 +105,12 @@ def _kernel_costs(robot: Robot, target: Target) -> tuple[float, float]:
 def batch_throughput(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
     """ik.solve_many on one thread and on every core, and a plain loop of ik.solve (medians of
     3 runs, alternated), with the CPU time the process got per wall second (os.times): on a
-    shared machine it says how many cores were really free for the threads."""
+    shared machine it says how many cores were really free for the threads; and each solve's
+    own time (solve_time_ms, median) on one thread and on every core."""
     opts = [options(TIGHT, i) for i in range(len(targets))]
     cores = os.cpu_count() or 1
     runs: dict[str, list[tuple[float, float]]] = {"loop": [], "one": [], "all": []}
+    latency: dict[str, list[float]] = {"loop": [], "one": [], "all": []}
     for _ in range(3):
         for name, solve in (("loop", lambda: [ik.solve(robot, t, "dpso", o)
                                               for t, o in zip(targets, opts, strict=True)]),
@@ -116,21 +118,27 @@ def batch_throughput(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
                             ("all", lambda: ik.solve_many(robot, targets, "dpso", opts,
                                                           workers=cores))):
             c0, t0 = os.times(), time.perf_counter()
-            solve()
+            results = solve()
             wall, c1 = time.perf_counter() - t0, os.times()
             runs[name].append((wall, (c1.user - c0.user + c1.system - c0.system) / wall))
+            latency[name] += [r.solve_time_ms for r in results]
     n = len(targets)
     f = {f"{name}_targets_per_s": n / float(np.median([w for w, _ in v])) for name, v in runs.items()}
     f.update({f"{name}_cpu_per_wall": float(np.median([c for _, c in v]))
               for name, v in runs.items()})
     f["threads"] = cores
     f["speedup_over_one_thread"] = f["all_targets_per_s"] / f["one_targets_per_s"]
+    f.update({f"{name}_median_solve_ms": float(np.median(v)) for name, v in latency.items()})
+    f["latency_over_one_thread"] = f["all_median_solve_ms"] / f["one_median_solve_ms"]
     text = (f"{n} targets at 1e-6: plain loop of `ik.solve` {f['loop_targets_per_s']:.0f} "
             f"targets/s, `ik.solve_many` on one thread {f['one_targets_per_s']:.0f}, on {cores} "
             f"threads {f['all_targets_per_s']:.0f} ({f['speedup_over_one_thread']:.2f}x one "
             f"thread), using {f['all_cpu_per_wall']:.2f} cores' worth of CPU per wall second "
             f"against {f['one_cpu_per_wall']:.2f} on one thread ({cores} would mean every core was "
-            "free for it; the machine is shared)")
+            "free for it; the machine is shared); each solve's own time, median: "
+            f"{1000 * f['one_median_solve_ms']:.1f} us on one thread, "
+            f"{1000 * f['all_median_solve_ms']:.1f} us on {cores} "
+            f"({f['latency_over_one_thread']:.2f}x)")
     return text, f
 
 
