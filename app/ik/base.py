@@ -292,18 +292,14 @@ class Problem:
         return time.perf_counter() >= deadline or (cancel is not None and cancel.is_set())
 
     def tolerances(self, margin: float) -> np.ndarray:
-        return kernel_tolerances(self.options, self.orient, margin)
+        """[tolerance p, o, then margin * each (never below MIN_TOLERANCE)]: what the kernels
+        count as reached, and the tighter figure a polish aims at (shared: do not modify)."""
+        return _tolerances(self.options.tolerance_position, self.tolerance_orientation, margin)
 
 
 def orientation_tolerance(options: SolveOptions, orient: bool) -> float:
     """Orientation tolerance the kernels test; position-only targets always pass it."""
     return options.tolerance_orientation if orient else math.inf
-
-
-def kernel_tolerances(options: SolveOptions, orient: bool, margin: float) -> np.ndarray:
-    """[tolerance p, o, then margin * each (never below MIN_TOLERANCE)]: what the kernels
-    count as reached, and the tighter figure a polish aims at (shared: do not modify)."""
-    return _tolerances(options.tolerance_position, orientation_tolerance(options, orient), margin)
 
 
 @lru_cache(maxsize=64)

@@ -29,6 +29,9 @@ ROTATION_VECTOR, RPY_RAW, RPY_WRAPPED = 0, 1, 2
 TOL_P, TOL_O, AIM_P, AIM_O = range(4)
 # local_least_squares' settings array.
 MAX_ITERATIONS, MAX_STEP, NEAR_FACTOR, NEAR_SLACK, INSIDE = range(5)
+NIELSEN_TAU = 1e-6  # initial damping relative to the largest diagonal of J^T J: a warm start is close
+STALL_STEP = 1e-13  # rad or m: a refused step this small means the local minimum is reached
+MAX_DAMPING = 1e14
 
 
 @njit(**JIT)
@@ -39,9 +42,6 @@ def tolerances(position, orientation, margin):
     tol[AIM_P] = max(position * margin, MIN_TOLERANCE)
     tol[AIM_O] = max(orientation * margin, MIN_TOLERANCE)
     return tol
-NIELSEN_TAU = 1e-6  # initial damping relative to the largest diagonal of J^T J: a warm start is close
-STALL_STEP = 1e-13  # rad or m: a refused step this small means the local minimum is reached
-MAX_DAMPING = 1e14
 
 
 @njit(**JIT)
