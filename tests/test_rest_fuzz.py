@@ -9,13 +9,14 @@ independent FK (tests/oracle.py, scipy for the rotations).
 
 import dataclasses
 import json
+import types
 
 import httpx
 import numpy as np
 import pytest
 import schemathesis
 from conftest import examples
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from live_server import live_server, station_settings
 from oracle import oracle_errors, oracle_fk
@@ -24,8 +25,9 @@ from scipy.spatial.transform import Rotation
 
 from app import ik
 from app.robot import paper_robot
-from app.server import rest
+from app.server import rest, solve_lane
 from app.server.app import create_app
+from app.wire.rest import SolveRequest
 
 pytestmark = pytest.mark.e2e  # a real server (tests/live_server.py) or process
 
@@ -185,6 +187,61 @@ def test_solve_survives_any_json(client, robot, body):
     answer = checked(post(client, "/solve", body))
     if answer is not None:
         check_answer(robot, answer, body)
+
+
+# JSON that FastAPI's route parses (any application/*+json) and the solve lane leaves to it.
+ROUTE_JSON = "application/vnd.dpso+json"
+ANSWER_HEADERS = ("content-type", "content-security-policy", "retry-after")
+
+
+@pytest.fixture(scope="module")
+def lane_answers(fuzz_server):
+    """How many requests the solve lane answered itself (it calls the route's function)."""
+    answered = [0]
+
+    async def counted(req, request):
+        answered[0] += 1
+        return await rest.solve(req, request)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(solve_lane, "rest", types.SimpleNamespace(solve=counted))
+        yield answered
+
+
+@FUZZ_SETTINGS
+@given(body=SOLVE_BODY | ANY_JSON)
+@example(body={"position": [1.0, 0.0, -1.0], "seed_joints": [0.0, 0.0]})  # the solver refuses:
+@example(body={"position": [1.0, 0.0, -1.0], "seed_joints": [100.0] * 6})  # 422 from its error
+@example(body={"position": [1.0, 0.0, -1.0], "rpy": [0, 0, 0], "quaternion": [1, 0, 0, 0]})
+def test_the_solve_lane_answers_as_fastapis_route(client, robot, lane_answers, body):
+    """The same body as application/json (the lane) and as +json (FastAPI's route): the same
+    status, headers and error; two 200s that did the same work give the same joints. The lane
+    answers every body the model validates, and only those."""
+    if isinstance(body, dict) and "random_seed" not in body:
+        body = {**body, "random_seed": 7}  # the same draws in both solves
+    text = json.dumps(body)
+    valid = True
+    try:
+        SolveRequest.model_validate_json(text)
+    except ValueError:
+        valid = False
+    before = lane_answers[0]
+    lane = client.post("/solve", content=text, headers={"content-type": "application/json"})
+    assert lane_answers[0] == before + valid
+    route = client.post("/solve", content=text, headers={"content-type": ROUTE_JSON})
+    assert lane_answers[0] == before + valid
+    assert lane.status_code == route.status_code, (lane.text, route.text)
+    assert [lane.headers.get(h) for h in ANSWER_HEADERS] == \
+        [route.headers.get(h) for h in ANSWER_HEADERS]
+    answer, reference = checked(lane), checked(route)
+    if answer is None:
+        assert lane.json() == route.json()
+        return
+    check_answer(robot, answer, body)
+    check_answer(robot, reference, body)
+    assert answer.keys() == reference.keys()
+    if answer["iterations"] == reference["iterations"]:
+        assert answer["joints"] == reference["joints"]
 
 
 @FUZZ_SETTINGS

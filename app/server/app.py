@@ -33,6 +33,7 @@ from app.server.hub import Hub
 from app.server.metrics import Metrics
 from app.server.pool import SolverPool
 from app.server.rest import Api
+from app.server.solve_lane import SolveLane
 from app.server.station import Access, Station
 from app.teleop.faults import describe
 from app.teleop.persistence import Persister, SavedState, StateStore
@@ -155,6 +156,7 @@ def create_app(robot: Robot, settings: Settings, access: Access | None = None) -
                   # generated client calls them
                   generate_unique_id_function=lambda route: route.name)
     # Added innermost first: headers go on every response, the 413s included.
+    app.add_middleware(SolveLane)
     app.add_middleware(guards.BodyLimit)
     app.add_middleware(guards.CountRequests)
     origins = () if access is None else tuple(sorted(access.origins.allowed))
