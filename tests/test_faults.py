@@ -253,6 +253,49 @@ def test_a_full_state_directory_latches_and_refuses_resets_until_it_is_writable(
         pad.close()
 
 
+def test_an_estop_on_a_disk_that_stops_answering_stops_the_arm_and_shows_within_the_limit(
+        tmp_path):
+    """R9 over R13 when the disk goes silent: the press used to wait for the e-stop record's
+    write on the websocket's reader (the event loop) and on the control thread, for as long as
+    the disk did not answer: no state, no braking. Now the arm is refused from the press on,
+    every channel shows the latch once its write gives up (LATCH_WRITE_WITHIN), and a reset is
+    refused until the disk answers again."""
+    with live_server(state_dir=tmp_path) as server:
+        store = server.station.persister.store
+        real, answer = store.save_latch, threading.Event()
+
+        def silent(reason):
+            answer.wait(30)
+            real(reason)
+
+        pad = operator_pad(server)
+        observer = Pad(server, role="observer")
+        drive_until_moving(pad)
+        store.save_latch = silent
+        try:
+            pad.sample((0.1, 0.6, 0, 0), (DEADMAN, ESTOP), wait=False)
+            for client in (pad, observer):
+                state = state_until(client, lambda m: m["estop"], timeout=10)
+                assert "the safety state can no longer be kept" in state["estop_reason"]
+                assert "did not answer within" in state["estop_reason"]
+            time.sleep(0.5)  # an e-stop stops within its braking distance: at rest by now
+            first = state_until(pad, lambda m: True)
+            time.sleep(0.2)
+            np.testing.assert_allclose(state_until(pad, lambda m: True)["joints"],
+                                       first["joints"], atol=1e-9)
+            pad.sample()
+            pad.command("reset")
+            error = pad.recv_until(lambda m: m["type"] == "error", timeout=10)
+            assert error["code"] == "internal" and "cannot be saved" in error["message"]
+            assert state_until(pad, lambda m: True)["estop"]
+        finally:
+            answer.set()
+            store.save_latch = real
+        rearm(pad)
+        pad.close()
+        observer.close()
+
+
 def test_a_failing_recorder_stops_recording_and_says_so_while_the_arm_goes_on(
         tmp_path, monkeypatch):
     with live_server(state_dir=tmp_path) as server:

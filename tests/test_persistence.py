@@ -55,7 +55,7 @@ def test_a_shutdown_that_is_not_clean_starts_latched(tmp_path, robot):
     """`close(clean=False)`: the station stopped with a control step still running."""
     joints = (6.0, 0.1, 0.2, 0.3, 0.4, 0.5)
     persister = Persister(StateStore(tmp_path, robot), SavedState(None, robot.home))
-    persister.close(joints, clean=False)
+    persister.close(joints, clean=False, estop_reason=None)
     state, why = StateStore(tmp_path, robot).load()
     assert why.startswith("the station stopped uncleanly at ") and state.estop_reason == why
     assert state.joints == joints
@@ -110,7 +110,7 @@ def test_the_persister_marks_the_station_running_and_writes_latches_and_settings
     moved = [SavedState(None, (5.0 + i / 100, 0, 0, 0.5, 0.5, 0), "absolute") for i in range(50)]
     for state in moved:
         persister.offer(state)
-    persister.close()
+    persister.close(estop_reason="e-stop")
     state, why = store.load()
     assert why is None and state == SavedState("e-stop", moved[-1].joints, "absolute")
 
@@ -140,7 +140,7 @@ def test_a_joint_write_never_undoes_a_latch(tmp_path, robot):
     finally:
         stop.set()
         mover.join()
-    persister.close()
+    persister.close(estop_reason=None)
     assert store.load()[0].estop_reason is None and on_disk(tmp_path)["clean"] is True
 
 
@@ -164,7 +164,7 @@ def test_a_state_that_cannot_be_kept_is_said(tmp_path, robot):
     persister.offer(SavedState(None, (5.5, 0, 0, 0.5, 0.5, 0), "absolute"))  # joints: the writer
     wait_for(failures)
     assert failures and failures[0].errno == errno.ENOSPC
-    persister.close()  # logged, not raised
+    persister.close(estop_reason=None)  # logged, not raised
 
 
 def test_a_joint_write_that_fails_in_any_way_is_said_and_the_writer_goes_on(tmp_path, robot):
@@ -182,7 +182,7 @@ def test_a_joint_write_that_fails_in_any_way_is_said_and_the_writer_goes_on(tmp_
     wait_for(failures)
     assert [str(f) for f in failures] == ["a bug in the store"]
     assert persister._thread.is_alive()  # and it writes the next joints when it can again
-    persister.close()  # logged, not raised
+    persister.close(estop_reason=None)  # logged, not raised
 
 
 def test_the_e_stop_record_is_the_authority_and_a_missing_or_torn_one_starts_latched(
@@ -199,3 +199,70 @@ def test_the_e_stop_record_is_the_authority_and_a_missing_or_torn_one_starts_lat
     record.write_bytes(record.read_bytes()[:30])  # torn mid-write
     state, why = StateStore(tmp_path, robot).load()
     assert "unreadable" in why and state.estop_reason
+
+
+class SilentDisk:
+    """The e-stop record's writes block until `answer` is set, as on a disk that stops
+    answering (the writes then land, in the order they began)."""
+
+    def __init__(self, store):
+        self.answer = threading.Event()
+        self.written = []
+        self._real = store.save_latch
+        store.save_latch = self.save_latch
+
+    def save_latch(self, reason):
+        self.answer.wait(30)
+        self._real(reason)
+        self.written.append(reason)
+
+
+def test_a_latch_write_to_a_silent_disk_times_out_and_the_record_ends_at_the_newest(tmp_path,
+                                                                                       robot):
+    """Safety R13 against a disk that does not answer: each write gives up after
+    LATCH_WRITE_WITHIN s (it used to wait for ever, the latch's lock held); once the disk
+    answers, the record ends at the newest e-stop state asked, those asked meanwhile skipped."""
+    store = StateStore(tmp_path, robot)
+    persister = Persister(store, SavedState(None, robot.home))
+    disk = SilentDisk(store)
+    for reason in ("e-stop", None, "e-stop again"):
+        start = time.monotonic()
+        with pytest.raises(TimeoutError, match="did not answer within"):
+            persister.save_reason(reason)
+        assert time.monotonic() - start < 10  # the gate holds the write for 30 s
+    assert latch_on_disk(tmp_path) is None and disk.written == []
+    disk.answer.set()
+    deadline = time.monotonic() + 5
+    while len(disk.written) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert disk.written == ["e-stop", "e-stop again"]  # the one under way, then the newest
+    assert latch_on_disk(tmp_path) == "e-stop again"
+    persister.save_reason(None)  # the disk answers again: on disk when it returns
+    assert latch_on_disk(tmp_path) is None
+    persister.close(estop_reason=None)
+
+
+@pytest.mark.parametrize("disk_back", [True, False])
+def test_a_latch_the_disk_lost_is_written_at_shutdown_or_the_next_start_is_latched(
+        tmp_path, robot, disk_back):
+    """A latch whose write failed still latches (R13); a clean shutdown used to write its mark
+    over the old record, and the next start came up unlatched. Now the shutdown writes the
+    e-stop as the latch ends, and without that write there is no clean mark."""
+    store = StateStore(tmp_path, robot)
+    persister = Persister(store, SavedState(None, robot.home))
+    real = store.save_latch
+
+    def full(_reason):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    store.save_latch = full
+    with pytest.raises(OSError):
+        persister.save_reason("e-stop")
+    if disk_back:
+        store.save_latch = real
+    persister.close(estop_reason="e-stop; the safety state can no longer be kept")
+    state, why = StateStore(tmp_path, robot).load()
+    if disk_back:
+        assert why is None and state.estop_reason == "e-stop; the safety state can no longer be kept"
+    else:
+        assert why.startswith("the station stopped uncleanly") and state.estop_reason == why

@@ -10,6 +10,8 @@ the sender is not the operator; motion resumes only after a fresh press; a joint
 further than its speed limit allows.
 """
 
+import threading
+
 import numpy as np
 import pytest
 from conftest import examples
@@ -82,7 +84,12 @@ class SafetyRules(RuleBasedStateMachine):
         self.mode, self.speed, self.homing = "rate", "normal", False
 
     def _write(self, reason):
-        """The latch's durable hook: a disk that fills up refuses every write (R13)."""
+        """The latch's durable hook: a disk that fills up refuses every write (R13). While a
+        latch or a reset is being written, no step reaches the arm (R9, R10) and the state
+        shows what is on disk (R13)."""
+        estop = self.m.estop
+        assert not estop.permits(estop.ticket()), "a step could reach the arm during a write"
+        assert estop.latched == (reason is None), "a latch or reset visible before it is on disk"
         if self.disk_full:
             raise OSError(28, "No space left on device")
         self.on_disk = reason
@@ -597,3 +604,31 @@ def test_a_latch_whose_write_fails_in_any_way_still_latches_and_its_reset_is_ref
     with pytest.raises(Refused) as refused:
         estop.clear()
     assert refused.value.code == "internal" and estop.latched
+
+
+def test_a_latch_is_in_force_while_its_write_hangs_and_permits_never_waits_for_it():
+    """R9 against a disk that does not answer: the latch used to write under the lock that
+    `permits` takes, so the control thread waited for the disk and the arm got no step, braking
+    or not. Now every step is refused from the moment the latch is asked, `permits` answers
+    while the write hangs, and the latch shows only once written (R13)."""
+    writing, answer = threading.Event(), threading.Event()
+
+    def silent(_reason):
+        writing.set()
+        assert answer.wait(30)
+
+    estop = EstopLatch(durable=silent)
+    ticket = estop.ticket()
+    assert estop.permits(ticket)
+    latcher = threading.Thread(target=estop.latch, args=("e-stop pressed by op",))
+    latcher.start()
+    try:
+        assert writing.wait(10)
+        assert not estop.permits(ticket) and not estop.permits(estop.ticket())
+        assert estop.in_force and not estop.latched  # refused at once, shown once on disk
+        assert latcher.is_alive()  # permits answered with the write still hanging
+    finally:
+        answer.set()
+        latcher.join(10)
+    assert estop.latched and estop.reason == "e-stop pressed by op"
+    assert not estop.permits(estop.ticket())

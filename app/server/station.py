@@ -234,7 +234,8 @@ class Station:
         if self.recorder is not None:
             self.recorder.close()
         if self.persister is not None:
-            self.persister.close(tuple(self.session.joints.tolist()), clean=stopped)
+            self.persister.close(tuple(self.session.joints.tolist()), clean=stopped,
+                                 estop_reason=self.estop.reason)
         self.scene_feed.close()
         self.pool.shutdown()
         self.viser_server.stop()

@@ -9,9 +9,12 @@ with a message that says which.
 Durable before acknowledged (safety R13): a latch or a reset is written by the thread that makes
 it, before it becomes visible (`Persister.save_reason`, the latch's `durable` hook), to its own
 record, `estop-latch.json`: one block rewritten in place with one fdatasync, a few milliseconds
-where the state file's write-rename costs three syncs (p99 ~17 ms on this machine's disk). The
-record is the authority on the e-stop: the state file's copy is only what it was at the last
-full write. A mode or speed change is written before the control step that made it returns;
+where the state file's write-rename costs three syncs (p99 ~17 ms on this machine's disk), on a
+thread of its own (`NewestWrite`): a disk that has not answered within LATCH_WRITE_WITHIN fails
+the write (the latch shows, saying so; a reset is refused), and the record ends at the newest
+e-stop state once the disk answers. The record is the authority on the e-stop: the state file's
+copy is only what it was at the last full write; a clean shutdown writes the record as the
+latch ends before its mark. A mode or speed change is written before the control step that made it returns;
 joints at most every JOINT_SAVE_PERIOD s from a background writer. The file says `clean: false`
 while the station runs and `clean: true` only after a clean shutdown: a station killed
 (SIGKILL, power loss) comes back latched, "stopped uncleanly", at the joints it last saved.
@@ -42,6 +45,9 @@ LATCH_FILE = "estop-latch.json"  # the e-stop's own record (see StateStore.save_
 LATCH_RECORD = 4096  # bytes: the record is one block, rewritten in place
 FORMAT = 2  # 2: the clean-shutdown mark
 JOINT_SAVE_PERIOD = 0.1  # s: joints are written at most this often while the arm moves
+# s a latch or a reset waits for its record's write (one fdatasync: milliseconds, p99 ~17 ms for
+# the state file's three): a disk that has not answered by then is taken as lost (safety R13).
+LATCH_WRITE_WITHIN = 0.5
 log = logging.getLogger(__name__)
 
 
@@ -160,10 +166,16 @@ class StateStore:
         return fd
 
     def close(self) -> None:
-        with self._latch_lock:
+        """Close the record, unless a write to it has not returned within LATCH_WRITE_WITHIN s
+        (a disk that does not answer): the process is ending, and must not wait for it."""
+        if not self._latch_lock.acquire(timeout=LATCH_WRITE_WITHIN):
+            return
+        try:
             if self._latch_fd is not None:
                 os.close(self._latch_fd)
                 self._latch_fd = None
+        finally:
+            self._latch_lock.release()
 
     def _sync_directory(self) -> None:
         with contextlib.suppress(OSError):  # not every file system can fsync a directory
@@ -188,6 +200,47 @@ class StateStore:
             self._sync_directory()
 
 
+class NewestWrite:
+    """`write(value)` on a thread of its own, so that its caller waits at most `within` s for a
+    disk that does not answer (TimeoutError); the write goes on, and the disk ends at the
+    newest value asked: a value asked while another is being written replaces any asked before
+    it and not yet begun."""
+
+    def __init__(self, write: Callable[[str | None], None], within: float) -> None:
+        self._write, self.within = write, within
+        self._cond = threading.Condition()
+        self._asked = 0  # values asked so far; the newest is `_value`
+        self._value: str | None = None
+        self._finished = 0  # the number of the newest value written, or whose write failed
+        self._error: Exception | None = None  # that write's failure
+        threading.Thread(target=self._loop, name="latch-writer", daemon=True).start()
+
+    def __call__(self, value: str | None) -> None:
+        """On disk when this returns; raises the write's error, or TimeoutError."""
+        with self._cond:
+            self._asked += 1
+            number, self._value = self._asked, value
+            self._cond.notify_all()
+            if not self._cond.wait_for(lambda: self._finished >= number, self.within):
+                raise TimeoutError(f"the disk did not answer within {self.within:g} s")
+            if self._error is not None:
+                raise self._error
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._asked > self._finished)
+                number, value = self._asked, self._value
+            error = None
+            try:
+                self._write(value)
+            except Exception as exc:  # the caller's to judge (the latch: R13)
+                error = exc
+            with self._cond:
+                self._finished, self._error = number, error
+                self._cond.notify_all()
+
+
 class Persister:
     """Keeps the file up to date with the running station (see the module's docstring).
 
@@ -210,13 +263,16 @@ class Persister:
         self._cond = threading.Condition()
         self._stopped = False
         store.save_latch(initial.estop_reason)
+        self._save_latch = NewestWrite(lambda reason: self.store.save_latch(reason),
+                                       LATCH_WRITE_WITHIN)
         self._write()
         self._thread = threading.Thread(target=self._write_loop, name="state-writer", daemon=True)
         self._thread.start()
 
     def save_reason(self, reason: str | None) -> None:
-        """The latch's durable hook: the new e-stop state is on disk when this returns."""
-        self.store.save_latch(reason)  # the latch's own lock orders latches and resets
+        """The latch's durable hook: the new e-stop state is on disk when this returns; raises
+        OSError, or TimeoutError after LATCH_WRITE_WITHIN s of a disk that does not answer."""
+        self._save_latch(reason)  # the latch's own lock orders latches and resets
         self._update(estop_reason=reason)
 
     def offer(self, state: SavedState) -> None:
@@ -260,10 +316,12 @@ class Persister:
                     self.failed(exc)
             time.sleep(JOINT_SAVE_PERIOD)
 
-    def close(self, joints: tuple[float, ...] | None = None, clean: bool = True) -> None:
-        """A shutdown: stop the writer, then write the newest state (`joints`: where the arm
-        stopped), with the clean mark unless `clean` is False (a control step still ran: the
-        next start comes back latched, as after a kill)."""
+    def close(self, joints: tuple[float, ...] | None = None, clean: bool = True, *,
+              estop_reason: str | None) -> None:
+        """A shutdown: stop the writer, then write the e-stop as the latch ends (`estop_reason`:
+        a latch whose write failed or timed out is written now, or no clean mark is) and the
+        newest state (`joints`: where the arm stopped), with the clean mark unless `clean` is
+        False (a control step still ran: the next start comes back latched, as after a kill)."""
         with self._cond:
             self._stopped = True
             self._cond.notify()
@@ -271,6 +329,7 @@ class Persister:
         pending = self._pending_joints if self._joints_due else self._last.joints
         self._update(joints=joints or pending)
         try:
+            self.save_reason(estop_reason)
             self._write(clean=clean)
         except Exception as exc:  # the next start says the station stopped uncleanly: it did
             log.error("cannot mark the clean shutdown in %s: %s", self.store.path, exc)

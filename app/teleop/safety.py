@@ -35,7 +35,9 @@ R8 Every hold event (R1 latch, R3 disarm, R4 stale, R6 change of hands, a deadma
 R9 The e-stop waits for nothing. The latch (`EstopLatch`) is the one piece of this state that any
    thread may set: the code that reads a frame latches it at once (an e-stop button in any frame
    from any client, an `estop` command), as do the watchdog and every fault (R12), without waiting
-   for a control step; a client that connects while a step hangs is welcomed from the newest
+   for a control step. A latch is in force from the moment it is asked: while it is being
+   written (R13) no step reaches the arm, which brakes as for an e-stop, and the check a step
+   makes (R10) never waits for the disk; a client that connects while a step hangs is welcomed from the newest
    state shown after at most `step_timeout`, so that its frames are read too. What hears a latch
    (the broadcast, the recorder) cannot undo it or stop the thread that latched: a listener that
    raises is logged. A reset clears only the latches its sender could have seen: a latch that
@@ -59,9 +61,11 @@ R12 Fail-safe steps: an exception anywhere in a control step (solver, arm backen
    Recording is not safety: a failing recorder stops recording only.
 R13 Durable before acknowledged: a latch and a reset are on disk (fsync) before any state that
    shows them exists. A reset that cannot be written is refused (the station stays latched); a
-   latch that cannot be written still latches, and says the state can no longer be kept. A
-   station that stopped without its clean-shutdown mark starts latched (`persistence`); a stop
-   with a control step still running writes no such mark.
+   latch that cannot be written still latches, and says the state can no longer be kept. A disk
+   that has not answered within `persistence.LATCH_WRITE_WITHIN` counts as one that cannot be
+   written. A station that stopped without its clean-shutdown mark starts latched
+   (`persistence`); a stop with a control step still running writes no such mark, and a clean
+   stop writes the e-stop as the latch ends first, or no mark.
 R14 Pad 1 (the orientation pad of the two-pad layout) drives only while fresh: the motion layer
    gets the operator's newest pad-1 sample while it is at most `stale_after` s old, else none
    (its sticks read as centred); a change of hands forgets it (`pad1`).
@@ -132,16 +136,20 @@ class EstopLatch:
     """R9, R10, R13: the e-stop latch, safe to set from any thread.
 
     `durable(reason)` writes the new latch state (the reason, or None for a reset) to disk before
-    it becomes visible; it raises when it cannot (OSError from the disk; anything else is a bug
-    in the store, treated alike). `listeners` hear every latch and reset on the thread that
-    made it, once it is on disk, to show it at once (they must not block).
+    it becomes visible; it raises when it cannot (OSError from the disk, TimeoutError from one
+    that does not answer in time; anything else is a bug in the store, treated alike). A latch
+    is in force from the moment it is asked: while its write runs, no step reaches the arm
+    (`permits`), and `permits` never waits for the disk. `listeners` hear every latch and reset
+    on the thread that made it, once it is on disk, to show it at once (they must not block).
     `generation` counts latches, resets and outside holds: a step's ticket (R10)."""
 
     def __init__(self, reason: str | None = None,
                  durable: Callable[[str | None], None] | None = None) -> None:
         self._reason = reason
         self._durable = durable
-        self._lock = threading.RLock()
+        self._lock = threading.RLock()  # the state below: held for no I/O
+        self._writes = threading.RLock()  # orders latches and resets, and their writes
+        self._writing_latch = False  # a latch on its way to disk: in force, not yet visible
         self.latches = 0  # latches so far: a reset names the count it saw (R9)
         self.holds = 0  # outside holds so far (R11)
         self.generation = 0  # latches, resets and outside holds so far (R10)
@@ -155,42 +163,53 @@ class EstopLatch:
     def latched(self) -> bool:
         return self._reason is not None
 
+    @property
+    def in_force(self) -> bool:
+        """Latched, or a latch on its way to disk (R9: the arm brakes as for an e-stop at once)."""
+        return self._reason is not None or self._writing_latch
+
     def latch(self, reason: str, received: float | None = None, by: str | None = None) -> bool:
         """Latch now (written first); False when it was latched already (the first reason
         stays). `received`: when the frame that asked for it was read, if one did; `by`: the
         client that asked, if one did."""
-        with self._lock:
-            if self._reason is not None:
-                return False
+        with self._writes:
+            with self._lock:
+                if self._reason is not None or self._writing_latch:
+                    return False
+                self._writing_latch = True  # R10: from here on no step reaches the arm
+                self.generation += 1
             try:
                 if self._durable is not None:
                     self._durable(reason)
-            except Exception as exc:  # R13: latched all the same (whatever failed: a full disk,
-                # a bug in the store), and it says why it may not last
+            except Exception as exc:  # R13: latched all the same (whatever failed: a full or
+                # silent disk, a bug in the store), and it says why it may not last
                 reason = f"{reason}; the safety state can no longer be kept ({describe(exc)})"
-            self._reason = reason
-            self.latches += 1
-            self.generation += 1
+            with self._lock:
+                self._reason, self._writing_latch = reason, False
+                self.latches += 1
+                self.generation += 1
         self._tell(LatchEvent("latch", reason, received, by))
         return True
 
     def clear(self, seen: int | None = None, by: str | None = None) -> None:
         """R9, R13: a reset, written before it is visible; `seen` is the latch count its sender
         had seen (None: no check, in-process callers); `by`: the client that reset it."""
-        with self._lock:
-            if self._reason is None:
-                return
-            if seen is not None and seen != self.latches:
-                raise Refused("estop_relatched", "the e-stop latched again after this reset was "
-                                                 "sent: check why, then reset again")
+        with self._writes:
+            with self._lock:
+                if self._reason is None:
+                    return
+                if seen is not None and seen != self.latches:
+                    raise Refused("estop_relatched", "the e-stop latched again after this reset "
+                                                     "was sent: check why, then reset again")
             try:
                 if self._durable is not None:
                     self._durable(None)
             except Exception as exc:  # the disk's or the store's: refused, still latched
                 raise Refused("internal", "the e-stop stays latched: the reset cannot be saved "
                                           f"({describe(exc)})") from None
-            old, self._reason = self._reason, None
-            self.generation += 1
+            with self._lock:
+                old, self._reason = self._reason, None
+                self.generation += 1
         self._tell(LatchEvent("reset", old, by=by))
 
     def _tell(self, event: LatchEvent) -> None:
@@ -217,7 +236,7 @@ class EstopLatch:
         Nothing is held after it answers: the arm backend it permits may stall, and a latch must
         not wait for it (R9)."""
         with self._lock:
-            return self._reason is None and ticket == self.generation
+            return self._reason is None and not self._writing_latch and ticket == self.generation
 
 
 def estop_status(reason: str, button_held: bool) -> tuple[str, str]:

@@ -428,7 +428,7 @@ class TeleopSession:
     def _stop_step(self, dt: float) -> None:
         """One step of the stop under way (never refused: braking is always allowed): an e-stop
         while latched, else a controlled stop."""
-        command = self.output.stop(dt, emergency=self.safety.latched)
+        command = self.output.stop(dt, emergency=self.safety.estop.in_force)
         with self.seams.part("the arm backend"):
             self.arm.follow(command, dt)
         self._check_following()
