@@ -85,13 +85,17 @@ def arithmetic_floor(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
 
 def _kernel_costs(robot: Robot, target: Target) -> tuple[float, float]:
     """Median us per FK evaluation (48-particle batches, position error only, as PSO-1 ranks)
-    and per LM step (20-step runs)."""
+    and per LM step (20-step runs), each batch and run from configurations of its own: a solve
+    never evaluates one twice, and the same 48 evaluated again and again cost a quarter less
+    (measured in a compiled loop: 0.141 against 0.186 us an FK; the branch predictor learns
+    the trigonometry's paths for them)."""
     rng = np.random.default_rng(11)
-    X = robot.random_joints(rng, 48)
+    batches = KERNEL_SAMPLES // 48 + 5
+    swarms = robot.random_joints(rng, 48 * batches).reshape(batches, 48, robot.dof)
     pos, ori = np.empty(48), np.empty(48)
     goal, model = target.goal, robot.model
     fk, lm = [], []
-    for q in robot.random_joints(rng, KERNEL_SAMPLES // 48 + 5):
+    for X, q in zip(swarms, robot.random_joints(rng, batches), strict=True):
         t0 = time.perf_counter()
         dh_kernels.evaluate(X, model, goal, False, pos, ori)
         fk.append((time.perf_counter() - t0) / 48)
@@ -148,11 +152,13 @@ def ablation(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
         "paper steps only: swarms, no polish": DpsoSettings(polish_iterations=0,
                                                             pso1_schedule=(100,),
                                                             pso2_schedule=(50,)),
-        "one polish of PSO-1's best, no restarts": DpsoSettings(candidates=1, polish_check_at=-1),
+        "one polish of PSO-1's best, no restarts": DpsoSettings(candidates=1, polish_check_at=-1,
+                                                                rank_particles=48),
         "before: 3 candidates, no give-up, swarm every round": DpsoSettings(
             candidates=3, polish_check_at=-1, pso1_schedule=(0, 2, 4, 8),
-            pso2_schedule=(0, 1, 2, 4)),
+            pso2_schedule=(0, 1, 2, 4), rank_particles=48),
         "default without the give-up": DpsoSettings(polish_check_at=-1),
+        "default ranking eq. 13's 48 particles": DpsoSettings(rank_particles=48),
         "polish, no swarm iterations": DpsoSettings(pso1_schedule=(0,), pso2_schedule=(0,)),
         "dpso default": DEFAULT_SETTINGS,
     }

@@ -19,11 +19,15 @@ full figures on 1000 targets in the same report):
    previous 3 candidates without give-up, on 1000 targets at 1e-6 that cut the median work by
    a quarter and the p99 work by three quarters (the ablation section shows the times).
 3. Swarm iterations on a schedule (DpsoSettings.pso1_schedule / pso2_schedule): the first two
-   rounds only rank their 48 particles by eq. 15 and polish the best; PSO-1 then PSO-2 iterate
+   rounds only rank their particles by eq. 15 and polish the best; PSO-1 then PSO-2 iterate
    from the third round on, for the few targets the restarts missed. Measured honestly: on this
    arm the iterations do not raise the success rate (polish without any swarm iterations also
    reaches 100 %) and iterating from the second round made the tail longer; they are kept, from
-   the third round, because they are the paper's idea and cost nothing at the median.
+   the third round, because they are the paper's idea and cost nothing at the median. A round
+   that only ranks draws `rank_particles` (16), not eq. 13's 48: the ranking's FKs were a
+   third of a median solve, and the polish reaches as many targets from the best of 16 (300
+   random targets at 1e-6: median 29.8 -> 22.4 us, p99 179 -> 104 us, 300/300 reached either
+   way; 12 or 8 particles need more polish steps and rounds).
 4. The whole solve is one compiled call that releases the GIL (app/ik/dpso_solve_kernel.py:
    the local solve, every round, the deadline and the settled answer): Python builds the
    arguments once and reads the answer, and threads solve in parallel. A plain solve (no cell,
@@ -96,6 +100,10 @@ class DpsoSettings:
     # particles, since polishing those reaches most targets; later rounds search longer.
     pso1_schedule: tuple[int, ...] = (0, 0, 2, 4)
     pso2_schedule: tuple[int, ...] = (0, 0, 1, 2)
+    # Particles a round that only ranks draws (the swarms that iterate keep eq. 13's 48): the
+    # polish reaches as many targets from the best of 16 as from the best of 48, at a third of
+    # the ranking's FKs (300 random targets, 1e-6 and 5 mm: 300/300 either way).
+    rank_particles: int = 16
     extra_rounds: int = 3  # rounds spent looking for an exact answer once one is within tolerance
     position_switch: float = 0.05  # m: PSO-1 hands over once its best is this close
     candidates: int = 8  # particles polished per round (at most)
@@ -141,7 +149,8 @@ class DpsoSettings:
         rounds = max(len(self.pso1_schedule), len(self.pso2_schedule))
         schedule = [steps for i in range(rounds) for steps in (
             _scheduled(self.pso1_schedule, i), _scheduled(self.pso2_schedule, i))]
-        head = np.array([self.extra_rounds, rounds, len(self.warm_spreads), self.near_singular])
+        head = np.array([self.extra_rounds, rounds, len(self.warm_spreads), self.near_singular,
+                         self.rank_particles])
         return np.concatenate([head, COEFFICIENTS["pso1"], COEFFICIENTS["pso2"], self.params,
                                self.local_params, np.array(schedule, dtype=float),
                                np.array(self.warm_spreads, dtype=float)])

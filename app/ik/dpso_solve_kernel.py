@@ -39,8 +39,8 @@ LOCAL_IT, ROUNDS, LOCAL, POSITION_ERROR, ORIENTATION_ERROR, SECONDS = range(dk.I
 INFO_SIZE = dk.INFO_SIZE + 6
 # settings: one array (each argument costs the dispatcher time, with the GIL held): these
 # scalars, then the sections at these offsets (DpsoSettings.packed builds it).
-EXTRA_ROUNDS, SCHEDULE_ROUNDS, SPREADS, NEAR_SINGULAR = range(4)
-PSO1_AT = 4  # PSO-1's coefficients (dpso_kernels' W..SIGMA)
+EXTRA_ROUNDS, SCHEDULE_ROUNDS, SPREADS, NEAR_SINGULAR, RANK_PARTICLES = range(5)
+PSO1_AT = 5  # PSO-1's coefficients (dpso_kernels' W..SIGMA)
 PSO2_AT = PSO1_AT + dk.SIGMA + 1
 PARAMS_AT = PSO2_AT + dk.SIGMA + 1  # the round's params
 LOCAL_AT = PARAMS_AT + dk.GIVE_UP_ABOVE + 1  # the local solve's (lm.local_least_squares')
@@ -98,7 +98,8 @@ def settle(q, seed, model, goal, orient):
 def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacles, limits, deadline,
                cancel, q, info):
     """Solve into q (info: INFO_SIZE zeros). seed: the warm start's joints, or empty for a cold
-    solve; n: the swarm's particles; settings: the packed DpsoSettings; caps, obstacles, limits: the cell
+    solve; n: the swarm's particles (a round in which neither swarm iterates draws at most
+    RANK_PARTICLES); settings: the packed DpsoSettings; caps, obstacles, limits: the cell
     (swarm_kernels' NO_CELL for none). Round i runs the schedule's row min(i, last), around the
     seed within the i-th spread of each joint's range while a warm start has spreads left, else
     uniformly; the rounds stop at an exact answer, EXTRA_ROUNDS after the first one within
@@ -124,9 +125,10 @@ def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacl
     while True:
         spread = spreads[index] if warm and index < spreads.shape[0] else -1.0
         row = SCHEDULE_AT + 2 * min(index, rounds - 1)
-        exact = dk.dpso_round(model, goal, orient, tol, state, centers, n, spread,
-                              int(settings[row]), int(settings[row + 1]), pso1, pso2, params, q,
-                              info, cell)
+        k1, k2 = int(settings[row]), int(settings[row + 1])
+        drawn = n if k1 > 0 or k2 > 0 else min(n, int(settings[RANK_PARTICLES]))
+        exact = dk.dpso_round(model, goal, orient, tol, state, centers, drawn, spread, k1, k2,
+                              pso1, pso2, params, q, info, cell)
         if first_reached < 0 and info[dk.NOT_REACHED] == 0.0:
             first_reached = index
         if exact or (first_reached >= 0 and index - first_reached >= extra) \
