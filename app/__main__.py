@@ -53,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
                             "(vessel); obstacles the arm keeps clear of (default: none)")
     serve.add_argument("--api-only", action="store_true", default=None,
                        help="REST IK only: no teleop session, no viser; stateless, for replicas")
+    serve.add_argument("--no-access-log", dest="access_log", action="store_false", default=None,
+                       help="no line on stdout per HTTP request (a proxy in front logs them)")
 
     urdf = sub.add_parser("urdf", help="print the arm's URDF (generated from its DH model)")
     urdf.add_argument("--robot", help="robot JSON file (default: the paper's arm)")
@@ -222,7 +224,7 @@ def run_serve(args: argparse.Namespace) -> int:
 
     flags = {key: getattr(args, key) for key in (
         "host", "port", "robot", "operator_token", "workers", "state_dir", "observer_token",
-        "allowed_origins", "max_clients", "api_only", "cell")}
+        "allowed_origins", "max_clients", "api_only", "access_log", "cell")}
     settings = Settings.load(args.config, **flags)
     return serve(settings, load_robot(None if settings.robot is None else str(settings.robot)))
 

@@ -131,6 +131,9 @@ class Settings(BaseSettings):
         default_factory=list, description="browser origins allowed besides the station's own")
     max_clients: int = Field(256, ge=1, description="teleop websocket connections at most")
     api_only: bool = Field(False, description="REST IK only: no teleop, no viser, stateless")
+    access_log: bool = Field(True, description="uvicorn's line on stdout for every HTTP request "
+                                               "(off: ~0.06 ms less a /solve round trip, for "
+                                               "replicas behind a proxy that logs them)")
     cell: str | None = Field(None, description="the arm's cell: a shipped cell's name (`vessel`) "
                                                "or a cell file (JSON, or TOML by its .toml "
                                                "suffix); default none: no clearance checked")

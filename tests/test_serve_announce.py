@@ -11,6 +11,9 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from types import SimpleNamespace
 from typing import ClassVar
 
+import pytest
+from live_server import HTTP, station_process
+
 from app.server import run
 from app.server.app import _viser_server
 
@@ -60,3 +63,16 @@ def test_viser_prints_no_url_of_its_own(capsys):
         assert str(server.get_port()) not in out and "http://" not in out
     finally:
         server.stop()
+
+
+@pytest.mark.e2e
+def test_the_access_log_has_a_line_per_request_unless_it_is_turned_off():
+    """uvicorn's line per request (on by default; `--no-access-log` / DPSO_ACCESS_LOG=false
+    for replicas behind a proxy that logs them: it is ~0.06 ms of a /solve round trip)."""
+    for env, logged in (({}, True), ({"DPSO_ACCESS_LOG": "false"}, False)):
+        with station_process(env=env) as station:
+            assert HTTP.get(station.url + "/robot").status_code == 200
+            assert HTTP.get(station.url + "/healthz").status_code == 200
+            text = station.log.read_text()  # written before the answer went out
+        assert ('"GET /robot HTTP/1.1" 200' in text) == logged, text[-2000:]
+        assert "Application startup complete" in text  # the rest of the log is there either way

@@ -46,7 +46,8 @@ def serve(settings: Settings, robot: Robot) -> int:
                      f"safety state and recordings: {state}")
     server = uvicorn.Server(uvicorn.Config(
         create_app(robot, settings),
-        host=settings.host, port=settings.port, log_level="info", ws_max_size=1 << 20,
+        host=settings.host, port=settings.port, log_level="info", access_log=settings.access_log,
+        ws_max_size=1 << 20,
         ws_ping_interval=WS_PING_INTERVAL, ws_ping_timeout=WS_PING_TIMEOUT,
         ws_per_message_deflate=WS_PER_MESSAGE_DEFLATE,
         # On SIGTERM uvicorn waits for open requests and sockets up to the graceful timeout, then
