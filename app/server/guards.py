@@ -13,7 +13,7 @@ from fastapi.responses import JSONResponse, Response
 from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
 from starlette.requests import Request
-from starlette.routing import Match
+from starlette.routing import BaseRoute, Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 MAX_BODY_BYTES = 1 << 20  # 1 MiB: a full 1000-target batch is ~250 kB
@@ -159,11 +159,13 @@ def route_template(scope: Scope) -> str:
     Starlette adds itself, such as /openapi.json, and the requests answered before routing,
     such as a 413) the first of the app's routes (`app.state.routes`, the included routers'
     with theirs) that has a template and matches it; "unmatched" for none (a 404)."""
-    route = scope.get("route")
-    if route is None:
-        route = next((r for r in scope["app"].state.routes if getattr(r, "path", None)
-                      and r.matches(scope)[0] is Match.FULL), None)
-    return getattr(route, "path", "unmatched")
+    return getattr(scope.get("route") or route_of(scope), "path", "unmatched")
+
+
+def route_of(scope: Scope) -> BaseRoute | None:
+    """The first of the app's routes with a template that matches the request fully."""
+    return next((r for r in scope["app"].state.routes if getattr(r, "path", None)
+                 and r.matches(scope)[0] is Match.FULL), None)
 
 
 async def http_error(request: Request, exc: HTTPException) -> Response:

@@ -24,9 +24,11 @@ from pydantic import ValidationError
 from starlette.datastructures import Headers
 from starlette.exceptions import HTTPException
 from starlette.requests import Request
+from starlette.routing import BaseRoute
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.server import rest
+from app.server.guards import route_of
 from app.wire.rest import SolveRequest
 
 PATH = "/solve"
@@ -35,6 +37,7 @@ PATH = "/solve"
 class SolveLane:
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
+        self._route: BaseRoute | None = None  # /solve's, found at the first request it takes
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if not _for_lane(scope):
@@ -45,6 +48,8 @@ class SolveLane:
         if req is None:
             await self.app(scope, _replaying(message, receive), send)
             return
+        # the route FastAPI's routing would have chosen (the request counter reads it)
+        self._route = scope["route"] = self._route or route_of(scope)
         request = Request(scope, receive, send)
         try:
             response = await rest.solve(req, request)
