@@ -98,14 +98,14 @@ def settle(q, seed, model, goal, orient):
 def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacles, limits, deadline,
                cancel, q, info):
     """Solve into q (info: INFO_SIZE zeros). seed: the warm start's joints, or empty for a cold
-    solve; n: the swarm's particles (a round in which neither swarm iterates draws at most
-    RANK_PARTICLES); settings: the packed DpsoSettings; caps, obstacles, limits: the cell
-    (swarm_kernels' NO_CELL for none). Round i runs the schedule's row min(i, last), around the
-    seed within the i-th spread of each joint's range while a warm start has spreads left, else
-    uniformly; the rounds stop at an exact answer, EXTRA_ROUNDS after the first one within
-    tolerance (none for a warm start: the first answer near the seed), at `deadline`
-    (CLOCK_MONOTONIC seconds, as time.perf_counter) or once cancel[0] is set, after at least
-    one round."""
+    solve; n: the swarm's particles (a cold solve's round without a cell in which neither
+    swarm iterates draws at most RANK_PARTICLES); settings: the packed DpsoSettings; caps,
+    obstacles, limits: the cell (swarm_kernels' NO_CELL for none). Round i runs the
+    schedule's row min(i, last), around the seed within the i-th spread of each joint's range
+    while a warm start has spreads left, else uniformly; the rounds stop at an exact answer,
+    EXTRA_ROUNDS after the first one within tolerance (none for a warm start: the first
+    answer near the seed), at `deadline` (CLOCK_MONOTONIC seconds, as time.perf_counter) or
+    once cancel[0] is set, after at least one round."""
     cell = (caps, obstacles, limits)
     warm = seed.shape[0] > 0
     pso1 = settings[PSO1_AT:PSO2_AT]
@@ -121,12 +121,14 @@ def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacl
         return
     centers = seed.reshape(1, -1) if warm else np.zeros((1, 1))
     extra = 0 if warm else int(settings[EXTRA_ROUNDS])
+    ranks_only = not warm and caps.shape[0] == 0  # where a ranking round draws RANK_PARTICLES
     first_reached, index = -1, 0
     while True:
         spread = spreads[index] if warm and index < spreads.shape[0] else -1.0
         row = SCHEDULE_AT + 2 * min(index, rounds - 1)
         k1, k2 = int(settings[row]), int(settings[row + 1])
-        drawn = n if k1 > 0 or k2 > 0 else min(n, int(settings[RANK_PARTICLES]))
+        drawn = min(n, int(settings[RANK_PARTICLES])) if ranks_only and k1 == 0 and k2 == 0 \
+            else n
         exact = dk.dpso_round(model, goal, orient, tol, state, centers, drawn, spread, k1, k2,
                               pso1, pso2, params, q, info, cell)
         if first_reached < 0 and info[dk.NOT_REACHED] == 0.0:
