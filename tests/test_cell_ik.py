@@ -165,3 +165,32 @@ def test_a_cell_built_for_another_arm_is_refused(robot, vessel):
     target = Target(robot.fk(np.array(robot.home))[:3, 3].copy())
     with pytest.raises(SolveError, match="'short'"):
         ik.solve(robot, target, "dpso", SolveOptions(clearance=keepout))
+
+
+def test_a_plain_cold_solve_ranks_16_particles_and_a_cell_or_a_seed_keeps_eq_13s_48(robot,
+                                                                                    vessel):
+    """DpsoSettings.rank_particles: a cold solve without a cell ranks 16 random particles in
+    its first rounds; in a cell (clear candidates are looked for among them) and around a warm
+    start's seed the rounds keep eq. 13's 48. Counted from the work reported: a round that
+    only ranks spends one FK a particle, then each polish its steps plus one."""
+    rng = np.random.default_rng(7)
+    plain_drawn, cell_drawn = [], []
+    for seed in range(20):
+        q = robot.random_joints(rng, 1)[0]
+        if vessel.distance(q) < 2 * STOP:
+            continue
+        target = Target.of_pose(robot.fk(q))
+        for clearance, drawn in ((None, plain_drawn), (Keepout(vessel, STOP), cell_drawn)):
+            result = ik.solve(robot, target, "dpso",
+                              SolveOptions(random_seed=seed, clearance=clearance))
+            if result.iterations["rounds"] == 1:  # one round that only ranked, then polished
+                drawn.append(result.evaluations - result.iterations["polish"])
+    assert plain_drawn and cell_drawn
+    assert all(16 < d <= 16 + 8 for d in plain_drawn), plain_drawn  # 1-8 polishes a round
+    assert all(48 < d <= 48 + 8 for d in cell_drawn), cell_drawn
+    # a warm start whose local solve fails widens around its seed with 48 particles a round
+    far = Target(np.array([40.0, 0.0, -5.0]))  # out of reach: the local solve cannot get there
+    widened = ik.solve(robot, far, "dpso", SolveOptions(random_seed=1, time_budget=0.002,
+                                                        seed_joints=robot.home))
+    ranked = widened.evaluations - widened.iterations["polish"] - widened.iterations["local"]
+    assert widened.iterations["rounds"] >= 1 and ranked >= 48 * widened.iterations["rounds"]
