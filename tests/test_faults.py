@@ -296,6 +296,39 @@ def test_an_estop_on_a_disk_that_stops_answering_stops_the_arm_and_shows_within_
         observer.close()
 
 
+def test_a_setting_on_a_silent_disk_fails_its_step_safe_and_the_control_thread_goes_on(
+        tmp_path):
+    """R12 on a disk that stops answering: a mode change, written before its step returns,
+    used to hold the control thread in the write (the watchdog then latched it as stalled, and
+    nothing braked the arm meanwhile). Now the write gives up after LATCH_WRITE_WITHIN: the
+    step fails safe naming the store, and the control thread goes on."""
+    with live_server(state_dir=tmp_path) as server:
+        store = server.station.persister.store
+        real, answer = (store.save, store.save_latch), threading.Event()
+
+        def silent(write):
+            def wait_then(*args):
+                answer.wait(30)
+                write(*args)
+            return wait_then
+
+        pad = operator_pad(server)
+        drive_until_moving(pad)
+        store.save, store.save_latch = silent(real[0]), silent(real[1])
+        try:
+            pad.command("mode", value="absolute")
+            state = state_until(pad, lambda m: m["estop"], timeout=10)
+            assert state["estop_reason"].startswith(
+                "internal fault: the safety state store failed (TimeoutError: the disk did not "
+                "answer within"), state["estop_reason"]
+            assert "stalled" not in state["estop_reason"]
+        finally:
+            answer.set()
+            store.save, store.save_latch = real
+        rearm(pad)
+        pad.close()
+
+
 def test_a_failing_recorder_stops_recording_and_says_so_while_the_arm_goes_on(
         tmp_path, monkeypatch):
     with live_server(state_dir=tmp_path) as server:

@@ -266,3 +266,34 @@ def test_a_latch_the_disk_lost_is_written_at_shutdown_or_the_next_start_is_latch
         assert why is None and state.estop_reason == "e-stop; the safety state can no longer be kept"
     else:
         assert why.startswith("the station stopped uncleanly") and state.estop_reason == why
+
+
+def test_a_setting_written_to_a_silent_disk_times_out_and_the_file_gets_the_newest_state(
+        tmp_path, robot):
+    """A mode or speed change is written before its control step returns; on a disk that does
+    not answer the step used to wait for as long as it stayed silent (the watchdog then found
+    the control thread stalled, and it braked nothing). Now the write gives up after
+    LATCH_WRITE_WITHIN s, so the step fails safe (R12); the file gets the state once the disk
+    answers."""
+    store = StateStore(tmp_path, robot)
+    persister = Persister(store, SavedState(None, robot.home))
+    answer, real = threading.Event(), store.save
+
+    def silent(state, clean=False):
+        answer.wait(30)
+        real(state, clean)
+
+    store.save = silent
+    start = time.monotonic()
+    with pytest.raises(TimeoutError, match="did not answer within"):
+        persister.offer(SavedState(None, robot.home, "absolute"))
+    assert time.monotonic() - start < 10
+    persister.offer(SavedState(None, robot.home, "absolute"))  # no second wait: already asked
+    answer.set()
+    deadline = time.monotonic() + 5
+    while on_disk(tmp_path)["mode"] != "absolute" and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert on_disk(tmp_path)["mode"] == "absolute"
+    store.save = real
+    persister.close(estop_reason=None)
+    assert store.load()[0].mode == "absolute"

@@ -14,8 +14,9 @@ thread of its own (`NewestWrite`): a disk that has not answered within LATCH_WRI
 the write (the latch shows, saying so; a reset is refused), and the record ends at the newest
 e-stop state once the disk answers. The record is the authority on the e-stop: the state file's
 copy is only what it was at the last full write; a clean shutdown writes the record as the
-latch ends before its mark. A mode or speed change is written before the control step that made it returns;
-joints at most every JOINT_SAVE_PERIOD s from a background writer. The file says `clean: false`
+latch ends before its mark. A mode or speed change is written before the control step that
+made it returns (waiting at most LATCH_WRITE_WITHIN: a silent disk fails the step, safety
+R12); joints at most every JOINT_SAVE_PERIOD s from a background writer. The file says `clean: false`
 while the station runs and `clean: true` only after a clean shutdown: a station killed
 (SIGKILL, power loss) comes back latched, "stopped uncleanly", at the joints it last saved.
 """
@@ -33,6 +34,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -45,10 +47,12 @@ LATCH_FILE = "estop-latch.json"  # the e-stop's own record (see StateStore.save_
 LATCH_RECORD = 4096  # bytes: the record is one block, rewritten in place
 FORMAT = 2  # 2: the clean-shutdown mark
 JOINT_SAVE_PERIOD = 0.1  # s: joints are written at most this often while the arm moves
-# s a latch or a reset waits for its record's write (one fdatasync: milliseconds, p99 ~17 ms for
-# the state file's three): a disk that has not answered by then is taken as lost (safety R13).
+# s a latch or a reset waits for its record's write (one fdatasync: milliseconds), and a mode or
+# speed change for the state file's (three syncs, p99 ~17 ms): a disk that has not answered by
+# then is taken as lost (safety R12, R13).
 LATCH_WRITE_WITHIN = 0.5
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -200,22 +204,22 @@ class StateStore:
             self._sync_directory()
 
 
-class NewestWrite:
+class NewestWrite(Generic[T]):
     """`write(value)` on a thread of its own, so that its caller waits at most `within` s for a
     disk that does not answer (TimeoutError); the write goes on, and the disk ends at the
     newest value asked: a value asked while another is being written replaces any asked before
     it and not yet begun."""
 
-    def __init__(self, write: Callable[[str | None], None], within: float) -> None:
+    def __init__(self, write: Callable[[T], None], within: float, name: str) -> None:
         self._write, self.within = write, within
         self._cond = threading.Condition()
         self._asked = 0  # values asked so far; the newest is `_value`
-        self._value: str | None = None
+        self._value: T | None = None
         self._finished = 0  # the number of the newest value written, or whose write failed
         self._error: Exception | None = None  # that write's failure
-        threading.Thread(target=self._loop, name="latch-writer", daemon=True).start()
+        threading.Thread(target=self._loop, name=name, daemon=True).start()
 
-    def __call__(self, value: str | None) -> None:
+    def __call__(self, value: T) -> None:
         """On disk when this returns; raises the write's error, or TimeoutError."""
         with self._cond:
             self._asked += 1
@@ -263,8 +267,11 @@ class Persister:
         self._cond = threading.Condition()
         self._stopped = False
         store.save_latch(initial.estop_reason)
-        self._save_latch = NewestWrite(lambda reason: self.store.save_latch(reason),
-                                       LATCH_WRITE_WITHIN)
+        self._save_latch: NewestWrite[str | None] = NewestWrite(
+            lambda reason: self.store.save_latch(reason), LATCH_WRITE_WITHIN, "latch-writer")
+        # a mode or speed change: the control step waits for it, never for a silent disk
+        self._save_settings: NewestWrite[SavedState] = NewestWrite(
+            self._write_state, LATCH_WRITE_WITHIN, "settings-writer")
         self._write()
         self._thread = threading.Thread(target=self._write_loop, name="state-writer", daemon=True)
         self._thread.start()
@@ -277,11 +284,12 @@ class Persister:
 
     def offer(self, state: SavedState) -> None:
         """Called after every control step with its snapshot (whose e-stop part is ignored: the
-        latch writes that itself). Raises OSError when a mode or speed change cannot be kept."""
+        latch writes that itself). Raises OSError when a mode or speed change cannot be kept,
+        TimeoutError when the disk has not answered within LATCH_WRITE_WITHIN s (the write goes
+        on; the control step that made the change fails safe, safety R12)."""
         last = self._last
         if state.settings_part() != last.settings_part():
-            with self._lock:
-                self.store.save(self._update(joints=state.joints, mode=state.mode,
+            self._save_settings(self._update(joints=state.joints, mode=state.mode,
                                              speed=state.speed))
         elif not np.array_equal(state.joints, self._pending_joints):
             with self._cond:
@@ -296,8 +304,11 @@ class Persister:
             return self._last
 
     def _write(self, clean: bool = False) -> None:
+        self._write_state(self._last, clean)
+
+    def _write_state(self, state: SavedState, clean: bool = False) -> None:
         with self._lock:
-            self.store.save(self._last, clean)
+            self.store.save(state, clean)
 
     def _write_loop(self) -> None:
         while True:
