@@ -16,9 +16,10 @@ e-stop state once the disk answers. The record is the authority on the e-stop: t
 copy is only what it was at the last full write; a clean shutdown writes the record as the
 latch ends before its mark. A mode or speed change is written before the control step that
 made it returns (waiting at most LATCH_WRITE_WITHIN: a silent disk fails the step, safety
-R12); joints at most every JOINT_SAVE_PERIOD s from a background writer. The file says `clean: false`
-while the station runs and `clean: true` only after a clean shutdown: a station killed
-(SIGKILL, power loss) comes back latched, "stopped uncleanly", at the joints it last saved.
+R12); joints at most every JOINT_SAVE_PERIOD s from a background writer. The file says
+`clean: false` while the station runs and `clean: true` only after a clean shutdown: a station
+killed (SIGKILL, power loss) comes back latched, "stopped uncleanly", at the joints it last
+saved.
 """
 
 from __future__ import annotations
@@ -290,7 +291,7 @@ class Persister:
         last = self._last
         if state.settings_part() != last.settings_part():
             self._save_settings(self._update(joints=state.joints, mode=state.mode,
-                                             speed=state.speed))
+                                                 speed=state.speed))
         elif not np.array_equal(state.joints, self._pending_joints):
             with self._cond:
                 self._pending_joints = state.joints
@@ -319,8 +320,7 @@ class Persister:
                     return
                 joints, self._joints_due = self._pending_joints, False
             try:
-                with self._lock:
-                    self.store.save(self._update(joints=joints))
+                self._write_state(self._update(joints=joints))
             except Exception as exc:  # the disk's, or a bug in the store: said, and it goes on
                 log.error("cannot save the safety state to %s: %s", self.store.path, exc)
                 if self.failed is not None:

@@ -37,11 +37,11 @@ R9 The e-stop waits for nothing. The latch (`EstopLatch`) is the one piece of th
    from any client, an `estop` command), as do the watchdog and every fault (R12), without waiting
    for a control step. A latch is in force from the moment it is asked: while it is being
    written (R13) no step reaches the arm, which brakes as for an e-stop, and the check a step
-   makes (R10) never waits for the disk; a client that connects while a step hangs is welcomed from the newest
-   state shown after at most `step_timeout`, so that its frames are read too. What hears a latch
-   (the broadcast, the recorder) cannot undo it or stop the thread that latched: a listener that
-   raises is logged. A reset clears only the latches its sender could have seen: a latch that
-   came after the reset was read stays (refused, `estop_relatched`).
+   makes (R10) never waits for the disk. A client that connects while a step hangs is welcomed
+   from the newest state shown after at most `step_timeout`, so that its frames are read too.
+   What hears a latch (the broadcast, the recorder) cannot undo it or stop the thread that
+   latched: a listener that raises is logged. A reset clears only the latches its sender could
+   have seen: a latch that came after the reset was read stays (refused, `estop_relatched`).
 R10 The arm refuses every step after a latch or an outside hold: each control step takes a ticket
    when it starts, and a step whose ticket is older than the newest latch or hold never reaches
    the arm: the ticket is checked just before the step's command is made and handed to the arm.
