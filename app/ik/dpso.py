@@ -26,8 +26,8 @@ full figures on 1000 targets in the same report):
    the third round, because they are the paper's idea and cost nothing at the median. A cold
    solve's round that only ranks draws `rank_particles` (16), not eq. 13's 48, outside a cell:
    the ranking's FKs were a third of a median solve, and the polish reaches as many targets
-   from the best of 16 (300 random targets at 1e-6: median 29.8 -> 22.4 us, p99 179 -> 104
-   us, 300/300 reached either way; 12 or 8 particles need more polish steps and rounds).
+   from the best of 16 (1000 random targets at 1e-6: median 32.1 -> 23.8 us, p99 184 -> 168
+   us, 1000/1000 reached either way; 12 or 8 particles need more polish steps and rounds).
 4. The whole solve is one compiled call that releases the GIL (app/ik/dpso_solve_kernel.py:
    the local solve, every round, the deadline and the settled answer): Python builds the
    arguments once and reads the answer, and threads solve in parallel. A plain solve (no cell,
@@ -103,8 +103,8 @@ class DpsoSettings:
     # Particles a cold solve's round that only ranks draws without a cell (the swarms that
     # iterate, a warm start's rounds around its seed and the cell's ranking, which looks for
     # clear candidates among them, keep eq. 13's 48): the polish reaches as many targets from
-    # the best of 16 as from the best of 48, at a third of the ranking's FKs (300 random
-    # targets, 1e-6 and 5 mm: 300/300 either way). Around a seed, 16 found answers farther
+    # the best of 16 as from the best of 48, at a third of the ranking's FKs (1000 random
+    # targets, 1e-6 and 5 mm: 1000/1000 either way). Around a seed, 16 found answers farther
     # from it (teleop's warm starts that widened: p99 joint change 2.9 rad against 1.8).
     rank_particles: int = 16
     extra_rounds: int = 3  # rounds spent looking for an exact answer once one is within tolerance
