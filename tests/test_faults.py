@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 from live_server import live_server
+from silent_disk import SilentDisk
 from teleop_client import DEADMAN, ESTOP, Pad, operator_pad
 
 from app import ik
@@ -261,17 +262,10 @@ def test_an_estop_on_a_disk_that_stops_answering_stops_the_arm_and_shows_within_
     every channel shows the latch once its write gives up (LATCH_WRITE_WITHIN), and a reset is
     refused until the disk answers again."""
     with live_server(state_dir=tmp_path) as server:
-        store = server.station.persister.store
-        real, answer = store.save_latch, threading.Event()
-
-        def silent(reason):
-            answer.wait(30)
-            real(reason)
-
         pad = operator_pad(server)
         observer = Pad(server, role="observer")
         drive_until_moving(pad)
-        store.save_latch = silent
+        disk = SilentDisk(server.station.persister.store, "save_latch")
         try:
             pad.sample((0.1, 0.6, 0, 0), (DEADMAN, ESTOP), wait=False)
             for client in (pad, observer):
@@ -289,8 +283,7 @@ def test_an_estop_on_a_disk_that_stops_answering_stops_the_arm_and_shows_within_
             assert error["code"] == "internal" and "cannot be saved" in error["message"]
             assert state_until(pad, lambda m: True)["estop"]
         finally:
-            answer.set()
-            store.save_latch = real
+            disk.restore()
         rearm(pad)
         pad.close()
         observer.close()
@@ -303,18 +296,9 @@ def test_a_setting_on_a_silent_disk_fails_its_step_safe_and_the_control_thread_g
     nothing braked the arm meanwhile). Now the write gives up after LATCH_WRITE_WITHIN: the
     step fails safe naming the store, and the control thread goes on."""
     with live_server(state_dir=tmp_path) as server:
-        store = server.station.persister.store
-        real, answer = (store.save, store.save_latch), threading.Event()
-
-        def silent(write):
-            def wait_then(*args):
-                answer.wait(30)
-                write(*args)
-            return wait_then
-
         pad = operator_pad(server)
         drive_until_moving(pad)
-        store.save, store.save_latch = silent(real[0]), silent(real[1])
+        disk = SilentDisk(server.station.persister.store, "save", "save_latch")
         try:
             pad.command("mode", value="absolute")
             state = state_until(pad, lambda m: m["estop"], timeout=10)
@@ -323,8 +307,7 @@ def test_a_setting_on_a_silent_disk_fails_its_step_safe_and_the_control_thread_g
                 "answer within"), state["estop_reason"]
             assert "stalled" not in state["estop_reason"]
         finally:
-            answer.set()
-            store.save, store.save_latch = real
+            disk.restore()
         rearm(pad)
         pad.close()
 

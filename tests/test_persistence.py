@@ -6,6 +6,7 @@ import threading
 import time
 
 import pytest
+from silent_disk import SilentDisk
 
 from app.robot import Joint, Robot
 from app.teleop.persistence import FILE_NAME, LATCH_FILE, Persister, SavedState, StateStore
@@ -201,22 +202,6 @@ def test_the_e_stop_record_is_the_authority_and_a_missing_or_torn_one_starts_lat
     assert "unreadable" in why and state.estop_reason
 
 
-class SilentDisk:
-    """The e-stop record's writes block until `answer` is set, as on a disk that stops
-    answering (the writes then land, in the order they began)."""
-
-    def __init__(self, store):
-        self.answer = threading.Event()
-        self.written = []
-        self._real = store.save_latch
-        store.save_latch = self.save_latch
-
-    def save_latch(self, reason):
-        self.answer.wait(30)
-        self._real(reason)
-        self.written.append(reason)
-
-
 def test_a_latch_write_to_a_silent_disk_times_out_and_the_record_ends_at_the_newest(tmp_path,
                                                                                        robot):
     """Safety R13 against a disk that does not answer: each write gives up after
@@ -224,7 +209,7 @@ def test_a_latch_write_to_a_silent_disk_times_out_and_the_record_ends_at_the_new
     answers, the record ends at the newest e-stop state asked, those asked meanwhile skipped."""
     store = StateStore(tmp_path, robot)
     persister = Persister(store, SavedState(None, robot.home))
-    disk = SilentDisk(store)
+    disk = SilentDisk(store, "save_latch")
     for reason in ("e-stop", None, "e-stop again"):
         start = time.monotonic()
         with pytest.raises(TimeoutError, match="did not answer within"):
@@ -277,23 +262,17 @@ def test_a_setting_written_to_a_silent_disk_times_out_and_the_file_gets_the_newe
     answers."""
     store = StateStore(tmp_path, robot)
     persister = Persister(store, SavedState(None, robot.home))
-    answer, real = threading.Event(), store.save
-
-    def silent(state, clean=False):
-        answer.wait(30)
-        real(state, clean)
-
-    store.save = silent
+    disk = SilentDisk(store, "save")
     start = time.monotonic()
     with pytest.raises(TimeoutError, match="did not answer within"):
         persister.offer(SavedState(None, robot.home, "absolute"))
     assert time.monotonic() - start < 10
     persister.offer(SavedState(None, robot.home, "absolute"))  # no second wait: already asked
-    answer.set()
+    disk.answer.set()
     deadline = time.monotonic() + 5
     while on_disk(tmp_path)["mode"] != "absolute" and time.monotonic() < deadline:
         time.sleep(0.01)
     assert on_disk(tmp_path)["mode"] == "absolute"
-    store.save = real
+    disk.restore()
     persister.close(estop_reason=None)
     assert store.load()[0].mode == "absolute"
