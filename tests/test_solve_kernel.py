@@ -165,22 +165,20 @@ def test_a_plain_solve_draws_from_every_bit_of_its_random_seed(robot, rng):
     past 2**63 (and past 2**64, which are masked) answer as the checked path's uint64 state."""
     q = robot.random_joints(rng, 1)[0]
     target = Target.of_pose(oracle_fk(robot, q))
+    def tight(random_seed):
+        return SolveOptions(random_seed=random_seed, tolerance_position=1e-6,
+                            tolerance_orientation=1e-6)
+
     answers = set()
     for random_seed in (0, 2**63 - 1, 2**63, 2**63 + 12345, 2**64 - 1, 2**64 + 7, 2**70 + 3):
-        options = SolveOptions(random_seed=random_seed, tolerance_position=1e-6,
-                               tolerance_orientation=1e-6)
+        options = tight(random_seed)
         fast = ik._plain_solve(robot, target, options, time.perf_counter())
         checked = _checked(robot, target, options)
         assert fast is not None and np.array_equal(fast.joints, checked.joints), random_seed
         assert (fast.iterations, fast.evaluations) == (checked.iterations, checked.evaluations)
         answers.add((tuple(fast.joints), fast.evaluations))
-    same = ik._plain_solve(robot, target, SolveOptions(random_seed=7, tolerance_position=1e-6,
-                                                      tolerance_orientation=1e-6),
-                           time.perf_counter())
-    masked = ik._plain_solve(robot, target, SolveOptions(random_seed=2**64 + 7,
-                                                        tolerance_position=1e-6,
-                                                        tolerance_orientation=1e-6),
-                             time.perf_counter())
+    same = ik._plain_solve(robot, target, tight(7), time.perf_counter())
+    masked = ik._plain_solve(robot, target, tight(2**64 + 7), time.perf_counter())
     assert np.array_equal(same.joints, masked.joints)  # 2**64 + 7 is seed 7's bits
     assert len(answers) > 1  # the seeds do draw differently
 
