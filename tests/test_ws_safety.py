@@ -162,8 +162,12 @@ def test_a_flood_is_coalesced_and_a_release_in_it_holds_at_once(server):
         assert states[-1]["seq"] == pad.seq
         assert len(states) < 2201, "every sample got its own step: nothing was coalesced"
         after = [s for s in states if s["seq"] >= release]
-        # one controlled stop from the release on, never replaced by the samples after it
-        assert after and all(s["status"] in ("stopping", "deadman_released") for s in after)
+        # one controlled stop from the release on, never replaced by the samples after it. The
+        # client sends nothing after its flood, so on a loaded machine the link can go stale
+        # (R4, a hold too) before the last sample's state: stale may show, motion never.
+        statuses = [(s["seq"], s["status"], s["message"]) for s in after]
+        holding = ("stopping", "deadman_released", "stale")
+        assert after and all(status in holding for _, status, _ in statuses), statuses
         assert all(np.array_equal(s["stop_joints"], after[0]["stop_joints"]) for s in after)
     finally:
         pad.close()
