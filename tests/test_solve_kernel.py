@@ -12,7 +12,8 @@ from numba import njit
 from oracle import oracle_errors, oracle_fk
 
 from app import ik
-from app.ik import Cancel, SolveOptions
+from app.cell import CellClearance, load_cell
+from app.ik import Cancel, Keepout, SolveOptions
 from app.ik import dpso_solve_kernel as sk
 from app.ik.clock import monotonic
 from app.pose import Target
@@ -74,6 +75,72 @@ def test_chunks_answer_as_one_solve_at_a_time(robot, rng):
             assert result.position_error == one.position_error
         assert result.solve_time_ms > 0.0
     assert many[-1].reached is False
+
+
+def test_a_chunks_plain_solves_share_one_call_and_the_others_take_the_checked_path(
+        robot, rng, monkeypatch):
+    """In one chunk: plain solves (cold, warm, position only, integer tolerances and budget, a
+    list seed), and solves the plain call does not take (a cell, position priority with an
+    orientation, another Cancel, another method). Each answers as one solve at a time, only
+    the plain ones with the first one's Cancel went into the plain call, and no form of their
+    arguments made numba compile another version of it."""
+    ik.warm_up()
+    versions = len(sk.dpso_plain_solve_many.signatures)
+    taken: list[int] = []
+    real = ik.solve_dpso_plain_many
+    monkeypatch.setattr(ik, "solve_dpso_plain_many",
+                        lambda robot, targets, options: taken.append(len(targets))
+                        or real(robot, targets, options))
+    keepout = Keepout(CellClearance(robot, load_cell("vessel")), 0.02)
+    qs = robot.random_joints(rng, 8)
+    poses = [Target.of_pose(oracle_fk(robot, q)) for q in qs]
+    near = np.clip(qs[1] + 0.03, robot.lower, robot.upper)
+    plain = [SolveOptions(random_seed=0), SolveOptions(random_seed=1, seed_joints=near),
+             SolveOptions(random_seed=2, tolerance_position=1, tolerance_orientation=1,
+                          time_budget=1),
+             SolveOptions(random_seed=3, seed_joints=near.tolist(), priority="position")]
+    others = [SolveOptions(random_seed=4, clearance=keepout),
+              SolveOptions(random_seed=5, priority="position"),
+              SolveOptions(random_seed=6, cancel=Cancel()), SolveOptions(random_seed=7)]
+    targets = [*poses[:3], Target(poses[3].position), *poses[4:]]
+    methods = ["dpso"] * 7 + ["jacobian"]
+    many = ik.solve_many(robot, targets, methods, plain + others, workers=1)
+    assert taken == [4]  # the chunk's plain solves, in one call
+    for target, method, o, result in zip(targets, methods, plain + others, many, strict=True):
+        one = ik.solve(robot, target, method, o)
+        assert np.array_equal(result.joints, one.joints)
+        assert (result.method, result.branch, result.iterations, result.evaluations,
+                result.priority, result.detail) == (one.method, one.branch, one.iterations,
+                                                    one.evaluations, one.priority, one.detail)
+        pos, ori = oracle_errors(robot, result.joints, target.position, target.rotation)
+        assert abs(result.position_error - pos) < 1e-9
+        assert (result.reached, result.position_reached) == (one.reached, one.position_reached)
+        assert result.position_reached == (pos <= o.tolerance_position and result.detail is None)
+        if target.rotation is not None and o.priority == "pose":
+            assert result.reached == (result.position_reached and ori <= o.tolerance_orientation)
+    whole = SolveOptions(random_seed=8, tolerance_position=1, tolerance_orientation=1,
+                         time_budget=1)  # a chunk of integers only
+    (alone,) = ik.solve_many(robot, poses[:1], "dpso", whole)
+    assert np.array_equal(alone.joints, ik.solve(robot, poses[0], "dpso", whole).joints)
+    assert len(sk.dpso_plain_solve_many.signatures) == versions
+
+
+def test_a_bad_argument_in_a_plain_chunk_is_named_by_the_checked_path(robot, rng):
+    """Rows the plain call refuses (a NaN position, a seed outside its limits) or whose arrays
+    have no common form (a seed of another length) are named as one solve would name them."""
+    targets = [Target.of_pose(oracle_fk(robot, q)) for q in robot.random_joints(rng, 8)]
+    inside = np.array(robot.home)
+    for row, target, seed, message in [
+            (5, Target(np.array([0.0, np.nan, 1.0])), None, "position must be within"),
+            (2, None, np.r_[inside[:5], 1e3], r"seed_joints\[5\] = 1000 is outside"),
+            (7, None, np.r_[inside[:5], np.nan], "seed_joints must be finite"),
+            (0, None, inside[:4], "seed_joints must have 6")]:
+        chunk = list(targets)
+        chunk[row] = target or chunk[row]
+        opts = [SolveOptions(random_seed=i) for i in range(8)]
+        opts[row] = SolveOptions(seed_joints=seed)
+        with pytest.raises(ik.SolveError, match=message):
+            ik.solve_many(robot, chunk, "dpso", opts, workers=1)
 
 
 def test_a_round_that_only_ranks_orders_its_particles_by_their_fitness(robot, rng):

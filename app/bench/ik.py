@@ -12,6 +12,7 @@ import argparse
 import json
 import math
 import os
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -36,7 +37,8 @@ from app.bench.common import (
 from app.bench.paper import convergence_plot, paper_comparisons, table5, verdict
 from app.bench.priority import position_priority
 from app.bench.warm import warm_start
-from app.ik.base import Problem
+from app.ik import dpso, dpso_solve_kernel
+from app.ik.base import Problem, SolveOptions
 from app.ik.dpso import DEFAULT_SETTINGS, DpsoSettings, solve_dpso
 from app.ik.lm import ROTATION_VECTOR, damped_least_squares
 from app.pose import Target
@@ -109,12 +111,16 @@ def _kernel_costs(robot: Robot, target: Target) -> tuple[float, float]:
 def batch_throughput(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
     """ik.solve_many on one thread and on every core, and a plain loop of ik.solve (medians of
     3 runs, alternated), with the CPU time the process got per wall second (os.times): on a
-    shared machine it says how many cores were really free for the threads; and each solve's
-    own time (solve_time_ms, median) on one thread and on every core."""
+    shared machine it says how many cores were really free for the threads; each solve's own
+    time (solve_time_ms, median) on one thread and on every core; and the same solves with no
+    Python between them (the plain kernel, one call per thread for its share of the targets):
+    the speed-up the hardware itself gives compiled code on every core, the ceiling for
+    solve_many's (on a shared host the cores slow each other)."""
     opts = [options(TIGHT, i) for i in range(len(targets))]
     cores = os.cpu_count() or 1
     runs: dict[str, list[tuple[float, float]]] = {"loop": [], "one": [], "all": []}
     latency: dict[str, list[float]] = {"loop": [], "one": [], "all": []}
+    compiled: dict[str, list[float]] = {"one": [], "all": []}
     for _ in range(3):
         for name, solve in (("loop", lambda: [ik.solve(robot, t, "dpso", o)
                                               for t, o in zip(targets, opts, strict=True)]),
@@ -126,6 +132,8 @@ def batch_throughput(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
             wall, c1 = time.perf_counter() - t0, os.times()
             runs[name].append((wall, (c1.user - c0.user + c1.system - c0.system) / wall))
             latency[name] += [r.solve_time_ms for r in results]
+        for name, threads in (("one", 1), ("all", cores)):
+            compiled[name].append(_compiled_wall(robot, targets, opts, threads))
     n = len(targets)
     f = {f"{name}_targets_per_s": n / float(np.median([w for w, _ in v])) for name, v in runs.items()}
     f.update({f"{name}_cpu_per_wall": float(np.median([c for _, c in v]))
@@ -134,6 +142,8 @@ def batch_throughput(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
     f["speedup_over_one_thread"] = f["all_targets_per_s"] / f["one_targets_per_s"]
     f.update({f"{name}_median_solve_ms": float(np.median(v)) for name, v in latency.items()})
     f["latency_over_one_thread"] = f["all_median_solve_ms"] / f["one_median_solve_ms"]
+    f["compiled_speedup"] = float(np.median(compiled["one"]) / np.median(compiled["all"]))
+    f["share_of_compiled_speedup"] = f["speedup_over_one_thread"] / f["compiled_speedup"]
     text = (f"{n} targets at 1e-6: plain loop of `ik.solve` {f['loop_targets_per_s']:.0f} "
             f"targets/s, `ik.solve_many` on one thread {f['one_targets_per_s']:.0f}, on {cores} "
             f"threads {f['all_targets_per_s']:.0f} ({f['speedup_over_one_thread']:.2f}x one "
@@ -142,8 +152,29 @@ def batch_throughput(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
             "free for it; the machine is shared); each solve's own time, median: "
             f"{1000 * f['one_median_solve_ms']:.1f} us on one thread, "
             f"{1000 * f['all_median_solve_ms']:.1f} us on {cores} "
-            f"({f['latency_over_one_thread']:.2f}x)")
+            f"({f['latency_over_one_thread']:.2f}x). The same solves with no Python between "
+            f"them run {f['compiled_speedup']:.2f}x faster on {cores} threads than on one: "
+            f"what this host's cores give compiled code now; solve_many gets "
+            f"{f['share_of_compiled_speedup']:.0%} of it")
     return text, f
+
+
+def _compiled_wall(robot: Robot, targets: list[Target], opts: list[SolveOptions],
+                   threads: int) -> float:
+    """Wall seconds of the plain kernel solving the targets on `threads` threads, each in one
+    call for its contiguous share (the arguments built before the clock starts)."""
+    size = -(-len(targets) // threads)
+    shares = [dpso.plain_arguments(robot, targets[i:i + size], opts[i:i + size])
+              for i in range(0, len(targets), size)]
+    workers = [threading.Thread(target=dpso_solve_kernel.dpso_plain_solve_many, args=args)
+               for args in shares[1:]]
+    start = time.perf_counter()
+    for worker in workers:
+        worker.start()
+    dpso_solve_kernel.dpso_plain_solve_many(*shares[0])
+    for worker in workers:
+        worker.join()
+    return time.perf_counter() - start
 
 
 def ablation(robot: Robot, targets: list[Target]) -> tuple[str, dict]:

@@ -25,7 +25,14 @@ from app.ik.base import (
     SolveOptions,
     orientation_tolerance,
 )
-from app.ik.dpso import seal_plain_solve, solve_dpso, solve_dpso_many, solve_dpso_plain
+from app.ik.dpso import (
+    PlainAnswer,
+    seal_plain_solve,
+    solve_dpso,
+    solve_dpso_many,
+    solve_dpso_plain,
+    solve_dpso_plain_many,
+)
 from app.ik.dpso_paper import solve_dpso_paper
 from app.ik.jacobian import solve_jacobian
 from app.ik.priority import solve_position_priority
@@ -89,10 +96,14 @@ def _plain_solve(robot: Robot, target: Target, options: SolveOptions, start: flo
     answer = solve_dpso_plain(robot, target, options, start + options.time_budget)
     if answer is None:
         return None
+    return _plain_result(robot, target, options, answer, (time.perf_counter() - start) * 1000.0)
+
+
+def _plain_result(robot: Robot, target: Target, options: SolveOptions, answer: PlainAnswer,
+                  solve_time_ms: float) -> IKResult:
     return _judged(robot, options, orientation_tolerance(options, target.rotation is not None),
                    answer.joints, answer.position_error, answer.orientation_error,
-                   answer.iterations, answer.evaluations, (time.perf_counter() - start) * 1000.0,
-                   "dpso", answer.branch)
+                   answer.iterations, answer.evaluations, solve_time_ms, "dpso", answer.branch)
 
 
 def _prepare(robot: Robot, target: Target, method: str, options: SolveOptions
@@ -194,9 +205,11 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
     """Solve every target (method and options: one for all, or one per target), in order.
 
     Independent targets are spread over `workers` threads (default: every core), CHUNK at a
-    time: a chunk's dpso solves are one compiled call that releases the GIL
-    (dpso.solve_dpso_many), so the threads really solve in parallel; each worker also checks
-    its own chunks' arguments (a bad one: the first in order raises SolveError). Each result's
+    time: a chunk's plain dpso solves (no cell: `_plain`) are one compiled call that releases
+    the GIL and checks their arguments itself (dpso.solve_dpso_plain_many), its other dpso
+    solves another (dpso.solve_dpso_many), so the threads really solve in parallel; each
+    worker also checks its own chunks' arguments (a bad one: the first in order raises
+    SolveError). Each result's
     solve_time_ms is its own solve plus its share of its chunk's Python. With chain=True the
     targets are one trajectory, each warm-started from the previous answer (continuous joints),
     which is sequential by nature and runs on the calling thread.
@@ -225,13 +238,13 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
             if c * size >= n or refused:
                 return
             indices = range(c * size, min(n, (c + 1) * size))
-            try:  # prepared here, not before the threads start: that was serial Python
-                prepared = [_prepare(robot, targets[i], methods[i], opts[i]) for i in indices]
+            try:  # checked here, not before the threads start: that was serial Python
+                chunk = _solve_chunk(robot, [targets[i] for i in indices],
+                                     [methods[i] for i in indices], [opts[i] for i in indices])
             except SolveError:
                 refused.add(c)
                 return
-            for i, result in zip(indices, _solve_chunk(prepared, [methods[i] for i in indices]),
-                                 strict=True):
+            for i, result in zip(indices, chunk, strict=True):
                 results[i] = result
 
     futures = [_pool(threads - 1).submit(work) for _ in range(threads - 1)]
@@ -244,9 +257,35 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
     return results  # type: ignore[return-value]
 
 
-def _solve_chunk(prepared: list[tuple[Problem, Method]], methods: list[str]) -> list[IKResult]:
-    """The chunk's results in order: the dpso solves that share the first one's cell and
-    Cancel in one compiled call, the others one at a time."""
+def _solve_chunk(robot: Robot, targets: list[Target], methods: list[str],
+                 opts: list[SolveOptions]) -> list[IKResult]:
+    """The chunk's results in order: its plain dpso solves (`_plain`) that share the first
+    one's Cancel in one compiled call, the checked path for the others (SolveError: the first
+    bad argument among them)."""
+    start = time.perf_counter()
+    out: list[IKResult | None] = [None] * len(targets)
+    plain = [i for i, (m, t, o) in enumerate(zip(methods, targets, opts, strict=True))
+             if m == "dpso" and _plain(t, o)]
+    plain = [i for i in plain if opts[i].cancel is opts[plain[0]].cancel]
+    answers = solve_dpso_plain_many(robot, [targets[i] for i in plain], [opts[i] for i in plain]) \
+        if plain else None
+    if answers is not None:
+        share = (time.perf_counter() - start
+                 - sum(a[1] for a in answers if a is not None)) / len(plain)
+        for i, answer in zip(plain, answers, strict=True):
+            if answer is not None:
+                out[i] = _plain_result(robot, targets[i], opts[i], answer[0],
+                                       1000.0 * (answer[1] + share))
+    rest = [i for i in range(len(targets)) if out[i] is None]
+    prepared = [_prepare(robot, targets[i], methods[i], opts[i]) for i in rest]
+    for i, result in zip(rest, _solve_checked(prepared, [methods[i] for i in rest]), strict=True):
+        out[i] = result
+    return out  # type: ignore[return-value]
+
+
+def _solve_checked(prepared: list[tuple[Problem, Method]], methods: list[str]) -> list[IKResult]:
+    """The results in order: the dpso solves that share the first one's cell and Cancel in one
+    compiled call, the others one at a time."""
     start = time.perf_counter()
     out: list[IKResult | None] = [None] * len(prepared)
     together = [i for i, (problem, run) in enumerate(prepared) if run is solve_dpso
@@ -296,6 +335,8 @@ def warm_up() -> None:
         for seed in (None, q.copy()):
             _plain_solve(arm, target, replace(options, seed_joints=seed), time.perf_counter())
     seal_plain_solve()
+    solve_dpso_plain_many(arm, [Target.of_pose(T), Target(T[:3, 3].copy())],
+                          [options, replace(options, seed_joints=q.copy())])
     for opts in (options, in_cell):
         solve_dpso_many([Problem(arm, Target.of_pose(T), opts),
                          Problem(arm, Target(T[:3, 3].copy()), opts, q.copy())])

@@ -238,8 +238,62 @@ def solve_dpso_plain(robot: Robot, target: Target, options: SolveOptions, deadli
             return None
     if not solved:
         return None
-    info = out[dof:].tolist()
-    return PlainAnswer(out[:dof], _iterations(info), int(info[dk.EVALUATIONS]), _branch(info),
+    return _plain_answer(out[:dof], out[dof:].tolist())
+
+
+def solve_dpso_plain_many(robot: Robot, targets: list[Target], options: list[SolveOptions],
+                          settings: DpsoSettings = DEFAULT_SETTINGS
+                          ) -> list[tuple[PlainAnswer, float] | None] | None:
+    """solve_dpso_plain of each target with its options (one Cancel for all), each from its
+    own generator state and with its own time budget, in one compiled call: with each answer
+    its seconds, or None for a target the kernel refuses (the checked path names what is
+    wrong). None for them all when their arrays have no common form (`plain_arguments`)."""
+    args = plain_arguments(robot, targets, options, settings)
+    if args is None:
+        return None
+    sk.dpso_plain_solve_many(*args)
+    dof, out, solved = robot.dof, args[-2], args[-1]
+    return [(_plain_answer(q, info), info[sk.SECONDS]) if ok else None
+            for q, info, ok in zip(out[:, :dof], out[:, dof:].tolist(), solved.tolist(),
+                                   strict=True)]
+
+
+def plain_arguments(robot: Robot, targets: list[Target], options: list[SolveOptions],
+                    settings: DpsoSettings = DEFAULT_SETTINGS) -> tuple | None:
+    """`dpso_solve_kernel.dpso_plain_solve_many`'s arguments for these solves (one Cancel for
+    all), its outputs last; None when their arrays have no common form (a position not three
+    numbers, a seed of another length). Python only stacks the targets' rows: building each
+    one's arrays, as solve_dpso_many does, was ~6 us of Python per target, GIL held. Every
+    array is made here in the kernel's types, so numba never compiles another version."""
+    n, dof = len(targets), robot.dof
+    seeds = [o.seed_joints for o in options]
+    given = [k for k, q in enumerate(seeds) if q is not None]
+    try:
+        positions = np.array([t.position for t in targets], dtype=float)
+        rotations = np.array([_IDENTITY if t.rotation is None else t.rotation for t in targets],
+                             dtype=float)
+        given_rows = np.array([seeds[k] for k in given], dtype=float) if given else None
+    except (TypeError, ValueError):  # rows of different lengths, or not numbers
+        return None
+    if positions.shape != (n, 3) or rotations.shape != (n, 3, 3) or (
+            given_rows is not None and given_rows.shape != (len(given), dof)):
+        return None
+    seed_rows = np.zeros((n, dof))  # a cold solve's row is not read
+    if given_rows is not None:
+        seed_rows[given] = given_rows
+    rows = np.array([(o.tolerance_position, orientation_tolerance(o, t.rotation is not None),
+                      o.time_budget, t.rotation is not None, o.seed_joints is not None)
+                     for t, o in zip(targets, options, strict=True)], dtype=float)
+    cancel = options[0].cancel
+    return (robot.model, positions, rotations, rows, POLISH_MARGIN,
+            np.array([o.random_int64() for o in options], dtype=np.int64), seed_rows,
+            _particles(dof), settings.packed, NOT_CANCELLED if cancel is None else cancel.flag,
+            np.zeros((n, dof + sk.INFO_SIZE)), np.zeros(n, dtype=bool))
+
+
+def _plain_answer(q: np.ndarray, info: list[float]) -> PlainAnswer:
+    """The plain kernel's answer (q, and its info row as floats)."""
+    return PlainAnswer(q, _iterations(info), int(info[dk.EVALUATIONS]), _branch(info),
                        info[sk.POSITION_ERROR], info[sk.ORIENTATION_ERROR])
 
 

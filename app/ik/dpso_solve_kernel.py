@@ -45,6 +45,8 @@ PSO2_AT = PSO1_AT + dk.SIGMA + 1
 PARAMS_AT = PSO2_AT + dk.SIGMA + 1  # the round's params
 LOCAL_AT = PARAMS_AT + dk.GIVE_UP_ABOVE + 1  # the local solve's (lm.local_least_squares')
 SCHEDULE_AT = LOCAL_AT + INSIDE + 1  # rounds x (PSO-1 steps, PSO-2 steps), then the spreads
+# dpso_plain_solve_many's rows: each solve's scalars, one array (one argument, made in one call).
+ROW_TOL_P, ROW_TOL_O, ROW_BUDGET, ROW_ORIENT, ROW_SEEDED = range(5)
 
 
 @njit(**JIT)
@@ -142,6 +144,35 @@ def dpso_solve(model, goal, orient, tol, state, seed, n, settings, caps, obstacl
 
 
 @njit(**JIT)
+def _plain_goal(model, position, rotation, seed, goal):
+    """The goal (4, 4 zeros) of a plain solve's target arrays, in place: False when they are
+    not a solve the kernels take (a position not three coordinates within MAX_POSITION, a
+    rotation not 3 x 3, a seed neither empty (cold) nor one finite joint inside its limits per
+    joint)."""
+    if not (position.shape[0] == 3 and rotation.shape[0] == 3 and rotation.shape[1] == 3
+            and (seed.shape[0] == 0 or seed.shape[0] == model.shape[1])):
+        return False
+    for i in range(3):
+        if not -MAX_POSITION <= position[i] <= MAX_POSITION:  # NaN too
+            return False
+    if first_bad_joint(seed, model, LIMIT_SLACK) >= 0:
+        return False
+    goal[:3, :3] = rotation
+    goal[:3, 3] = position
+    goal[3, 3] = 1.0
+    return True
+
+
+@njit(**JIT)
+def _solve_plain(model, goal, orient, tol_p, tol_o, margin, random_seed, seed, n, settings,
+                 deadline, cancel, q, info):
+    """dpso_solve without a cell, with the tolerances and the generator state built here."""
+    dpso_solve(model, goal, orient, tolerances(tol_p, tol_o, margin), generator(random_seed),
+               seed, n, settings, np.zeros((0, 3)), np.zeros((0, OBSTACLE_COLUMNS)), np.zeros(3),
+               deadline, cancel, q, info)
+
+
+@njit(**JIT)
 def dpso_plain_solve(model, position, rotation, orient, tol_p, tol_o, margin, random_seed, seed, n,
                      settings, deadline, cancel, out):
     """dpso_solve without a cell, from the target's own arrays (position (3,), rotation (3, 3),
@@ -149,26 +180,36 @@ def dpso_plain_solve(model, position, rotation, orient, tol_p, tol_o, margin, ra
     solve, with what Python would build for it built here (the goal, the tolerances with their
     polish margin, the generator state from random_seed's bits as an int64, the empty cell)
     and its arguments checked here. False, out untouched, when they are not a solve the
-    kernels take (a position not three coordinates within MAX_POSITION, a rotation not 3 x 3, a
-    seed neither empty (cold) nor one finite joint inside its limits per joint, out of another
-    size): the checked path names what is wrong. The caller's seed is never written."""
-    dof = model.shape[1]
-    if not (position.shape[0] == 3 and rotation.shape[0] == 3 and rotation.shape[1] == 3
-            and (seed.shape[0] == 0 or seed.shape[0] == dof) and out.shape[0] == dof + INFO_SIZE):
+    kernels take (`_plain_goal`, or out of another size): the checked path names what is
+    wrong. The caller's seed is never written."""
+    dof, goal = model.shape[1], np.zeros((4, 4))
+    if out.shape[0] != dof + INFO_SIZE or not _plain_goal(model, position, rotation, seed, goal):
         return False
-    for i in range(3):
-        if not -MAX_POSITION <= position[i] <= MAX_POSITION:  # NaN too
-            return False
-    if first_bad_joint(seed, model, LIMIT_SLACK) >= 0:
-        return False
-    goal = np.zeros((4, 4))
-    goal[:3, :3] = rotation
-    goal[:3, 3] = position
-    goal[3, 3] = 1.0
-    dpso_solve(model, goal, orient, tolerances(tol_p, tol_o, margin), generator(random_seed),
-               seed.copy(), n, settings, np.zeros((0, 3)), np.zeros((0, OBSTACLE_COLUMNS)),
-               np.zeros(3), deadline, cancel, out[:dof], out[dof:])
+    _solve_plain(model, goal, orient, tol_p, tol_o, margin, random_seed, seed.copy(), n, settings,
+                 deadline, cancel, out[:dof], out[dof:])
     return True
+
+
+@njit(**JIT)
+def dpso_plain_solve_many(model, positions, rotations, rows, margin, random_seeds, seeds, n,
+                          settings, cancel, out, solved):
+    """dpso_plain_solve of every row i into out[i] (dof + INFO_SIZE zeros), with rows[i] its
+    scalars (ROW_*: the tolerances, the time budget, whether it has an orientation and a seed,
+    1.0 or 0.0), the seed seeds[i] if it has one and a deadline its budget after its own
+    start; out[i]'s SECONDS is its time and solved[i] says whether it was a solve the kernels
+    take (`_plain_goal`; else out[i] is untouched). One call for a chunk of a batch, with
+    nothing built per target in Python but its rows."""
+    dof, none = model.shape[1], np.empty(0)
+    for i in range(positions.shape[0]):
+        start = monotonic()
+        seed = seeds[i] if rows[i, ROW_SEEDED] != 0.0 else none
+        goal = np.zeros((4, 4))
+        solved[i] = _plain_goal(model, positions[i], rotations[i], seed, goal)
+        if solved[i]:
+            _solve_plain(model, goal, rows[i, ROW_ORIENT] != 0.0, rows[i, ROW_TOL_P],
+                         rows[i, ROW_TOL_O], margin, random_seeds[i], seed, n, settings,
+                         start + rows[i, ROW_BUDGET], cancel, out[i, :dof], out[i, dof:])
+            out[i, dof + SECONDS] = monotonic() - start
 
 
 @njit(**JIT)
