@@ -16,6 +16,7 @@ from app.cell import CellClearance, load_cell
 from app.ik import Cancel, Keepout, SolveOptions
 from app.ik import dpso_solve_kernel as sk
 from app.ik.clock import monotonic
+from app.ik.dpso import solve_dpso_plain
 from app.pose import Target
 
 UNREACHABLE = Target(np.array([2.5, 2.5, 2.5]), np.eye(3))
@@ -89,8 +90,8 @@ def test_a_chunks_plain_solves_share_one_call_and_the_others_take_the_checked_pa
     taken: list[int] = []
     real = ik.solve_dpso_plain_many
     monkeypatch.setattr(ik, "solve_dpso_plain_many",
-                        lambda robot, targets, options: taken.append(len(targets))
-                        or real(robot, targets, options))
+                        lambda robot, targets, options, start: taken.append(len(targets))
+                        or real(robot, targets, options, start))
     keepout = Keepout(CellClearance(robot, load_cell("vessel")), 0.02)
     qs = robot.random_joints(rng, 8)
     poses = [Target.of_pose(oracle_fk(robot, q)) for q in qs]
@@ -195,7 +196,7 @@ def test_a_plain_solve_answers_as_the_checked_path_in_any_layout(robot, rng):
         given = None if seed is None else np.array(seed, dtype=float)
         options = SolveOptions(random_seed=i, seed_joints=seed, tolerance_position=1e-5,
                                tolerance_orientation=1e-5)
-        fast = ik._plain_solve(robot, target, options, time.perf_counter())  # what solve takes
+        fast = solve_dpso_plain(robot, target, options, time.perf_counter())  # what solve takes
         checked = _checked(robot, target, options)
         assert fast is not None
         assert np.array_equal(fast.joints, checked.joints)
@@ -239,13 +240,13 @@ def test_a_plain_solve_draws_from_every_bit_of_its_random_seed(robot, rng):
     answers = set()
     for random_seed in (0, 2**63 - 1, 2**63, 2**63 + 12345, 2**64 - 1, 2**64 + 7, 2**70 + 3):
         options = tight(random_seed)
-        fast = ik._plain_solve(robot, target, options, time.perf_counter())
+        fast = solve_dpso_plain(robot, target, options, time.perf_counter())
         checked = _checked(robot, target, options)
         assert fast is not None and np.array_equal(fast.joints, checked.joints), random_seed
         assert (fast.iterations, fast.evaluations) == (checked.iterations, checked.evaluations)
         answers.add((tuple(fast.joints), fast.evaluations))
-    same = ik._plain_solve(robot, target, tight(7), time.perf_counter())
-    masked = ik._plain_solve(robot, target, tight(2**64 + 7), time.perf_counter())
+    same = solve_dpso_plain(robot, target, tight(7), time.perf_counter())
+    masked = solve_dpso_plain(robot, target, tight(2**64 + 7), time.perf_counter())
     assert np.array_equal(same.joints, masked.joints)  # 2**64 + 7 is seed 7's bits
     assert len(answers) > 1  # the seeds do draw differently
 
@@ -263,7 +264,7 @@ def test_the_plain_kernel_takes_read_only_and_integer_arguments_without_compilin
     target = Target(position, T[:3, :3].copy())
     options = SolveOptions(random_seed=3, tolerance_position=1, tolerance_orientation=1,
                            seed_joints=q)
-    fast = ik._plain_solve(robot, target, options, time.perf_counter())
+    fast = solve_dpso_plain(robot, target, options, time.perf_counter())
     checked = _checked(robot, target, options)
     assert fast is not None and np.array_equal(fast.joints, checked.joints)
     assert fast.reached and fast.branch == checked.branch == "local"
@@ -277,6 +278,6 @@ def test_a_target_the_plain_kernel_refuses_is_named_by_the_checked_path(robot):
         for seed in (None, np.array(robot.home)):
             options = SolveOptions(seed_joints=seed)
             target = Target(np.array(position))
-            assert ik._plain_solve(robot, target, options, time.perf_counter()) is None
+            assert solve_dpso_plain(robot, target, options, time.perf_counter()) is None
             with pytest.raises(ik.SolveError, match="position must be within"):
                 ik.solve(robot, target, "dpso", options)

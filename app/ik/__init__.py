@@ -23,10 +23,9 @@ from app.ik.base import (
     Problem,
     SolveError,
     SolveOptions,
-    orientation_tolerance,
+    judged,
 )
 from app.ik.dpso import (
-    PlainAnswer,
     seal_plain_solve,
     solve_dpso,
     solve_dpso_many,
@@ -74,7 +73,7 @@ def solve(robot: Robot, target: Target, method: str = DEFAULT_METHOD,
     start = time.perf_counter()
     options = options or DEFAULT_OPTIONS
     if method == "dpso" and _plain(target, options):
-        result = _plain_solve(robot, target, options, start)
+        result = solve_dpso_plain(robot, target, options, start)
         if result is not None:
             return result
     problem, run = _prepare(robot, target, method, options)
@@ -86,24 +85,6 @@ def _plain(target: Target, options: SolveOptions) -> bool:
     target is solved so at either priority); teleop's every solve, and most REST ones."""
     return options.clearance is None and (options.priority != "position"
                                           or target.rotation is None)
-
-
-def _plain_solve(robot: Robot, target: Target, options: SolveOptions, start: float
-                 ) -> IKResult | None:
-    """A plain solve in `solve_dpso_plain`'s one call (its kernel checks the target and the
-    seed, and builds what `_prepare` and the target build in Python); None where the checked
-    path must answer: it names what is wrong."""
-    answer = solve_dpso_plain(robot, target, options, start + options.time_budget)
-    if answer is None:
-        return None
-    return _plain_result(robot, target, options, answer, (time.perf_counter() - start) * 1000.0)
-
-
-def _plain_result(robot: Robot, target: Target, options: SolveOptions, answer: PlainAnswer,
-                  solve_time_ms: float) -> IKResult:
-    return _judged(robot, options, orientation_tolerance(options, target.rotation is not None),
-                   answer.joints, answer.position_error, answer.orientation_error,
-                   answer.iterations, answer.evaluations, solve_time_ms, "dpso", answer.branch)
 
 
 def _prepare(robot: Robot, target: Target, method: str, options: SolveOptions
@@ -171,21 +152,9 @@ def _result(problem: Problem, method: str, attempt: Attempt, solve_time_ms: floa
     else:
         pos, ori = attempt.settled
     blocked = None if options.clearance is None else options.clearance.blocked(joints)
-    return _judged(problem.robot, options, problem.tolerance_orientation, joints, pos, ori,
-                   attempt.iterations, attempt.evaluations, solve_time_ms, method, attempt.branch,
-                   attempt.history, blocked)
-
-
-def _judged(robot: Robot, options: SolveOptions, tolerance_orientation: float, joints: np.ndarray,
-            pos: float, ori: float, iterations: dict[str, int], evaluations: int,
-            solve_time_ms: float, method: str, branch: str, history: list[float] | None = None,
-            blocked: str | None = None) -> IKResult:
-    """The result of settled joints with these errors: reached within the tolerances (and,
-    with a cell, only clear of it: `blocked` names the closest pair otherwise)."""
-    position_reached = pos <= options.tolerance_position and blocked is None
-    return IKResult(robot, joints, position_reached and ori <= tolerance_orientation, pos, ori,
-                    iterations, evaluations, solve_time_ms, method, branch, history,
-                    position_reached=position_reached, priority=options.priority, detail=blocked)
+    return judged(problem.robot, options, problem.tolerance_orientation, joints, pos, ori,
+                  attempt.iterations, attempt.evaluations, solve_time_ms, method, attempt.branch,
+                  attempt.history, blocked)
 
 
 def _finite_joints(joints: np.ndarray | None, problem: Problem) -> np.ndarray:
@@ -267,15 +236,11 @@ def _solve_chunk(robot: Robot, targets: list[Target], methods: list[str],
     plain = [i for i, (m, t, o) in enumerate(zip(methods, targets, opts, strict=True))
              if m == "dpso" and _plain(t, o)]
     plain = [i for i in plain if opts[i].cancel is opts[plain[0]].cancel]
-    answers = solve_dpso_plain_many(robot, [targets[i] for i in plain], [opts[i] for i in plain]) \
-        if plain else None
+    answers = solve_dpso_plain_many(robot, [targets[i] for i in plain],
+                                    [opts[i] for i in plain], start) if plain else None
     if answers is not None:
-        share = (time.perf_counter() - start
-                 - sum(a[1] for a in answers if a is not None)) / len(plain)
-        for i, answer in zip(plain, answers, strict=True):
-            if answer is not None:
-                out[i] = _plain_result(robot, targets[i], opts[i], answer[0],
-                                       1000.0 * (answer[1] + share))
+        for i, result in zip(plain, answers, strict=True):
+            out[i] = result
     rest = [i for i in range(len(targets)) if out[i] is None]
     prepared = [_prepare(robot, targets[i], methods[i], opts[i]) for i in rest]
     for i, result in zip(rest, _solve_checked(prepared, [methods[i] for i in rest]), strict=True):
@@ -316,7 +281,7 @@ def _pool(size: int) -> ThreadPoolExecutor:
 def warm_up() -> None:
     """Load (or, on a fresh checkout, compile) every kernel now, so that no solve's clock pays
     for it: one solve of each method on a two-joint arm, cold, warm and position only (each
-    also through `_plain_solve`, teleop's path), with exactly the argument types real solves
+    also through `solve_dpso_plain`, teleop's path), with exactly the argument types real solves
     use (numba compiles one version per type), a solve_many chunk, and the same in a cell (one
     sphere the arm touches at home) for the cell's own kernels. Then the plain kernel is sealed:
     it compiles no other version, ever (`seal_plain_solve`)."""
@@ -333,10 +298,10 @@ def warm_up() -> None:
                 for opts in (options, in_cell):
                     _run(Problem(arm, target, opts, seed), method, run, time.perf_counter())
         for seed in (None, q.copy()):
-            _plain_solve(arm, target, replace(options, seed_joints=seed), time.perf_counter())
+            solve_dpso_plain(arm, target, replace(options, seed_joints=seed), time.perf_counter())
     seal_plain_solve()
     solve_dpso_plain_many(arm, [Target.of_pose(T), Target(T[:3, 3].copy())],
-                          [options, replace(options, seed_joints=q.copy())])
+                          [options, replace(options, seed_joints=q.copy())], time.perf_counter())
     for opts in (options, in_cell):
         solve_dpso_many([Problem(arm, Target.of_pose(T), opts),
                          Problem(arm, Target(T[:3, 3].copy()), opts, q.copy())])

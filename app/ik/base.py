@@ -235,6 +235,18 @@ class IKResult:
                 "detail": self.detail}
 
 
+def judged(robot: Robot, options: SolveOptions, tolerance_orientation: float, joints: np.ndarray,
+           pos: float, ori: float, iterations: dict[str, int], evaluations: int,
+           solve_time_ms: float, method: str, branch: str, history: list[float] | None = None,
+           blocked: str | None = None) -> IKResult:
+    """The result of settled joints with these errors: reached within the tolerances (and,
+    with a cell, only clear of it: `blocked` names the closest pair otherwise)."""
+    position_reached = pos <= options.tolerance_position and blocked is None
+    return IKResult(robot, joints, position_reached and ori <= tolerance_orientation, pos, ori,
+                    iterations, evaluations, solve_time_ms, method, branch, history,
+                    position_reached=position_reached, priority=options.priority, detail=blocked)
+
+
 @dataclass
 class Attempt:
     """What a method hands back to the dispatcher: joints, how much work they cost, and whether

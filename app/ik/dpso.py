@@ -76,16 +76,16 @@ full figures on 1000 targets in the same report):
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from functools import cache, cached_property
-from typing import NamedTuple
 
 import numpy as np
 
 from app.ik import dpso_kernels as dk
 from app.ik import dpso_solve_kernel as sk
 from app.ik import lm
-from app.ik.base import Attempt, Problem, SolveOptions, orientation_tolerance
+from app.ik.base import Attempt, IKResult, Problem, SolveOptions, judged, orientation_tolerance
 from app.ik.dpso_paper import PSO1, PSO2, VMAX_FRACTION, particle_count
 from app.pose import Target
 from app.robot import Robot
@@ -201,32 +201,24 @@ def solve_dpso(problem: Problem, rng: np.ndarray, deadline: float,
     return _attempt(q, info.tolist())
 
 
-class PlainAnswer(NamedTuple):
-    """A plain solve's answer as `solve_dpso_plain` reads it off the kernel (a tuple: cheaper to
-    make than an Attempt, on teleop's every step)."""
-
-    joints: np.ndarray
-    iterations: dict[str, int]
-    evaluations: int
-    branch: str
-    position_error: float
-    orientation_error: float
-
-
-def solve_dpso_plain(robot: Robot, target: Target, options: SolveOptions, deadline: float,
-                     settings: DpsoSettings = DEFAULT_SETTINGS) -> PlainAnswer | None:
-    """solve_dpso without a cell (teleop's every solve), with no Problem: the kernel builds the
-    goal, the tolerances and the generator state, and checks the target and the seed (`python
-    -m app bench`'s warm section). Arrays in another form than the kernel's (a list, a strided
-    view, float32) are made its form once it refuses them: numba compiles no other version
-    (`seal_plain_solve`). None where the checked path must answer: it names what is wrong."""
+def solve_dpso_plain(robot: Robot, target: Target, options: SolveOptions, start: float,
+                     settings: DpsoSettings = DEFAULT_SETTINGS) -> IKResult | None:
+    """solve_dpso without a cell (teleop's every solve), judged as `ik.solve` judges, from
+    `start` (a perf_counter time: its clock and its budget's) to its answer, with no Problem
+    or Attempt made: the kernel builds the goal, the tolerances and the generator state, and
+    checks the target and the seed (`python -m app bench`'s warm section). Arrays in another
+    form than the kernel's (a list, a strided view, float32) are made its form once it
+    refuses them: numba compiles no other version (`seal_plain_solve`). None where the
+    checked path must answer: it names what is wrong."""
     dof, orient, seed, cancel = robot.dof, target.rotation is not None, options.seed_joints, \
         options.cancel
     out = np.zeros(dof + sk.INFO_SIZE)
+    tolerance_orientation = orientation_tolerance(options, orient)
     args = [robot.model, target.position, target.rotation if orient else _IDENTITY, orient,
-            options.tolerance_position, orientation_tolerance(options, orient), POLISH_MARGIN,
+            options.tolerance_position, tolerance_orientation, POLISH_MARGIN,
             options.random_int64(), NO_SEED if seed is None else seed, _particles(dof),
-            settings.packed, deadline, NOT_CANCELLED if cancel is None else cancel.flag, out]
+            settings.packed, start + options.time_budget,
+            NOT_CANCELLED if cancel is None else cancel.flag, out]
     try:
         solved = sk.dpso_plain_solve(*args)
     except TypeError:  # an array not in the kernel's form (numba's dispatcher matched no version)
@@ -238,24 +230,33 @@ def solve_dpso_plain(robot: Robot, target: Target, options: SolveOptions, deadli
             return None
     if not solved:
         return None
-    return _plain_answer(out[:dof], out[dof:].tolist())
+    result = _plain_result(robot, options, tolerance_orientation, out[:dof], out[dof:].tolist(),
+                           0.0)
+    result.solve_time_ms = (time.perf_counter() - start) * 1000.0  # the result's making too
+    return result
 
 
 def solve_dpso_plain_many(robot: Robot, targets: list[Target], options: list[SolveOptions],
-                          settings: DpsoSettings = DEFAULT_SETTINGS
-                          ) -> list[tuple[PlainAnswer, float] | None] | None:
+                          start: float, settings: DpsoSettings = DEFAULT_SETTINGS
+                          ) -> list[IKResult | None] | None:
     """solve_dpso_plain of each target with its options (one Cancel for all), each from its
-    own generator state and with its own time budget, in one compiled call: with each answer
-    its seconds, or None for a target the kernel refuses (the checked path names what is
-    wrong). None for them all when their arrays have no common form (`plain_arguments`)."""
+    own generator state and with its own time budget, in one compiled call: None for a target
+    the kernel refuses (the checked path names what is wrong), and for them all when their
+    arrays have no common form (`plain_arguments`). Each one's solve_time_ms is its own solve
+    plus its share of the Python since `start` (a perf_counter time)."""
     args = plain_arguments(robot, targets, options, settings)
     if args is None:
         return None
     sk.dpso_plain_solve_many(*args)
-    dof, out, solved = robot.dof, args[-2], args[-1]
-    return [(_plain_answer(q, info), info[sk.SECONDS]) if ok else None
-            for q, info, ok in zip(out[:, :dof], out[:, dof:].tolist(), solved.tolist(),
-                                   strict=True)]
+    dof, out, solved = robot.dof, args[-2], args[-1].tolist()
+    infos = out[:, dof:].tolist()
+    share = (time.perf_counter() - start
+             - sum(info[sk.SECONDS] for info, ok in zip(infos, solved, strict=True) if ok)) \
+        / len(targets)
+    return [_plain_result(robot, o, orientation_tolerance(o, t.rotation is not None), q, info,
+                          1000.0 * (info[sk.SECONDS] + share)) if ok else None
+            for t, o, q, info, ok in zip(targets, options, out[:, :dof], infos, solved,
+                                         strict=True)]
 
 
 def plain_arguments(robot: Robot, targets: list[Target], options: list[SolveOptions],
@@ -291,10 +292,12 @@ def plain_arguments(robot: Robot, targets: list[Target], options: list[SolveOpti
             np.zeros((n, dof + sk.INFO_SIZE)), np.zeros(n, dtype=bool))
 
 
-def _plain_answer(q: np.ndarray, info: list[float]) -> PlainAnswer:
-    """The plain kernel's answer (q, and its info row as floats)."""
-    return PlainAnswer(q, _iterations(info), int(info[dk.EVALUATIONS]), _branch(info),
-                       info[sk.POSITION_ERROR], info[sk.ORIENTATION_ERROR])
+def _plain_result(robot: Robot, options: SolveOptions, tolerance_orientation: float,
+                  q: np.ndarray, info: list[float], solve_time_ms: float) -> IKResult:
+    """The plain kernel's answer (q, and its info row as floats) judged."""
+    return judged(robot, options, tolerance_orientation, q, info[sk.POSITION_ERROR],
+                  info[sk.ORIENTATION_ERROR], _iterations(info), int(info[dk.EVALUATIONS]),
+                  solve_time_ms, "dpso", _branch(info))
 
 
 def seal_plain_solve() -> None:
