@@ -276,3 +276,20 @@ def test_a_setting_written_to_a_silent_disk_times_out_and_the_file_gets_the_newe
     disk.restore()
     persister.close(estop_reason=None)
     assert store.load()[0].mode == "absolute"
+
+
+def test_a_shutdown_on_a_silent_disk_ends_in_time_and_the_next_start_is_latched(tmp_path,
+                                                                                 robot):
+    """The shutdown's last state-file write waited for as long as the disk stayed silent, so a
+    SIGTERM never ended the process. Now each of its writes gives up in time, no clean mark is
+    written, and the next start comes back latched, "stopped uncleanly"."""
+    store = StateStore(tmp_path, robot)
+    persister = Persister(store, SavedState(None, robot.home))
+    disk = SilentDisk(store, "save")  # the e-stop's record answers: the state file does not
+    start = time.monotonic()
+    persister.close(robot.home, estop_reason=None)
+    assert time.monotonic() - start < 10  # the disk holds every write for 30 s
+    assert disk.written == [] and on_disk(tmp_path)["clean"] is False
+    state, problem = StateStore(tmp_path, robot).load()  # the next start
+    assert problem.startswith("the station stopped uncleanly") and state.estop_reason == problem
+    disk.restore()

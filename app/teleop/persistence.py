@@ -270,10 +270,11 @@ class Persister:
         store.save_latch(initial.estop_reason)
         self._save_latch: NewestWrite[str | None] = NewestWrite(
             lambda reason: self.store.save_latch(reason), LATCH_WRITE_WITHIN, "latch-writer")
-        # a mode or speed change: the control step waits for it, never for a silent disk
-        self._save_settings: NewestWrite[SavedState] = NewestWrite(
-            self._write_state, LATCH_WRITE_WITHIN, "settings-writer")
-        self._write()
+        # a mode or speed change, and the shutdown's clean mark (state, clean): their callers
+        # wait for the write, never for a silent disk
+        self._save_state: NewestWrite[tuple[SavedState, bool]] = NewestWrite(
+            lambda job: self._write_state(*job), LATCH_WRITE_WITHIN, "settings-writer")
+        self._write_state(initial)
         self._thread = threading.Thread(target=self._write_loop, name="state-writer", daemon=True)
         self._thread.start()
 
@@ -290,8 +291,8 @@ class Persister:
         on; the control step that made the change fails safe, safety R12)."""
         last = self._last
         if state.settings_part() != last.settings_part():
-            self._save_settings(self._update(joints=state.joints, mode=state.mode,
-                                                 speed=state.speed))
+            self._save_state((self._update(joints=state.joints, mode=state.mode,
+                                           speed=state.speed), False))
         elif not np.array_equal(state.joints, self._pending_joints):
             with self._cond:
                 self._pending_joints = state.joints
@@ -303,9 +304,6 @@ class Persister:
         with self._memory:
             self._last = replace(self._last, **changes)
             return self._last
-
-    def _write(self, clean: bool = False) -> None:
-        self._write_state(self._last, clean)
 
     def _write_state(self, state: SavedState, clean: bool = False) -> None:
         with self._lock:
@@ -332,7 +330,9 @@ class Persister:
         """A shutdown: stop the writer, then write the e-stop as the latch ends (`estop_reason`:
         a latch whose write failed or timed out is written now, or no clean mark is) and the
         newest state (`joints`: where the arm stopped), with the clean mark unless `clean` is
-        False (a control step still ran: the next start comes back latched, as after a kill)."""
+        False (a control step still ran: the next start comes back latched, as after a kill).
+        On a silent disk it gives up on each write after LATCH_WRITE_WITHIN s (the writer's
+        after 2 s), without the clean mark: the process ends, and its next start is latched."""
         with self._cond:
             self._stopped = True
             self._cond.notify()
@@ -341,7 +341,7 @@ class Persister:
         self._update(joints=joints or pending)
         try:
             self.save_reason(estop_reason)
-            self._write(clean=clean)
+            self._save_state((self._last, clean))
         except Exception as exc:  # the next start says the station stopped uncleanly: it did
             log.error("cannot mark the clean shutdown in %s: %s", self.store.path, exc)
         self.store.close()
