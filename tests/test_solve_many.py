@@ -3,6 +3,8 @@ time (whatever thread ran them), chained trajectories continuous."""
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from oracle import oracle_errors, oracle_fk, oracle_local_solve
 
 from app import ik
@@ -80,3 +82,20 @@ def test_the_first_bad_target_in_order_is_named_whichever_thread_meets_one(robot
     opts[21] = SolveOptions()
     with pytest.raises(SolveError, match="position must be within"):
         ik.solve_many(robot, targets, "dpso", opts, workers=workers)
+
+
+@given(st.integers(1, 3000), st.integers(1, 8))
+def test_the_chunks_cover_the_batch_in_order_and_shrink_as_it_ends(n, threads):
+    """Each target in exactly one chunk, in order; no chunk over CHUNK nor over an equal share
+    per thread of what was left; the last `threads` chunks at most MIN_CHUNK each once the
+    batch is long enough to have had full ones."""
+    chunks = ik._Chunks(n, threads)
+    taken = list(iter(chunks.take, None))
+    assert [i for c in taken for i in c] == list(range(n))
+    start = 0
+    for c in taken:
+        assert 1 <= len(c) <= min(ik.CHUNK, -(-(n - start) // threads))
+        start = c.stop
+    if n >= 4 * threads * ik.CHUNK:
+        assert len(taken[0]) == ik.CHUNK
+        assert all(len(c) <= ik.MIN_CHUNK for c in taken[-threads:])

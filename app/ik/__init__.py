@@ -3,8 +3,8 @@ solve_many for batches spread over every core."""
 
 from __future__ import annotations
 
-import itertools
 import os
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -55,7 +55,11 @@ METHODS: dict[str, Method] = {
 POSITION_PRIORITY: dict[str, Method] = {"dpso": solve_position_priority}
 DEFAULT_OPTIONS = SolveOptions()
 NO_SEED = np.empty(0)
-CHUNK = 8  # targets per compiled call in solve_many (a worker takes one chunk at a time)
+# solve_many's chunks (the targets of one compiled call, a worker takes one at a time): at most
+# CHUNK, shrinking to MIN_CHUNK as the batch ends. Each chunk costs ~16 us of Python with the
+# GIL held (measured: 7.8 us of Python a target in chunks of 8, 6.1 in 16, 5.2 in 32).
+CHUNK = 32
+MIN_CHUNK = 8
 
 __all__ = ["DEFAULT_METHOD", "METHODS", "POSITION_PRIORITY", "PRIORITIES", "Cancel", "IKResult",
            "Keepout", "SolveError", "SolveOptions", "solve", "solve_many", "warm_up"]
@@ -173,8 +177,8 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
                workers: int | None = None, chain: bool = False) -> list[IKResult]:
     """Solve every target (method and options: one for all, or one per target), in order.
 
-    Independent targets are spread over `workers` threads (default: every core), CHUNK at a
-    time: a chunk's plain dpso solves (no cell: `_plain`) are one compiled call that releases
+    Independent targets are spread over `workers` threads (default: every core), a chunk at a
+    time (`_Chunks`): a chunk's plain dpso solves (no cell: `_plain`) are one compiled call that releases
     the GIL and checks their arguments itself (dpso.solve_dpso_plain_many), its other dpso
     solves another (dpso.solve_dpso_many), so the threads really solve in parallel; each
     worker also checks its own chunks' arguments (a bad one: the first in order raises
@@ -198,20 +202,15 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
         return results  # type: ignore[return-value]
     warm_up()
     threads = max(1, min(workers or os.cpu_count() or 1, n))
-    size = max(1, min(CHUNK, -(-n // threads)))  # every thread gets work, however small the batch
-    chunks = itertools.count()  # shared: each worker takes the next chunk (balances the load)
-    refused: set[int] = set()  # chunks with a bad argument: no chunk starts after one
+    chunks = _Chunks(n, threads)  # shared: each worker takes the next chunk (balances the load)
 
     def work() -> None:
-        for c in iter(lambda: next(chunks), None):
-            if c * size >= n or refused:
-                return
-            indices = range(c * size, min(n, (c + 1) * size))
+        for indices in iter(chunks.take, None):
             try:  # checked here, not before the threads start: that was serial Python
-                chunk = _solve_chunk(robot, [targets[i] for i in indices],
-                                     [methods[i] for i in indices], [opts[i] for i in indices])
+                chunk = _solve_chunk(robot, [targets[i] for i in indices], methods[indices.start:
+                                     indices.stop], opts[indices.start:indices.stop])
             except SolveError:
-                refused.add(c)
+                chunks.refuse(indices)
                 return
             for i, result in zip(indices, chunk, strict=True):
                 results[i] = result
@@ -220,10 +219,36 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
     work()
     for future in futures:
         future.result()  # re-raises a worker's exception here
-    if refused:  # raise the first bad argument in order (an earlier chunk may be unprepared)
-        for i in range(min(n, (min(refused) + 1) * size)):
+    if chunks.refused:  # raise the first bad argument in order (an earlier chunk may be unsolved)
+        for i in range(min(chunks.refused)):
             _prepare(robot, targets[i], methods[i], opts[i])
     return results  # type: ignore[return-value]
+
+
+class _Chunks:
+    """solve_many's targets in order, in chunks that shrink as the batch ends (guided
+    scheduling): CHUNK while much is left, fewer calls and less Python; down to MIN_CHUNK (and
+    never more than an equal share per thread) at the end, so the threads finish together."""
+
+    def __init__(self, n: int, threads: int) -> None:
+        self.n, self.threads = n, threads
+        self.refused: list[int] = []  # the ends of chunks with a bad argument: none starts after
+        self._next = 0
+        self._lock = threading.Lock()
+
+    def take(self) -> range | None:
+        with self._lock:
+            start, left = self._next, self.n - self._next
+            if left <= 0 or self.refused:
+                return None
+            size = max(1, min(CHUNK, -(-left // self.threads),
+                              max(MIN_CHUNK, left // (2 * self.threads))))
+            self._next = start + size
+            return range(start, start + size)
+
+    def refuse(self, chunk: range) -> None:
+        with self._lock:
+            self.refused.append(chunk.stop)
 
 
 def _solve_chunk(robot: Robot, targets: list[Target], methods: list[str],
