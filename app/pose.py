@@ -55,7 +55,11 @@ def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
     Next to the lock, roll's usual formula divides by cos(pitch); there roll is solved from the
     second row given yaw and pitch instead (a 2x2 system with determinant -sin(pitch)), so the
     angles rebuild R to rounding everywhere."""
-    R = np.asarray(R).tolist()
+    return np.array(_rpy(np.asarray(R).tolist()))
+
+
+def _rpy(R: list[list[float]]) -> list[float]:
+    """matrix_to_rpy on the rows of R as floats (the wire's form, without arrays between)."""
     cp = math.hypot(R[0][0], R[0][1])
     sp = float(R[0][2])
     pitch = math.atan2(sp, cp)  # not asin: accurate next to +-pi/2 too
@@ -63,11 +67,11 @@ def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
     # atan2(0, 0) = 0 and the second row's system puts all of it into roll.
     yaw = math.atan2(-R[0][1], R[0][0]) if cp > 0.0 else 0.0
     if cp > 0.5:
-        return np.array([math.atan2(-R[1][2], R[2][2]), pitch, yaw])
+        return [math.atan2(-R[1][2], R[2][2]), pitch, yaw]
     cy, sy = math.cos(yaw), math.sin(yaw)
     roll = math.atan2((cy * R[1][0] - sy * R[1][1]) / math.sin(pitch),
                       sy * R[1][0] + cy * R[1][1])
-    return np.array([roll, pitch, yaw])
+    return [roll, pitch, yaw]
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -87,7 +91,11 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
     """Rotation matrix to a unit quaternion (w, x, y, z) with w >= 0 (Shepperd's method), in
     plain floats (every answer and every state carries one)."""
-    R = np.asarray(R).tolist()
+    return np.array(_quaternion(np.asarray(R).tolist()))
+
+
+def _quaternion(R: list[list[float]]) -> list[float]:
+    """matrix_to_quaternion on the rows of R as floats."""
     tr = R[0][0] + R[1][1] + R[2][2]
     if tr > 0:
         s = 2.0 * math.sqrt(tr + 1.0)
@@ -103,7 +111,7 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
         q = [(R[1][0] - R[0][1]) / s, (R[0][2] + R[2][0]) / s, (R[1][2] + R[2][1]) / s, 0.25 * s]
     norm = math.sqrt(sum(v * v for v in q))
     sign = -1.0 if q[0] < 0 else 1.0
-    return np.array([sign * v / norm for v in q])
+    return [sign * v / norm for v in q]
 
 
 def z_onto(direction: np.ndarray) -> np.ndarray:
@@ -222,10 +230,14 @@ class Target:
         """The wire form: position, and rpy + quaternion when an orientation is set."""
         if self.rotation is None:
             return {"position": self.position.tolist()}
-        return {"position": self.position.tolist(), "rpy": matrix_to_rpy(self.rotation).tolist(),
-                "quaternion": matrix_to_quaternion(self.rotation).tolist()}
+        R = np.asarray(self.rotation).tolist()
+        return {"position": self.position.tolist(), "rpy": _rpy(R), "quaternion": _quaternion(R)}
 
 
 def pose_dict(T: np.ndarray) -> dict:
-    """The wire form of a homogeneous pose: position, rpy and quaternion."""
-    return Target.of_pose(T).as_dict()
+    """The wire form of a homogeneous pose: position, rpy and quaternion (Target.as_dict's of
+    its full pose), from its rows as floats: every answer and every state carries one."""
+    rows = np.asarray(T).tolist()
+    R = [rows[0][:3], rows[1][:3], rows[2][:3]]
+    return {"position": [rows[0][3], rows[1][3], rows[2][3]], "rpy": _rpy(R),
+            "quaternion": _quaternion(R)}

@@ -8,6 +8,7 @@ from app.pose import (
     geodesic_angle,
     matrix_to_quaternion,
     matrix_to_rpy,
+    pose_dict,
     quaternion_to_matrix,
     rotation_exp,
     rotation_log,
@@ -107,3 +108,23 @@ def test_a_targets_goal_is_its_homogeneous_pose_built_once():
     np.testing.assert_array_equal(point.goal, expected)
     assert full.goal is full.goal and point.goal is point.goal
     assert repr(full) == repr(Target(p, R))
+
+
+def test_the_wire_form_of_a_pose_is_its_position_and_rotation_checked_by_scipy(rng):
+    """pose_dict (every answer and state) against scipy: the position, the rpy as intrinsic
+    X-Y-Z Euler angles and the quaternion (w >= 0) of the same rotation, gimbal lock included;
+    plain floats, and the same as the full pose's Target would say."""
+    rotations = list(Rotation.random(100, random_state=5).as_matrix())
+    rotations += [rpy_to_matrix(np.array([0.4, np.pi / 2, 0.0])),
+                  rpy_to_matrix(np.array([0.4, -np.pi / 2 + 1e-9, 0.2]))]
+    for R in rotations:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, rng.uniform(-2, 2, 3)
+        wire = pose_dict(T)
+        assert all(type(v) is float for key in wire for v in wire[key])
+        assert wire["position"] == T[:3, 3].tolist()
+        assert np.allclose(Rotation.from_euler("XYZ", wire["rpy"]).as_matrix(), R, atol=1e-9)
+        x, y, z, w = Rotation.from_matrix(R).as_quat()
+        assert np.allclose(wire["quaternion"], np.array([w, x, y, z]) * (1 if w >= 0 else -1),
+                           atol=1e-9)
+        assert wire == Target.of_pose(T).as_dict()

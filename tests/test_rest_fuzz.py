@@ -266,3 +266,29 @@ def test_fk_survives_any_json(client, robot, body):
         assert np.allclose(answer["pose"]["position"], oracle_fk(robot, q)[:3, 3], atol=1e-9)
         inside = bool(np.all(q >= robot.lower) and np.all(q <= robot.upper))
         assert answer["within_limits"] == inside
+
+
+def test_an_answer_json_cannot_carry_is_refused_naming_it():
+    """JSON has no NaN or inf: an answer whose joints, pose or errors are not finite is a
+    SolveError (422 naming it), never a 500 or a body no client can parse; a finite one is
+    the result's own wire form, its pose the oracle FK's."""
+    from app.server.metrics import Metrics
+
+    robot = paper_robot()
+    st_ = types.SimpleNamespace(robot=robot, metrics=Metrics())
+    q = np.array(robot.home)
+
+    def result(joints, position_error=0.0, pose=None):
+        r = ik.IKResult(robot, joints, True, position_error, 0.0, {}, 1, 0.1, "dpso", "global")
+        r._pose = pose
+        return r
+
+    bad_pose = oracle_fk(robot, q)
+    bad_pose[1, 3] = np.inf
+    for bad in (result(np.r_[q[:5], np.nan]), result(q, position_error=np.inf),
+                result(q, pose=bad_pose)):
+        with pytest.raises(ik.SolveError, match="no finite answer"):
+            rest._answer(st_, bad)
+    answer = rest._answer(st_, result(q))
+    assert answer["joints"] == q.tolist()
+    assert np.allclose(answer["pose"]["position"], oracle_fk(robot, q)[:3, 3], atol=1e-12)
