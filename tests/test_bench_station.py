@@ -68,3 +68,6 @@ def test_rest_bench_splits_a_solve_and_loads_a_replica(tmp_path):
     assert many["codes"].get("200", 0) > 0 and set(many["codes"]) <= {"200", "503"}
     assert many["server_cpu_s"] > 0
     assert "requests/s per server core" in (tmp_path / "rest.md").read_text()
+    batch = f["batch"]  # the quick targets in one batch, each answered 200 (else the bench fails)
+    assert batch["targets"] == 100 and batch["fewest_reached"] >= 95
+    assert batch["one_core_solve_ms"] > 0 < batch["every_core_solve_ms"]

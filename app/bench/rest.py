@@ -6,12 +6,15 @@
 - Through uvicorn, an `--api-only` replica in its own process: one client's sequential round
   trip on a keep-alive connection, and 8 clients' requests/s (httpx, in this process) with the
   CPU seconds the replica used, so requests/s per core of the server.
+- `/solve/batch` on that replica, every thread of it pinned to one core and then to all: the
+  batch's own solve_time_ms and the round trip, so what more cores buy a batch.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import http.client
 import json
 import os
@@ -32,6 +35,7 @@ from app.wire.rest import SolveRequest, SolveResponse
 
 SEQUENTIAL_ROUNDS = 3  # passes over the targets; the first warms the replica and is not counted
 CLIENTS = 8
+BATCH_RUNS = 5  # batches per core count, alternated twice (medians)
 
 
 def _median_us(fn: Callable[[object], object], items: Iterable[object]) -> float:
@@ -113,13 +117,57 @@ def rest_figures(robot: Robot, robot_file: str | None, quick: bool) -> dict:
         cpu = _cpu_seconds(replica.process.pid)
         load = asyncio.run(load_level(replica.url, bodies, CLIENTS, 3 if quick else 10))
         cpu = _cpu_seconds(replica.process.pid) - cpu
+        figures["batch"] = batch_scaling(replica.url, bodies if quick else solve_bodies(
+            robot, 1000), replica.process.pid)
     figures["clients"] = {**load, "server_cpu_s": cpu,
                           "per_server_core": load["requests"] / cpu if cpu else None}
     return figures
 
 
+def _pin(pid: int, cpus: set[int]) -> None:
+    """Every thread of process `pid` onto `cpus` (threads it starts later inherit it)."""
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with contextlib.suppress(OSError):  # a thread that ended meanwhile
+            os.sched_setaffinity(int(tid), cpus)
+
+
+def batch_scaling(url: str, bodies: list[dict], pid: int) -> dict:
+    """One /solve/batch of all the bodies, BATCH_RUNS times with the replica on one core, then
+    on every core, twice over: medians of the batch's solve_time_ms and of the round trip."""
+    parts = urlsplit(url)
+    conn = http.client.HTTPConnection(parts.hostname, parts.port, timeout=60)
+    body = json.dumps({"targets": bodies})
+    every = os.sched_getaffinity(pid)
+    runs: dict[int, list[tuple[float, float]]] = {1: [], len(every): []}
+    reached = len(bodies)
+    try:
+        for _ in range(2):
+            for cores, cpus in ((1, {min(every)}), (len(every), every)):
+                _pin(pid, cpus)
+                for _ in range(BATCH_RUNS):
+                    start = time.perf_counter()
+                    conn.request("POST", "/solve/batch", body, {"Content-Type": "application/json"})
+                    response = conn.getresponse()
+                    answer = json.loads(response.read())
+                    if response.status != 200:
+                        raise RuntimeError(f"/solve/batch answered {response.status}: "
+                                           f"{str(answer)[:300]}")
+                    runs[cores].append((answer["solve_time_ms"], time.perf_counter() - start))
+                    reached = min(reached, answer["reached"])
+    finally:
+        _pin(pid, every)
+        conn.close()
+    f = {"targets": len(bodies), "cores": len(every), "fewest_reached": reached}
+    for cores, v in runs.items():
+        name = "one_core" if cores == 1 else "every_core"
+        f[f"{name}_solve_ms"] = float(np.median([s for s, _ in v]))
+        f[f"{name}_round_trip_ms"] = 1e3 * float(np.median([w for _, w in v]))
+    f["speedup"] = f["one_core_solve_ms"] / f["every_core_solve_ms"]
+    return f
+
+
 def report(f: dict) -> str:
-    s, seq, many = f["split"], f["sequential"], f["clients"]
+    s, seq, many, b = f["split"], f["sequential"], f["clients"], f["batch"]
     parts = [("request JSON parsed and validated", s["parse_request_us"]),
              ("target and solver options built", s["target_and_options_us"]),
              ("the solve (target and options included)", s["solve_us"]),
@@ -138,7 +186,14 @@ def report(f: dict) -> str:
         f"{many['median_ms']:.2f} ms, p99 {many['p99_ms']:.2f} ms, codes {many['codes']}; the "
         f"replica used {many['server_cpu_s']:.2f} CPU s: "
         + (f"{per_core:.0f} requests/s per server core" if per_core else "no CPU time measured"),
-        "  (the clients run in the bench's process, on the same cores)"])
+        "  (the clients run in the bench's process, on the same cores)",
+        f"- /solve/batch of {b['targets']} targets, the replica on one core, then on "
+        f"{b['cores']}: the batch's own time {b['one_core_solve_ms']:.1f} -> "
+        f"{b['every_core_solve_ms']:.1f} ms ({b['speedup']:.2f}x; at least "
+        f"{b['fewest_reached']} reached in each), round trip "
+        f"{b['one_core_round_trip_ms']:.1f} -> {b['every_core_round_trip_ms']:.1f} ms: only the "
+        "solves run on every core; each target's validation, answer and JSON are Python, on "
+        "one core at a time"])
 
 
 def run_rest_bench(args: argparse.Namespace, robot: Robot) -> int:
