@@ -66,22 +66,32 @@ def protocol(robot: Robot, targets: list[Target], starts: np.ndarray) -> tuple[s
 
 def arithmetic_floor(robot: Robot, targets: list[Target]) -> tuple[str, dict]:
     """How far dpso at 1e-6 is from the arithmetic it does: each solve's FK evaluations and LM
-    steps priced at the compiled kernels' own cost per unit, measured here in the same run."""
+    steps priced at the compiled kernels' own cost per unit, measured here in the same run;
+    for the whole `ik.solve` call and for its compiled solve alone (the same solves, timed
+    inside the plain kernel: `dpso_plain_solve_many`'s own clock per target)."""
     fk_us, lm_us = _kernel_costs(robot, targets[0])
+    opts = [options(TIGHT, i) for i in range(len(targets))]
     spent, floor = [], []
-    for i, target in enumerate(targets):
-        res = ik.solve(robot, target, "dpso", options(TIGHT, i))
+    for target, o in zip(targets, opts, strict=True):
+        res = ik.solve(robot, target, "dpso", o)
         steps = res.iterations.get("polish", 0) + res.iterations.get("local", 0)
         spent.append(res.solve_time_ms * 1000.0)
         floor.append((res.evaluations - steps) * fk_us + steps * lm_us)
+    args = dpso.plain_arguments(robot, targets, opts)
+    dpso_solve_kernel.dpso_plain_solve_many(*args)
+    compiled = 1e6 * args[-2][:, robot.dof + dpso_solve_kernel.SECONDS]
     f = {"fk_us": fk_us, "lm_step_us": lm_us, "median_floor_us": float(np.median(floor)),
          "median_solve_us": float(np.median(spent)),
-         "median_ratio_to_floor": float(np.median(np.array(spent) / np.array(floor)))}
+         "median_ratio_to_floor": float(np.median(np.array(spent) / np.array(floor))),
+         "median_compiled_us": float(np.median(compiled)),
+         "median_compiled_ratio_to_floor": float(np.median(compiled / np.array(floor)))}
     text = (f"Compiled costs here: {fk_us:.3f} us per FK evaluation, {lm_us:.3f} us per LM step. "
             f"dpso at 1e-6: median solve {f['median_solve_us']:.1f} us against a median "
             f"{f['median_floor_us']:.1f} us of that arithmetic (its evaluations and steps at those "
-            f"prices): {f['median_ratio_to_floor']:.2f}x the floor, the rest being Python "
-            "around the kernels, their calls and allocations.")
+            f"prices): {f['median_ratio_to_floor']:.2f}x the floor. The compiled solve alone "
+            f"(the same solves, timed inside the kernel) takes {f['median_compiled_us']:.1f} us, "
+            f"{f['median_compiled_ratio_to_floor']:.2f}x: the rest is the Python call around it "
+            "(its arguments, numba's dispatch, the result).")
     return text, f
 
 
