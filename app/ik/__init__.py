@@ -178,14 +178,14 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
     """Solve every target (method and options: one for all, or one per target), in order.
 
     Independent targets are spread over `workers` threads (default: every core), a chunk at a
-    time (`_Chunks`): a chunk's plain dpso solves (no cell: `_plain`) are one compiled call that releases
-    the GIL and checks their arguments itself (dpso.solve_dpso_plain_many), its other dpso
-    solves another (dpso.solve_dpso_many), so the threads really solve in parallel; each
-    worker also checks its own chunks' arguments (a bad one: the first in order raises
-    SolveError). Each result's
-    solve_time_ms is its own solve plus its share of its chunk's Python. With chain=True the
-    targets are one trajectory, each warm-started from the previous answer (continuous joints),
-    which is sequential by nature and runs on the calling thread.
+    time (`_Chunks`): a chunk's plain dpso solves (no cell: `_plain`) are one compiled call
+    that releases the GIL and checks their arguments itself (dpso.solve_dpso_plain_many), its
+    other dpso solves another (dpso.solve_dpso_many), so the threads really solve in
+    parallel; each worker also checks its own chunks' arguments (a bad one: the first in order
+    raises SolveError). Each result's solve_time_ms is its own solve plus its share of its
+    chunk's Python. With chain=True the targets are one trajectory, each warm-started from the
+    previous answer (continuous joints), which is sequential by nature and runs on the calling
+    thread.
     """
     n = len(targets)
     methods = [method] * n if isinstance(method, str) else list(method)
@@ -206,9 +206,10 @@ def solve_many(robot: Robot, targets: Sequence[Target], method: str | Sequence[s
 
     def work() -> None:
         for indices in iter(chunks.take, None):
+            lo, hi = indices.start, indices.stop
             try:  # checked here, not before the threads start: that was serial Python
-                chunk = _solve_chunk(robot, [targets[i] for i in indices], methods[indices.start:
-                                     indices.stop], opts[indices.start:indices.stop])
+                chunk = _solve_chunk(robot, [targets[i] for i in indices], methods[lo:hi],
+                                     opts[lo:hi])
             except SolveError:
                 chunks.refuse(indices)
                 return

@@ -33,10 +33,11 @@ full figures on 1000 targets in the same report):
    arguments once and reads the answer, and threads solve in parallel. A plain solve (no cell,
    the pose priority: teleop's every solve, and most REST ones) takes its own call,
    `solve_dpso_plain`, whose kernel checks the target and the seed and builds the goal, the
-   tolerances and the generator state itself, and answers a tuple for `ik` to judge (no
-   Problem or Attempt is made); arrays not in the kernel's form are converted only once it
-   refuses them (it is sealed: numba compiles no other version). A warm start 24 -> 18-19 ->
-   14 us, median over 300 in the bench's warm section.
+   tolerances and the generator state itself, and which makes the judged result (no Problem
+   or Attempt is made); arrays not in the kernel's form are converted only once it refuses
+   them (it is sealed: numba compiles no other version). A warm start 24 -> 18-19 -> 14 us,
+   median over 300 in the bench's warm section. A batch's plain solves take one such call per
+   chunk (`solve_dpso_plain_many`), Python stacking only their rows.
 5. Warm start (seed_joints): the answer is the local one, from a downhill-only, step-limited LM
    from the seed (`lm.local_least_squares`, up to `local_iterations` steps). It aims at the
    polish margin, but once well inside the tolerance it does not chase the last millimetres
