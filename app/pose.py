@@ -230,14 +230,16 @@ class Target:
         """The wire form: position, and rpy + quaternion when an orientation is set."""
         if self.rotation is None:
             return {"position": self.position.tolist()}
-        R = np.asarray(self.rotation).tolist()
-        return {"position": self.position.tolist(), "rpy": _rpy(R), "quaternion": _quaternion(R)}
+        return _wire(self.position.tolist(), np.asarray(self.rotation).tolist())
 
 
 def pose_dict(T: np.ndarray) -> dict:
     """The wire form of a homogeneous pose: position, rpy and quaternion (Target.as_dict's of
     its full pose), from its rows as floats: every answer and every state carries one."""
     rows = np.asarray(T).tolist()
-    R = [rows[0][:3], rows[1][:3], rows[2][:3]]
-    return {"position": [rows[0][3], rows[1][3], rows[2][3]], "rpy": _rpy(R),
-            "quaternion": _quaternion(R)}
+    return _wire([row[3] for row in rows[:3]], [row[:3] for row in rows[:3]])
+
+
+def _wire(position: list[float], R: list[list[float]]) -> dict:
+    """A full pose's wire form from its position and rotation rows as floats."""
+    return {"position": position, "rpy": _rpy(R), "quaternion": _quaternion(R)}

@@ -236,7 +236,7 @@ class EstopLatch:
         Nothing is held after it answers: the arm backend it permits may stall, and a latch must
         not wait for it (R9)."""
         with self._lock:
-            return self._reason is None and not self._writing_latch and ticket == self.generation
+            return not self.in_force and ticket == self.generation
 
 
 def estop_status(reason: str, button_held: bool) -> tuple[str, str]:
